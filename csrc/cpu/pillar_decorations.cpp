@@ -1,0 +1,106 @@
+// CPU kernel of polarstream::pillar_decorations: fused pillar means + per-point decorations.
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <ATen/ops/empty.h>
+#include <torch/library.h>
+
+#include <vector>
+
+#include "../decorations.h"
+#include "segments.h"
+
+namespace polarstream {
+namespace {
+
+template <typename scalar_t>
+void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::Tensor& inverse,
+                        const at::Tensor& coords, const at::Tensor& order,
+                        const at::Tensor& offsets, at::Tensor& out) {
+  const int64_t n = points.size(0);
+  const int64_t m = offsets.size(0) - 1;
+  const int64_t num_extra = points.size(1) - 3;
+  auto p = points.accessor<scalar_t, 2>();
+  const int64_t* inv = inverse.data_ptr<int64_t>();
+  const int64_t* ord = order.data_ptr<int64_t>();
+  const int64_t* off = offsets.data_ptr<int64_t>();
+  const int32_t* crd = coords.data_ptr<int32_t>();
+
+  std::vector<double> mean(static_cast<size_t>(m) * kPillarStats);
+  at::parallel_for(0, m, 512, [&](int64_t begin, int64_t end) {
+    for (int64_t q = begin; q < end; ++q) {
+      double s[kPillarStats] = {0, 0, 0, 0, 0};
+      for (int64_t j = off[q]; j < off[q + 1]; ++j) {
+        const double x = static_cast<double>(p[ord[j]][0]);
+        const double y = static_cast<double>(p[ord[j]][1]);
+        double r, theta;
+        polar_of(g, x, y, &r, &theta);
+        s[0] += x;
+        s[1] += y;
+        s[2] += static_cast<double>(p[ord[j]][2]);
+        s[3] += r;
+        s[4] += theta;
+      }
+      const double count = static_cast<double>(off[q + 1] - off[q]);
+      for (int k = 0; k < kPillarStats; ++k) mean[q * kPillarStats + k] = s[k] / count;
+    }
+  });
+
+  const int64_t width = out.size(1);
+  scalar_t* o = out.data_ptr<scalar_t>();
+  at::parallel_for(0, n, 2048, [&](int64_t begin, int64_t end) {
+    std::vector<double> extra(num_extra);
+    for (int64_t i = begin; i < end; ++i) {
+      for (int64_t e = 0; e < num_extra; ++e) extra[e] = static_cast<double>(p[i][3 + e]);
+      const int64_t q = inv[i];
+      write_decorations<scalar_t>(
+          g, static_cast<double>(p[i][0]), static_cast<double>(p[i][1]),
+          static_cast<double>(p[i][2]), extra.data(), num_extra,
+          q >= 0 ? &mean[q * kPillarStats] : nullptr, q >= 0 ? crd[3 * q + 1] : 0,
+          q >= 0 ? crd[3 * q + 2] : 0, o + i * width);
+    }
+  });
+}
+
+at::Tensor pillar_decorations_cpu(const at::Tensor& points, const at::Tensor& inverse_in,
+                                  const at::Tensor& coords_in, const at::Tensor& order,
+                                  const at::Tensor& offsets, bool polar, at::ArrayRef<double> low,
+                                  at::ArrayRef<double> high, at::IntArrayRef shape,
+                                  double azimuth_offset) {
+  check_dim(points, 2, "points");
+  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
+              points.size(1));
+  check_floating(points, "points");
+  check_dim(inverse_in, 1, "inverse");
+  check_integral(inverse_in, "inverse");
+  check_dim(coords_in, 2, "coords");
+  check_integral(coords_in, "coords");
+  TORCH_CHECK(coords_in.size(1) == 3, "coords must be [M, 3], got ", coords_in.sizes());
+  TORCH_CHECK(inverse_in.size(0) == points.size(0), "inverse must have one entry per point");
+  TORCH_CHECK(coords_in.size(0) == offsets.size(0) - 1,
+              "coords and offsets disagree on the number of pillars");
+  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
+  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
+  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
+  check_segments_cpu(order, offsets, points.size(0));
+  const int64_t m = coords.size(0);
+  const int64_t* inv = inverse.data_ptr<int64_t>();
+  for (int64_t i = 0; i < inverse.size(0); ++i) {
+    TORCH_CHECK(inv[i] >= -1 && inv[i] < m, "inverse must be -1 or in [0, ", m, "), got ", inv[i]);
+  }
+  at::Tensor out = at::empty({points.size(0), points.size(1) + 11}, points.options());
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
+                                  "pillar_decorations", [&] {
+                                    decorations_kernel<scalar_t>(g, points, inverse, coords, order,
+                                                                 offsets, out);
+                                  });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
+  m.impl("pillar_decorations", &pillar_decorations_cpu);
+}
+
+}  // namespace polarstream

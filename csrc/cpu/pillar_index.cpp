@@ -1,0 +1,164 @@
+// CPU kernel of polarstream::pillar_index: point -> pillar assignment with a stable counting sort.
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <numeric>
+#include <vector>
+
+#include "../checks.h"
+#include "../grid.h"
+
+namespace polarstream {
+namespace {
+
+// Pillar key of every point: batch * rows * cols + row * cols + col, or -1 when dropped.
+template <typename scalar_t>
+std::vector<int64_t> point_keys(const at::Tensor& points, const at::Tensor& batch,
+                                const GridSpec& g) {
+  const int64_t n = points.size(0);
+  const int64_t cells = g.rows * g.cols;
+  std::vector<int64_t> keys(n);
+  auto p = points.accessor<scalar_t, 2>();
+  const int64_t* b = batch.defined() ? batch.data_ptr<int64_t>() : nullptr;
+  at::parallel_for(0, n, 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const int64_t cell = g.cell_of(static_cast<double>(p[i][0]), static_cast<double>(p[i][1]),
+                                     static_cast<double>(p[i][2]));
+      keys[i] = cell < 0 ? -1 : (b ? b[i] * cells : 0) + cell;
+    }
+  });
+  return keys;
+}
+
+struct SortedPillars {
+  std::vector<int64_t> pillar_keys;  // [M] ascending
+  std::vector<int64_t> order;        // [N_valid] point indices grouped by pillar, ascending inside
+  std::vector<int64_t> offsets;      // [M + 1]
+};
+
+// Stable counting sort over a dense table of cells: O(N + cells).
+SortedPillars sort_dense(const std::vector<int64_t>& keys, int64_t num_cells) {
+  std::vector<int64_t> cell_count(num_cells, 0);
+  for (int64_t k : keys) {
+    if (k >= 0) ++cell_count[k];
+  }
+  SortedPillars s;
+  std::vector<int64_t>& cell_cursor = cell_count;  // reused: count -> first slot of the cell
+  int64_t slot = 0;
+  for (int64_t c = 0; c < num_cells; ++c) {
+    const int64_t count = cell_count[c];
+    if (count > 0) {
+      s.pillar_keys.push_back(c);
+      s.offsets.push_back(slot);
+    }
+    cell_cursor[c] = slot;
+    slot += count;
+  }
+  s.offsets.push_back(slot);
+  s.order.resize(slot);
+  const int64_t n = static_cast<int64_t>(keys.size());
+  for (int64_t i = 0; i < n; ++i) {
+    if (keys[i] >= 0) s.order[cell_cursor[keys[i]]++] = i;
+  }
+  return s;
+}
+
+// Comparison sort for grids much larger than the point count: O(N log N).
+SortedPillars sort_sparse(const std::vector<int64_t>& keys) {
+  SortedPillars s;
+  const int64_t n = static_cast<int64_t>(keys.size());
+  for (int64_t i = 0; i < n; ++i) {
+    if (keys[i] >= 0) s.order.push_back(i);
+  }
+  std::stable_sort(s.order.begin(), s.order.end(),
+                   [&](int64_t a, int64_t b) { return keys[a] < keys[b]; });
+  const int64_t valid = static_cast<int64_t>(s.order.size());
+  for (int64_t j = 0; j < valid; ++j) {
+    const int64_t k = keys[s.order[j]];
+    if (j == 0 || k != s.pillar_keys.back()) {
+      s.pillar_keys.push_back(k);
+      s.offsets.push_back(j);
+    }
+  }
+  s.offsets.push_back(valid);
+  return s;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_index_cpu(
+    const at::Tensor& points, const std::optional<at::Tensor>& batch_opt, bool polar,
+    at::ArrayRef<double> low, at::ArrayRef<double> high, at::IntArrayRef shape,
+    double azimuth_offset) {
+  check_dim(points, 2, "points");
+  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
+              points.size(1));
+  check_floating(points, "points");
+  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
+  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  const int64_t n = points.size(0);
+
+  at::Tensor batch;
+  int64_t batch_size = 1;
+  if (batch_opt.has_value()) {
+    batch = *batch_opt;
+    check_dim(batch, 1, "batch");
+    check_integral(batch, "batch");
+    check_same_device(points, "points", batch, "batch");
+    TORCH_CHECK(batch.size(0) == n, "batch must have one entry per point (", n, "), got ",
+                batch.size(0));
+    batch = batch.to(at::kLong).contiguous();
+    if (n > 0) {
+      const int64_t* b = batch.data_ptr<int64_t>();
+      const auto [mn, mx] = std::minmax_element(b, b + n);
+      TORCH_CHECK(*mn >= 0, "batch indices must be non-negative, got ", *mn);
+      batch_size = *mx + 1;
+    }
+  }
+  const int64_t cells = g.rows * g.cols;
+  TORCH_CHECK(cells <= (int64_t(1) << 40) / batch_size, "grid too large: batch * rows * cols = ",
+              batch_size, " * ", cells, " exceeds 2^40 cells");
+
+  std::vector<int64_t> keys;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(), "pillar_index",
+                                  [&] { keys = point_keys<scalar_t>(points, batch, g); });
+
+  const int64_t num_cells = batch_size * cells;
+  const SortedPillars s =
+      num_cells <= 4 * n + (int64_t(1) << 20) ? sort_dense(keys, num_cells) : sort_sparse(keys);
+
+  const int64_t m = static_cast<int64_t>(s.pillar_keys.size());
+  const auto long_opts = points.options().dtype(at::kLong);
+  at::Tensor coords = at::empty({m, 3}, points.options().dtype(at::kInt));
+  at::Tensor counts = at::empty({m}, points.options().dtype(at::kInt));
+  at::Tensor offsets = at::empty({m + 1}, long_opts);
+  at::Tensor order = at::empty({static_cast<int64_t>(s.order.size())}, long_opts);
+  at::Tensor inverse = at::empty({n}, long_opts);
+  std::copy(s.offsets.begin(), s.offsets.end(), offsets.data_ptr<int64_t>());
+  std::copy(s.order.begin(), s.order.end(), order.data_ptr<int64_t>());
+  int32_t* c = coords.data_ptr<int32_t>();
+  int32_t* cnt = counts.data_ptr<int32_t>();
+  int64_t* inv = inverse.data_ptr<int64_t>();
+  std::fill(inv, inv + n, -1);
+  at::parallel_for(0, m, 1024, [&](int64_t begin, int64_t end) {
+    for (int64_t pid = begin; pid < end; ++pid) {
+      const int64_t key = s.pillar_keys[pid];
+      c[3 * pid + 0] = static_cast<int32_t>(key / cells);
+      c[3 * pid + 1] = static_cast<int32_t>((key % cells) / g.cols);
+      c[3 * pid + 2] = static_cast<int32_t>(key % g.cols);
+      cnt[pid] = static_cast<int32_t>(s.offsets[pid + 1] - s.offsets[pid]);
+      for (int64_t j = s.offsets[pid]; j < s.offsets[pid + 1]; ++j) inv[s.order[j]] = pid;
+    }
+  });
+  return {coords, inverse, counts, order, offsets};
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
+  m.impl("pillar_index", &pillar_index_cpu);
+}
+
+}  // namespace polarstream

@@ -1,0 +1,66 @@
+// CPU kernel of polarstream::scatter_to_canvas: pillar features -> dense [B, C, H, W] canvas.
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include "../checks.h"
+
+namespace polarstream {
+
+void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,
+                       int64_t height, int64_t width);
+
+namespace {
+
+template <typename scalar_t>
+void scatter_kernel(const at::Tensor& feats, const at::Tensor& coords, at::Tensor& canvas) {
+  const int64_t m = feats.size(0);
+  const int64_t c = feats.size(1);
+  const int64_t b = canvas.size(0);
+  const int64_t h = canvas.size(2);
+  const int64_t w = canvas.size(3);
+  const scalar_t* f = feats.data_ptr<scalar_t>();
+  const int32_t* crd = coords.data_ptr<int32_t>();
+  for (int64_t p = 0; p < m; ++p) {
+    const int32_t* q = crd + 3 * p;
+    TORCH_CHECK(q[0] >= 0 && q[0] < b && q[1] >= 0 && q[1] < h && q[2] >= 0 && q[2] < w,
+                "coords[", p, "] = (", q[0], ", ", q[1], ", ", q[2],
+                ") is outside the canvas (batch_size, height, width) = (", b, ", ", h, ", ", w, ")");
+  }
+  // Strides make one loop serve contiguous and channels_last canvases.
+  const int64_t sb = canvas.stride(0), sc = canvas.stride(1), sh = canvas.stride(2),
+                sw = canvas.stride(3);
+  scalar_t* out = canvas.data_ptr<scalar_t>();
+  at::parallel_for(0, m, 512, [&](int64_t begin, int64_t end) {
+    for (int64_t p = begin; p < end; ++p) {
+      const int32_t* q = crd + 3 * p;
+      scalar_t* cell = out + q[0] * sb + q[1] * sh + q[2] * sw;
+      for (int64_t k = 0; k < c; ++k) cell[k * sc] = f[p * c + k];
+    }
+  });
+}
+
+at::Tensor scatter_to_canvas_cpu(const at::Tensor& feats_in, const at::Tensor& coords_in,
+                                 int64_t batch_size, int64_t height, int64_t width,
+                                 bool channels_last) {
+  check_canvas_args(feats_in, coords_in, batch_size, height, width);
+  const at::Tensor feats = feats_in.contiguous();
+  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
+  at::Tensor canvas = at::zeros(
+      {batch_size, feats.size(1), height, width},
+      feats.options().memory_format(channels_last ? at::MemoryFormat::ChannelsLast
+                                                  : at::MemoryFormat::Contiguous));
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
+                                  "scatter_to_canvas",
+                                  [&] { scatter_kernel<scalar_t>(feats, coords, canvas); });
+  return canvas;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
+  m.impl("scatter_to_canvas", &scatter_to_canvas_cpu);
+}
+
+}  // namespace polarstream

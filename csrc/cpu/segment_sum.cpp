@@ -1,0 +1,58 @@
+// CPU kernel of polarstream::segment_sum: per-pillar sums over CSR segments, accumulated in the
+// op-math type (fp32 for half types) in ascending point order, the same order as on CUDA.
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/Parallel.h>
+#include <ATen/ops/empty.h>
+#include <torch/library.h>
+
+#include <vector>
+
+#include "segments.h"
+
+namespace polarstream {
+namespace {
+
+template <typename scalar_t>
+void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
+                        const at::Tensor& offsets, at::Tensor& out) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t m = offsets.size(0) - 1;
+  const int64_t c = feats.size(1);
+  const scalar_t* f = feats.data_ptr<scalar_t>();
+  const int64_t* ord = order.data_ptr<int64_t>();
+  const int64_t* off = offsets.data_ptr<int64_t>();
+  scalar_t* o = out.data_ptr<scalar_t>();
+  at::parallel_for(0, m, 256, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> acc(c);
+    for (int64_t p = begin; p < end; ++p) {
+      std::fill(acc.begin(), acc.end(), acc_t(0));
+      for (int64_t j = off[p]; j < off[p + 1]; ++j) {
+        const scalar_t* frow = f + ord[j] * c;
+        for (int64_t k = 0; k < c; ++k) acc[k] += static_cast<acc_t>(frow[k]);
+      }
+      for (int64_t k = 0; k < c; ++k) o[p * c + k] = static_cast<scalar_t>(acc[k]);
+    }
+  });
+}
+
+at::Tensor segment_sum_cpu(const at::Tensor& feats_in, const at::Tensor& order,
+                           const at::Tensor& offsets) {
+  check_dim(feats_in, 2, "feats");
+  check_floating(feats_in, "feats");
+  check_same_device(feats_in, "feats", order, "order");
+  const at::Tensor feats = feats_in.contiguous();
+  check_segments_cpu(order, offsets, feats.size(0));
+  at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_sum",
+                                  [&] { segment_sum_kernel<scalar_t>(feats, order, offsets, out); });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
+  m.impl("segment_sum", &segment_sum_cpu);
+}
+
+}  // namespace polarstream

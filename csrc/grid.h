@@ -1,0 +1,73 @@
+// Pillar grid description shared by the CPU and CUDA kernels.
+//
+// A grid has a column axis u (range r for polar grids, x for Cartesian ones), a row axis v
+// (azimuth theta = atan2(y, x) - azimuth_offset for polar grids, y for Cartesian ones) and a
+// z slab. A point is inside when low <= value < high on all three axes (NaN is outside).
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/ArrayRef.h>
+
+#include <cmath>
+#include <cstdint>
+
+#if defined(__CUDACC__)
+#define PS_HOST_DEVICE __host__ __device__
+#else
+#define PS_HOST_DEVICE
+#endif
+
+namespace polarstream {
+
+struct GridSpec {
+  bool polar;
+  double low[3];   // (u, v, z) lower bounds
+  double high[3];  // (u, v, z) upper bounds, exclusive
+  double cell[2];  // (u, v) cell sizes = (high - low) / cells
+  int64_t rows;    // cells along v
+  int64_t cols;    // cells along u
+  double azimuth_offset;
+
+  // Polar or Cartesian coordinates of a point in the grid frame: (u, v).
+  PS_HOST_DEVICE inline void to_grid(double x, double y, double* u, double* v) const {
+    if (polar) {
+      // x*x and y*y are exact for float inputs, so the result does not depend on FMA contraction.
+      *u = sqrt(x * x + y * y);
+      *v = atan2(y, x) - azimuth_offset;
+    } else {
+      *u = x;
+      *v = y;
+    }
+  }
+
+  // Row-major cell id (row * cols + col) of a point, or -1 when the point is outside the grid.
+  PS_HOST_DEVICE inline int64_t cell_of(double x, double y, double z) const {
+    double u, v;
+    to_grid(x, y, &u, &v);
+    if (!(u >= low[0] && u < high[0] && v >= low[1] && v < high[1] && z >= low[2] &&
+          z < high[2])) {
+      return -1;
+    }
+    int64_t col = static_cast<int64_t>(floor((u - low[0]) / cell[0]));
+    int64_t row = static_cast<int64_t>(floor((v - low[1]) / cell[1]));
+    col = col < cols ? col : cols - 1;  // rounding just below the upper bound
+    row = row < rows ? row : rows - 1;
+    return row * cols + col;
+  }
+
+  // Centre of a cell in the grid's own coordinates (u, v).
+  PS_HOST_DEVICE inline void cell_centre(int64_t row, int64_t col, double* u, double* v) const {
+    *u = low[0] + (static_cast<double>(col) + 0.5) * cell[0];
+    *v = low[1] + (static_cast<double>(row) + 0.5) * cell[1];
+  }
+};
+
+// Builds a GridSpec from the schema arguments, checking them.
+GridSpec make_grid_spec(
+    bool polar,
+    c10::ArrayRef<double> low,
+    c10::ArrayRef<double> high,
+    c10::IntArrayRef shape,
+    double azimuth_offset);
+
+}  // namespace polarstream

@@ -1,0 +1,72 @@
+"""``pillar_decorations``: the pillar feature net's per-point inputs in one fused call."""
+
+import torch
+
+from polarstream.ops._library import ops
+from polarstream.ops.grids import Grid
+from polarstream.ops.pillar_index import PillarIndex
+
+# Channel layout of the output for points (x, y, z, extra...) with E extra columns.
+RAW_CHANNELS = ("r", "theta", "z", "x", "y")
+RELATIVE_CHANNELS = ("x-mean_x", "y-mean_y", "z-mean_z", "x-centre_x", "y-centre_y",
+                     "r-mean_r", "theta-mean_theta", "r-centre_r", "theta-centre_theta")
+
+
+def pillar_decorations(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.Tensor:
+    """Decorated point features ``[N, 14 + E]`` for ``points [N, 3 + E]`` (x, y, z, extra...).
+
+    Channels: ``RAW_CHANNELS``, the E extra columns, then ``RELATIVE_CHANNELS`` (DESIGN.md §2.5):
+    offsets from the pillar means of (x, y, z) and (r, theta) and from the pillar centre in
+    Cartesian and polar coordinates. theta is in the grid frame (atan2(y, x) - azimuth_offset),
+    x and y stay in the points' frame. Relative channels are 0 for points outside the grid.
+    With the sector features (x, y, z, intensity, time_lag) this gives the paper's 16 channels.
+    Differentiable with respect to ``points`` (the gradient at r = 0 treats r and theta as
+    constant).
+    """
+    polar, low, high, shape, offset = grid.schema_args()
+    return ops.pillar_decorations(points, index.inverse, index.coords, index.order, index.offsets,
+                                  polar, low, high, shape, offset)
+
+
+@torch.library.register_fake("polarstream::pillar_decorations")
+def _(points, inverse, coords, order, offsets, polar, low, high, shape, azimuth_offset):
+    return points.new_empty((points.shape[0], points.shape[1] + 11))
+
+
+def _setup(ctx, inputs, output):
+    points, inverse, coords, order, offsets = inputs[:5]
+    ctx.save_for_backward(points, inverse, order, offsets)
+
+
+def _backward(ctx, grad):
+    points, inverse, order, offsets = ctx.saved_tensors
+    num_extra = points.shape[1] - 3
+    base = 5 + num_extra
+    valid = (inverse >= 0).unsqueeze(1).to(grad.dtype)
+    rel = grad[:, base:] * valid
+    # Each point's share of the gradient that reaches it through its pillar's means.
+    mean_channels = rel[:, [0, 1, 2, 5, 6]].contiguous()
+    pillar_sums = ops.segment_sum(mean_channels, order, offsets)
+    counts = offsets.diff().clamp(min=1).to(grad.dtype).unsqueeze(1)
+    through_mean = (pillar_sums / counts).index_select(0, inverse.clamp(min=0)) * valid
+    g_x = grad[:, 3] + rel[:, 0] + rel[:, 3] - through_mean[:, 0]
+    g_y = grad[:, 4] + rel[:, 1] + rel[:, 4] - through_mean[:, 1]
+    g_z = grad[:, 2] + rel[:, 2] - through_mean[:, 2]
+    g_r = grad[:, 0] + rel[:, 5] + rel[:, 7] - through_mean[:, 3]
+    g_theta = grad[:, 1] + rel[:, 6] + rel[:, 8] - through_mean[:, 4]
+    x = points[:, 0].to(grad.dtype)
+    y = points[:, 1].to(grad.dtype)
+    r2 = x * x + y * y
+    safe_r2 = torch.where(r2 > 0, r2, torch.ones_like(r2))
+    inv_r = torch.where(r2 > 0, safe_r2.rsqrt(), torch.zeros_like(r2))
+    inv_r2 = torch.where(r2 > 0, 1.0 / safe_r2, torch.zeros_like(r2))
+    grad_points = torch.cat([
+        (g_x + g_r * x * inv_r - g_theta * y * inv_r2).unsqueeze(1),
+        (g_y + g_r * y * inv_r + g_theta * x * inv_r2).unsqueeze(1),
+        g_z.unsqueeze(1),
+        grad[:, 5:base],
+    ], dim=1).to(points.dtype)
+    return (grad_points,) + (None,) * 9
+
+
+torch.library.register_autograd("polarstream::pillar_decorations", _backward, setup_context=_setup)

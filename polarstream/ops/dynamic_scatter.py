@@ -1,0 +1,99 @@
+"""Segment reductions of point features into pillars (the second half of dynamic scatter)."""
+
+from typing import NamedTuple, Optional, Tuple, Union
+
+import torch
+
+from polarstream.ops._library import ops
+
+
+class PillarSegments(NamedTuple):
+    """CSR form of a point -> pillar map: pillar p owns ``order[offsets[p]:offsets[p + 1]]``."""
+
+    order: torch.Tensor    # [N_valid] int64, ascending inside each pillar
+    offsets: torch.Tensor  # [M + 1] int64
+
+
+def pillar_segments(inverse: torch.Tensor, num_pillars: int) -> PillarSegments:
+    """CSR segments of ``inverse [N]`` (values -1 or in ``[0, num_pillars)``), a stable sort."""
+    return PillarSegments(*ops.pillar_segments(inverse, num_pillars))
+
+
+def dynamic_scatter(
+    feats: torch.Tensor,
+    inverse: torch.Tensor,
+    num_pillars: int,
+    reduce: str = "max",
+    segments: Optional[PillarSegments] = None,
+) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]:
+    """Reduces ``feats [N, C]`` into ``[num_pillars, C]`` by ``inverse [N]``; -1 rows are ignored.
+
+    reduce="max" returns ``(out, argmax)`` with ``argmax [M, C]`` int64 the lowest point index
+    attaining the max (-1 for an empty pillar, whose output is 0); its gradient goes to that point.
+    reduce="mean" / "sum" return ``out``; the gradient of mean is divided by the pillar's count.
+    NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
+    ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`)
+    skips recomputing the CSR form of ``inverse``; it must describe the same map.
+    Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types.
+    """
+    if reduce not in ("max", "mean", "sum"):
+        raise ValueError(f"reduce must be 'max', 'mean' or 'sum', got {reduce!r}")
+    if feats.dim() != 2 or inverse.dim() != 1 or feats.shape[0] != inverse.shape[0]:
+        raise ValueError(f"feats must be [N, C] and inverse [N], got {tuple(feats.shape)} and "
+                         f"{tuple(inverse.shape)}")
+    if segments is None:
+        segments = pillar_segments(inverse, num_pillars)
+    if reduce == "max":
+        return ops.segment_max(feats, segments.order, segments.offsets)
+    out = ops.segment_sum(feats, segments.order, segments.offsets)
+    if reduce == "sum":
+        return out
+    counts = segments.offsets.diff().clamp(min=1).to(out.dtype)
+    return out / counts.unsqueeze(1)
+
+
+@torch.library.register_fake("polarstream::pillar_segments")
+def _(inverse, num_pillars):
+    num_valid = torch.library.get_ctx().new_dynamic_size()
+    return (inverse.new_empty((num_valid,), dtype=torch.long),
+            inverse.new_empty((num_pillars + 1,), dtype=torch.long))
+
+
+@torch.library.register_fake("polarstream::segment_max")
+def _(feats, order, offsets):
+    shape = (offsets.shape[0] - 1, feats.shape[1])
+    return feats.new_empty(shape), feats.new_empty(shape, dtype=torch.long)
+
+
+@torch.library.register_fake("polarstream::segment_sum")
+def _(feats, order, offsets):
+    return feats.new_empty((offsets.shape[0] - 1, feats.shape[1]))
+
+
+def _save_num_points(ctx, inputs, output):
+    feats, order, offsets = inputs
+    ctx.num_points = feats.shape[0]
+    if isinstance(output, tuple):
+        ctx.save_for_backward(output[1])
+    else:
+        ctx.save_for_backward(order, offsets)
+
+
+def _segment_max_backward(ctx, grad_out, _grad_argmax):
+    (argmax,) = ctx.saved_tensors
+    grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
+    hit = argmax >= 0
+    return grad.scatter_add(0, argmax.clamp(min=0), grad_out * hit), None, None
+
+
+def _segment_sum_backward(ctx, grad_out):
+    order, offsets = ctx.saved_tensors
+    per_point = grad_out.repeat_interleave(offsets.diff(), dim=0, output_size=order.shape[0])
+    grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
+    return grad.index_copy(0, order, per_point), None, None
+
+
+torch.library.register_autograd("polarstream::segment_max", _segment_max_backward,
+                                setup_context=_save_num_points)
+torch.library.register_autograd("polarstream::segment_sum", _segment_sum_backward,
+                                setup_context=_save_num_points)
