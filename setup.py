@@ -7,26 +7,38 @@ for a compile check) or ``POLARSTREAM_CUDA=0`` to skip them. ``MAX_JOBS`` sets n
 
 import glob
 import os
-import shutil
 
 import torch
 from setuptools import find_packages, setup
-from torch.utils.cpp_extension import CUDA_HOME, BuildExtension, CppExtension, CUDAExtension
+from torch.utils import cpp_extension
+from torch.utils.cpp_extension import BuildExtension, CppExtension, CUDAExtension
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
+
+
+def find_cuda_home():
+    """The CUDA toolkit folder: torch's choice, else $CUDA_HOME, else /usr/local/cuda; or None."""
+    for home in (cpp_extension.CUDA_HOME, os.environ.get("CUDA_HOME"), "/usr/local/cuda"):
+        if home and os.path.exists(os.path.join(home, "bin", "nvcc")):
+            return home
+    return None
 
 
 def want_cuda() -> bool:
     """Decide from POLARSTREAM_CUDA (1/0/auto) whether to compile the CUDA sources."""
     choice = os.environ.get("POLARSTREAM_CUDA", "auto").lower()
-    available = CUDA_HOME is not None and shutil.which("nvcc", path=os.path.join(CUDA_HOME, "bin")) is not None
+    home = find_cuda_home()
     if choice in ("1", "true", "on"):
-        if not available:
+        if home is None:
             raise RuntimeError("POLARSTREAM_CUDA=1 but nvcc was not found (set CUDA_HOME)")
+        # torch's CPU wheel leaves CUDA_HOME unset; the compile check needs it.
+        cpp_extension.CUDA_HOME = home
+        if not torch.cuda.is_available():  # no GPU to read the architecture from
+            os.environ.setdefault("TORCH_CUDA_ARCH_LIST", "8.0;9.0")
         return True
     if choice in ("0", "false", "off"):
         return False
-    return available and torch.version.cuda is not None
+    return home is not None and torch.version.cuda is not None
 
 
 def sources(pattern: str) -> list:
@@ -35,18 +47,18 @@ def sources(pattern: str) -> list:
 
 def extension():
     cpp = sources("csrc/*.cpp") + sources("csrc/cpu/*.cpp")
-    cxx_flags = ["-O3", "-std=c++17", "-fdiagnostics-color=always"]
+    cxx_flags = ["-O3", "-fdiagnostics-color=always"]
     if not want_cuda():
         return CppExtension("polarstream._C", cpp, extra_compile_args={"cxx": cxx_flags + ["-fopenmp"]},
                             extra_link_args=["-fopenmp"], py_limited_api=True)
-    nvcc_flags = ["-O3", "-std=c++17", "--expt-relaxed-constexpr", "-lineinfo"]
+    nvcc_flags = ["-O3", "--expt-relaxed-constexpr", "-lineinfo"]
     include_dirs = []
     if torch.version.cuda is None:
         # torch's CPU wheel lacks one generated CUDA header; an empty stand-in suffices to compile.
         include_dirs.append(os.path.join(ROOT, "csrc", "cuda", "cpu_wheel_shim"))
     return CUDAExtension("polarstream._C", cpp + sources("csrc/cuda/*.cu"), include_dirs=include_dirs,
-                         extra_compile_args={"cxx": cxx_flags + ["-fopenmp", "-DPOLARSTREAM_WITH_CUDA"],
-                                             "nvcc": nvcc_flags + ["-DPOLARSTREAM_WITH_CUDA"]},
+                         extra_compile_args={"cxx": cxx_flags + ["-fopenmp"],
+                                             "nvcc": nvcc_flags},
                          extra_link_args=["-fopenmp"], py_limited_api=True)
 
 

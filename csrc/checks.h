@@ -45,4 +45,11 @@ inline void check_segments(const at::Tensor& order, const at::Tensor& offsets) {
   check_same_device(order, "order", offsets, "offsets");
 }
 
+// Defined in arg_checks.cpp; shared by the CPU and CUDA kernels.
+void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,
+                       int64_t height, int64_t width);
+void check_decoration_args(const at::Tensor& points, const at::Tensor& inverse,
+                           const at::Tensor& coords, const at::Tensor& order,
+                           const at::Tensor& offsets, bool polar, double azimuth_offset);
+
 }  // namespace polarstream

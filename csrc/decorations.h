@@ -38,22 +38,19 @@ PS_HOST_DEVICE inline void pillar_centre(const GridSpec& g, int64_t row, int64_t
   }
 }
 
-// Writes one output row. `mean` holds the pillar means (x, y, z, r, theta) or is null for a
-// dropped point; `extra` points at the point's E extra values.
+// Writes the 5 raw channels (r, theta, z, x, y) to `raw` and the 9 pillar-relative channels to
+// `rel`. `mean` holds the pillar means (x, y, z, r, theta), or is null for a dropped point.
 template <typename scalar_t>
 PS_HOST_DEVICE inline void write_decorations(const GridSpec& g, double x, double y, double z,
-                                             const double* extra, int64_t num_extra,
                                              const double* mean, int64_t row, int64_t col,
-                                             scalar_t* out) {
+                                             scalar_t* raw, scalar_t* rel) {
   double r, theta;
   polar_of(g, x, y, &r, &theta);
-  out[0] = static_cast<scalar_t>(r);
-  out[1] = static_cast<scalar_t>(theta);
-  out[2] = static_cast<scalar_t>(z);
-  out[3] = static_cast<scalar_t>(x);
-  out[4] = static_cast<scalar_t>(y);
-  for (int64_t e = 0; e < num_extra; ++e) out[5 + e] = static_cast<scalar_t>(extra[e]);
-  scalar_t* rel = out + 5 + num_extra;
+  raw[0] = static_cast<scalar_t>(r);
+  raw[1] = static_cast<scalar_t>(theta);
+  raw[2] = static_cast<scalar_t>(z);
+  raw[3] = static_cast<scalar_t>(x);
+  raw[4] = static_cast<scalar_t>(y);
   if (mean == nullptr) {
     for (int k = 0; k < kRelativeChannels; ++k) rel[k] = static_cast<scalar_t>(0);
     return;

@@ -48,15 +48,14 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
   const int64_t width = out.size(1);
   scalar_t* o = out.data_ptr<scalar_t>();
   at::parallel_for(0, n, 2048, [&](int64_t begin, int64_t end) {
-    std::vector<double> extra(num_extra);
     for (int64_t i = begin; i < end; ++i) {
-      for (int64_t e = 0; e < num_extra; ++e) extra[e] = static_cast<double>(p[i][3 + e]);
+      scalar_t* row = o + i * width;
+      for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[i][3 + e];
       const int64_t q = inv[i];
       write_decorations<scalar_t>(
           g, static_cast<double>(p[i][0]), static_cast<double>(p[i][1]),
-          static_cast<double>(p[i][2]), extra.data(), num_extra,
-          q >= 0 ? &mean[q * kPillarStats] : nullptr, q >= 0 ? crd[3 * q + 1] : 0,
-          q >= 0 ? crd[3 * q + 2] : 0, o + i * width);
+          static_cast<double>(p[i][2]), q >= 0 ? &mean[q * kPillarStats] : nullptr,
+          q >= 0 ? crd[3 * q + 1] : 0, q >= 0 ? crd[3 * q + 2] : 0, row, row + 5 + num_extra);
     }
   });
 }
@@ -66,19 +65,7 @@ at::Tensor pillar_decorations_cpu(const at::Tensor& points, const at::Tensor& in
                                   const at::Tensor& offsets, bool polar, at::ArrayRef<double> low,
                                   at::ArrayRef<double> high, at::IntArrayRef shape,
                                   double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
-              points.size(1));
-  check_floating(points, "points");
-  check_dim(inverse_in, 1, "inverse");
-  check_integral(inverse_in, "inverse");
-  check_dim(coords_in, 2, "coords");
-  check_integral(coords_in, "coords");
-  TORCH_CHECK(coords_in.size(1) == 3, "coords must be [M, 3], got ", coords_in.sizes());
-  TORCH_CHECK(inverse_in.size(0) == points.size(0), "inverse must have one entry per point");
-  TORCH_CHECK(coords_in.size(0) == offsets.size(0) - 1,
-              "coords and offsets disagree on the number of pillars");
-  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
+  check_decoration_args(points, inverse_in, coords_in, order, offsets, polar, azimuth_offset);
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
   const at::Tensor coords = coords_in.to(at::kInt).contiguous();

@@ -1,15 +1,12 @@
 // CPU kernel of polarstream::scatter_to_canvas: pillar features -> dense [B, C, H, W] canvas.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/zeros.h>
+#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include "../checks.h"
 
 namespace polarstream {
-
-void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,
-                       int64_t height, int64_t width);
 
 namespace {
 
@@ -47,10 +44,10 @@ at::Tensor scatter_to_canvas_cpu(const at::Tensor& feats_in, const at::Tensor& c
   check_canvas_args(feats_in, coords_in, batch_size, height, width);
   const at::Tensor feats = feats_in.contiguous();
   const at::Tensor coords = coords_in.to(at::kInt).contiguous();
-  at::Tensor canvas = at::zeros(
-      {batch_size, feats.size(1), height, width},
-      feats.options().memory_format(channels_last ? at::MemoryFormat::ChannelsLast
-                                                  : at::MemoryFormat::Contiguous));
+  at::Tensor canvas =
+      at::empty({batch_size, feats.size(1), height, width}, feats.options(),
+                channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous)
+          .zero_();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
                                   "scatter_to_canvas",
                                   [&] { scatter_kernel<scalar_t>(feats, coords, canvas); });

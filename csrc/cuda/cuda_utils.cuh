@@ -1,0 +1,25 @@
+// Launch helpers shared by the CUDA kernels.
+#pragma once
+
+#include <c10/cuda/CUDAStream.h>
+#include <c10/cuda/CUDAException.h>
+#include <c10/cuda/CUDAGuard.h>
+
+#include <algorithm>
+#include <cstdint>
+
+namespace polarstream {
+
+constexpr int kThreads = 256;
+
+inline unsigned int blocks_for(int64_t work, int threads = kThreads) {
+  const int64_t blocks = (work + threads - 1) / threads;
+  return static_cast<unsigned int>(std::max<int64_t>(1, std::min<int64_t>(blocks, 1 << 30)));
+}
+
+// Grid-stride loop over [0, n) with 64-bit indices.
+#define PS_CUDA_LOOP(i, n)                                                              \
+  for (int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x; i < (n); \
+       i += static_cast<int64_t>(blockDim.x) * gridDim.x)
+
+}  // namespace polarstream

@@ -1,0 +1,109 @@
+// CUDA kernel of polarstream::pillar_decorations: pillar means (one thread per pillar, ascending
+// point order, float64 like the CPU kernel), then one thread per point writes its row.
+#include <ATen/Dispatch.h>
+#include <ATen/ops/empty.h>
+#include <torch/library.h>
+
+#include "../checks.h"
+#include "../decorations.h"
+#include "cuda_utils.cuh"
+
+namespace polarstream {
+namespace {
+
+template <typename scalar_t>
+__global__ void pillar_means_kernel(const scalar_t* __restrict__ points, int64_t stride0,
+                                    int64_t stride1, int64_t num_points,
+                                    const int64_t* __restrict__ order,
+                                    const int64_t* __restrict__ offsets, int64_t m, GridSpec g,
+                                    double* __restrict__ mean) {
+  PS_CUDA_LOOP(q, m) {
+    double s[kPillarStats] = {0, 0, 0, 0, 0};
+    int64_t count = 0;
+    for (int64_t j = offsets[q]; j < offsets[q + 1]; ++j) {
+      const int64_t i = order[j];
+      if (i < 0 || i >= num_points) continue;
+      const scalar_t* p = points + i * stride0;
+      const double x = static_cast<double>(p[0]);
+      const double y = static_cast<double>(p[stride1]);
+      double r, theta;
+      polar_of(g, x, y, &r, &theta);
+      s[0] += x;
+      s[1] += y;
+      s[2] += static_cast<double>(p[2 * stride1]);
+      s[3] += r;
+      s[4] += theta;
+      ++count;
+    }
+    for (int k = 0; k < kPillarStats; ++k) {
+      mean[q * kPillarStats + k] = s[k] / static_cast<double>(count > 0 ? count : 1);
+    }
+  }
+}
+
+template <typename scalar_t>
+__global__ void point_decorations_kernel(const scalar_t* __restrict__ points, int64_t stride0,
+                                         int64_t stride1, int64_t n, int64_t num_extra,
+                                         const int64_t* __restrict__ inverse,
+                                         const int32_t* __restrict__ coords, int64_t m,
+                                         const double* __restrict__ mean, GridSpec g,
+                                         scalar_t* __restrict__ out) {
+  const int64_t width = num_extra + 14;
+  PS_CUDA_LOOP(i, n) {
+    const scalar_t* p = points + i * stride0;
+    scalar_t* row = out + i * width;
+    for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[(3 + e) * stride1];
+    const int64_t q = inverse[i];
+    const bool valid = q >= 0 && q < m;
+    write_decorations<scalar_t>(g, static_cast<double>(p[0]), static_cast<double>(p[stride1]),
+                                static_cast<double>(p[2 * stride1]),
+                                valid ? mean + q * kPillarStats : nullptr,
+                                valid ? coords[3 * q + 1] : 0, valid ? coords[3 * q + 2] : 0, row,
+                                row + 5 + num_extra);
+  }
+}
+
+at::Tensor pillar_decorations_cuda(const at::Tensor& points, const at::Tensor& inverse_in,
+                                   const at::Tensor& coords_in, const at::Tensor& order_in,
+                                   const at::Tensor& offsets_in, bool polar,
+                                   at::ArrayRef<double> low, at::ArrayRef<double> high,
+                                   at::IntArrayRef shape, double azimuth_offset) {
+  check_decoration_args(points, inverse_in, coords_in, order_in, offsets_in, polar,
+                        azimuth_offset);
+  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  c10::cuda::CUDAGuard guard(points.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
+  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
+  const at::Tensor order = order_in.contiguous();
+  const at::Tensor offsets = offsets_in.contiguous();
+  const int64_t n = points.size(0);
+  const int64_t m = coords.size(0);
+  at::Tensor out = at::empty({n, points.size(1) + 11}, points.options());
+  at::Tensor mean = at::empty({m, kPillarStats}, points.options().dtype(at::kDouble));
+  if (n == 0) return out;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
+                                  "pillar_decorations", [&] {
+    if (m > 0) {
+      pillar_means_kernel<scalar_t><<<blocks_for(m), kThreads, 0, stream>>>(
+          points.data_ptr<scalar_t>(), points.stride(0), points.stride(1), n,
+          order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), m, g,
+          mean.data_ptr<double>());
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    }
+    point_decorations_kernel<scalar_t><<<blocks_for(n), kThreads, 0, stream>>>(
+        points.data_ptr<scalar_t>(), points.stride(0), points.stride(1), n, points.size(1) - 3,
+        inverse.data_ptr<int64_t>(), coords.data_ptr<int32_t>(), m, mean.data_ptr<double>(), g,
+        out.data_ptr<scalar_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("pillar_decorations", &pillar_decorations_cuda);
+}
+
+}  // namespace polarstream

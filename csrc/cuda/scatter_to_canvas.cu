@@ -1,0 +1,112 @@
+// CUDA kernel of polarstream::scatter_to_canvas. Contiguous canvases go through a 32 x 32
+// shared-memory tile so that both the pillar rows and the canvas rows are accessed coalesced
+// (pillars are sorted by (batch, row, col), so neighbouring pillars are neighbouring cells);
+// channels_last canvases take rows of C contiguous values directly.
+#include <ATen/Dispatch.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include "../checks.h"
+#include "cuda_utils.cuh"
+
+namespace polarstream {
+namespace {
+
+constexpr int kTile = 32;
+constexpr int kTileRows = 8;
+
+struct CanvasShape {
+  int64_t batch, channels, height, width;
+  __device__ bool contains(const int32_t* q) const {
+    return q[0] >= 0 && q[0] < batch && q[1] >= 0 && q[1] < height && q[2] >= 0 && q[2] < width;
+  }
+};
+
+template <typename scalar_t>
+__global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
+                                    const int32_t* __restrict__ coords, int64_t m, CanvasShape s,
+                                    scalar_t* __restrict__ canvas, int32_t* __restrict__ error) {
+  __shared__ scalar_t tile[kTile][kTile + 1];
+  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kTile;
+  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kTile;
+  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+    const int64_t p = pillar0 + r, c = channel0 + threadIdx.x;
+    if (p < m && c < s.channels) tile[r][threadIdx.x] = feats[p * s.channels + c];
+  }
+  __syncthreads();
+  const int64_t p = pillar0 + threadIdx.x;
+  if (p >= m) return;
+  const int32_t* q = coords + 3 * p;
+  if (!s.contains(q)) {
+    *error = 1;
+    return;
+  }
+  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+    const int64_t c = channel0 + r;
+    if (c < s.channels) {
+      canvas[((q[0] * s.channels + c) * s.height + q[1]) * s.width + q[2]] = tile[threadIdx.x][r];
+    }
+  }
+}
+
+template <typename scalar_t>
+__global__ void scatter_nhwc_kernel(const scalar_t* __restrict__ feats,
+                                    const int32_t* __restrict__ coords, int64_t m, CanvasShape s,
+                                    scalar_t* __restrict__ canvas, int32_t* __restrict__ error) {
+  PS_CUDA_LOOP(i, m * s.channels) {
+    const int64_t p = i / s.channels, c = i % s.channels;
+    const int32_t* q = coords + 3 * p;
+    if (!s.contains(q)) {
+      *error = 1;
+      continue;
+    }
+    canvas[((q[0] * s.height + q[1]) * s.width + q[2]) * s.channels + c] = feats[i];
+  }
+}
+
+at::Tensor scatter_to_canvas_cuda(const at::Tensor& feats_in, const at::Tensor& coords_in,
+                                  int64_t batch_size, int64_t height, int64_t width,
+                                  bool channels_last) {
+  check_canvas_args(feats_in, coords_in, batch_size, height, width);
+  c10::cuda::CUDAGuard guard(feats_in.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const at::Tensor feats = feats_in.contiguous();
+  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
+  const int64_t m = feats.size(0), c = feats.size(1);
+  at::Tensor canvas =
+      at::empty({batch_size, c, height, width}, feats.options(),
+                channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous)
+          .zero_();
+  if (m == 0 || c == 0) return canvas;
+  at::Tensor error = at::zeros({1}, feats.options().dtype(at::kInt));
+  const CanvasShape s{batch_size, c, height, width};
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
+                                  "scatter_to_canvas", [&] {
+    if (channels_last) {
+      scatter_nhwc_kernel<scalar_t><<<blocks_for(m * c), kThreads, 0, stream>>>(
+          feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
+          canvas.data_ptr<scalar_t>(), error.data_ptr<int32_t>());
+    } else {
+      const dim3 grid(static_cast<unsigned int>((m + kTile - 1) / kTile),
+                      static_cast<unsigned int>((c + kTile - 1) / kTile));
+      scatter_nchw_kernel<scalar_t><<<grid, dim3(kTile, kTileRows), 0, stream>>>(
+          feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
+          canvas.data_ptr<scalar_t>(), error.data_ptr<int32_t>());
+    }
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  // One synchronisation to report coordinates outside the canvas (those are skipped).
+  TORCH_CHECK(error.item<int32_t>() == 0,
+              "coords has entries outside the canvas (batch_size, height, width) = (", batch_size,
+              ", ", height, ", ", width, ")");
+  return canvas;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("scatter_to_canvas", &scatter_to_canvas_cuda);
+}
+
+}  // namespace polarstream
