@@ -1,0 +1,30 @@
+"""The ``polarstream`` command line: one subcommand per module, wired here explicitly."""
+import argparse
+import sys
+from typing import List, Optional
+
+from polarstream.data.synthetic import cli as synth_cli
+from polarstream.eval import cli as eval_cli
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='polarstream', description='PolarStream: streaming lidar perception.')
+    commands = parser.add_subparsers(dest='command', required=True)
+    synth = commands.add_parser('synth', help='generate the synthetic nuScenes-format lidar dataset',
+                                description=synth_cli.__doc__)
+    synth_cli.add_arguments(synth)
+    synth.set_defaults(run=synth_cli.main)
+    evaluate = commands.add_parser('eval', help='score results with the nuScenes devkit evaluators',
+                                   description=eval_cli.__doc__)
+    eval_cli.add_arguments(evaluate)
+    evaluate.set_defaults(run=eval_cli.main)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        print(f'polarstream {args.command}: error: {error}', file=sys.stderr)
+        return 2

@@ -1,0 +1,1 @@
+"""Data: the synthetic nuScenes-format lidar world, nuScenes loading, sectors, augmentation."""

@@ -1,0 +1,1 @@
+"""Synthetic street world ray-cast by a simulated 32-beam lidar, written in the nuScenes layout."""
