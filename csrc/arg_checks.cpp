@@ -1,8 +1,29 @@
 #include <c10/util/Exception.h>
 
 #include "checks.h"
+#include "grid.h"
 
 namespace polarstream {
+
+// Checks of pillar_index shared by both backends; returns the grid.
+GridSpec check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,
+                                 bool polar, c10::ArrayRef<double> low,
+                                 c10::ArrayRef<double> high, c10::IntArrayRef shape,
+                                 double azimuth_offset) {
+  check_dim(points, 2, "points");
+  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
+              points.size(1));
+  check_floating(points, "points");
+  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
+  if (batch.has_value()) {
+    check_dim(*batch, 1, "batch");
+    check_integral(*batch, "batch");
+    check_same_device(points, "points", *batch, "batch");
+    TORCH_CHECK(batch->size(0) == points.size(0), "batch must have one entry per point (",
+                points.size(0), "), got ", batch->size(0));
+  }
+  return make_grid_spec(polar, low, high, shape, azimuth_offset);
+}
 
 // Shape and dtype checks of scatter_to_canvas shared by both backends.
 void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,

@@ -4,6 +4,7 @@
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <optional>
 #include <string>
 
 namespace polarstream {
@@ -46,6 +47,11 @@ inline void check_segments(const at::Tensor& order, const at::Tensor& offsets) {
 }
 
 // Defined in arg_checks.cpp; shared by the CPU and CUDA kernels.
+struct GridSpec;
+GridSpec check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,
+                                 bool polar, c10::ArrayRef<double> low,
+                                 c10::ArrayRef<double> high, c10::IntArrayRef shape,
+                                 double azimuth_offset);
 void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,
                        int64_t height, int64_t width);
 void check_decoration_args(const at::Tensor& points, const at::Tensor& inverse,

@@ -19,4 +19,34 @@ TORCH_LIBRARY(polarstream, m) {
   m.def(
       "scatter_to_canvas(Tensor pillar_feats, Tensor coords, SymInt batch_size, SymInt height, "
       "SymInt width, bool channels_last) -> Tensor");
+
+  // Native ops II: context-padded edge gather and range-stratified normalization.
+  m.def("context_pad(Tensor x, Tensor? trailing, Tensor? leading, int pad_rows, int pad_cols) -> Tensor");
+  m.def(
+      "warped_rows(Tensor prev_map, Tensor rows, Tensor ego, float[] low, float[] high, "
+      "float azimuth_offset) -> Tensor");
+  m.def(
+      "warped_rows_backward(Tensor grad, Tensor rows, Tensor ego, float[] low, float[] high, "
+      "float azimuth_offset, SymInt height) -> Tensor");
+  m.def(
+      "range_stratified_norm_train(Tensor x, Tensor? weight, Tensor? bias, int num_strata, "
+      "int num_groups, bool per_sample, float eps, bool relu) -> (Tensor out, Tensor mean, "
+      "Tensor invstd, Tensor var)");
+  m.def(
+      "range_stratified_norm_apply(Tensor x, Tensor mean, Tensor invstd, Tensor? weight, "
+      "Tensor? bias, int num_strata, bool relu) -> Tensor");
+  m.def(
+      "range_stratified_norm_backward_reduce(Tensor grad_out, Tensor x, Tensor mean, Tensor? out, "
+      "int num_strata) -> (Tensor sum_dy, Tensor sum_dy_xmu)");
+  m.def(
+      "range_stratified_norm_backward_apply(Tensor grad_out, Tensor x, Tensor mean, Tensor? out, "
+      "Tensor k_dy, Tensor k_x, Tensor k_c, int num_strata) -> Tensor");
+
+  // Native ops III: rotated BEV IoU and NMS.
+  m.def("box_iou_bev(Tensor boxes1, Tensor boxes2, bool aligned=False, bool iof=False) -> Tensor");
+  m.def("nms_bev(Tensor boxes, Tensor scores, float iou_threshold, Tensor? labels=None) -> Tensor");
+  m.def(
+      "stateful_nms(Tensor kept_boxes, Tensor kept_scores, Tensor? kept_labels, Tensor boxes, "
+      "Tensor scores, Tensor? labels, float iou_threshold, bool fixed, int? max_boxes=None) -> "
+      "(Tensor keep, Tensor removed, Tensor added)");
 }

@@ -5,6 +5,7 @@ from typing import List, Optional
 
 from polarstream.data.synthetic import cli as synth_cli
 from polarstream.eval import cli as eval_cli
+from polarstream.streaming import cli as stream_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,6 +19,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    description=eval_cli.__doc__)
     eval_cli.add_arguments(evaluate)
     evaluate.set_defaults(run=eval_cli.main)
+    stream = commands.add_parser('stream', help='stream a split sector by sector through the model',
+                                 description=stream_cli.__doc__)
+    stream_cli.add_arguments(stream)
+    stream.set_defaults(run=stream_cli.main)
     return parser
 
 

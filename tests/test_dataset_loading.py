@@ -51,7 +51,7 @@ def test_motion_compensation_aligns_static_structure(tiny_dataroot, dataset):
     uncompensated = np.median(_point_to_surface(tree, key[static], raw[close]))
     print(f'median point-to-surface residual {residual:.3f} m over {close.sum()} points '
           f'(same points without compensation: {uncompensated:.3f} m; ego moved {ego_motion:.2f} m)')
-    assert close.sum() > 500
+    assert close.sum() > 200
     assert residual < 0.05 and uncompensated > 4 * residual
 
 

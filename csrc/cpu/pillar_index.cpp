@@ -92,24 +92,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_in
     const at::Tensor& points, const std::optional<at::Tensor>& batch_opt, bool polar,
     at::ArrayRef<double> low, at::ArrayRef<double> high, at::IntArrayRef shape,
     double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
-              points.size(1));
-  check_floating(points, "points");
-  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
-  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  const GridSpec g =
+      check_pillar_index_args(points, batch_opt, polar, low, high, shape, azimuth_offset);
   const int64_t n = points.size(0);
 
   at::Tensor batch;
   int64_t batch_size = 1;
   if (batch_opt.has_value()) {
-    batch = *batch_opt;
-    check_dim(batch, 1, "batch");
-    check_integral(batch, "batch");
-    check_same_device(points, "points", batch, "batch");
-    TORCH_CHECK(batch.size(0) == n, "batch must have one entry per point (", n, "), got ",
-                batch.size(0));
-    batch = batch.to(at::kLong).contiguous();
+    batch = batch_opt->to(at::kLong).contiguous();
     if (n > 0) {
       const int64_t* b = batch.data_ptr<int64_t>();
       const auto [mn, mx] = std::minmax_element(b, b + n);

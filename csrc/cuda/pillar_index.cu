@@ -2,6 +2,7 @@
 #include <ATen/Dispatch.h>
 #include <ATen/ops/aminmax.h>
 #include <ATen/ops/empty.h>
+#include <ATen/ops/stack.h>
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
@@ -78,12 +79,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_in
     const at::Tensor& points, const std::optional<at::Tensor>& batch_opt, bool polar,
     at::ArrayRef<double> low, at::ArrayRef<double> high, at::IntArrayRef shape,
     double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
-              points.size(1));
-  check_floating(points, "points");
-  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
-  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  const GridSpec g =
+      check_pillar_index_args(points, batch_opt, polar, low, high, shape, azimuth_offset);
   const int64_t n = points.size(0);
   TORCH_CHECK(n < (int64_t(1) << 31), "pillar_index supports fewer than 2^31 points");
   c10::cuda::CUDAGuard guard(points.device());
@@ -92,18 +89,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_in
   at::Tensor batch;
   int64_t batch_size = 1;
   if (batch_opt.has_value()) {
-    batch = *batch_opt;
-    check_dim(batch, 1, "batch");
-    check_integral(batch, "batch");
-    check_same_device(points, "points", batch, "batch");
-    TORCH_CHECK(batch.size(0) == n, "batch must have one entry per point (", n, "), got ",
-                batch.size(0));
-    batch = batch.to(at::kLong).contiguous();
+    batch = batch_opt->to(at::kLong).contiguous();
     if (n > 0) {
       const auto [mn, mx] = at::aminmax(batch);
-      const int64_t lo = mn.item<int64_t>();
+      const at::Tensor range = at::stack({mn, mx}).cpu();  // one synchronisation
+      const int64_t lo = range.data_ptr<int64_t>()[0];
       TORCH_CHECK(lo >= 0, "batch indices must be non-negative, got ", lo);
-      batch_size = mx.item<int64_t>() + 1;
+      batch_size = range.data_ptr<int64_t>()[1] + 1;
     }
   }
   const int64_t cells = g.rows * g.cols;

@@ -5,16 +5,26 @@ where it has float outputs, an autograd formula.
 """
 
 from polarstream.ops._library import cuda_kernels_built
+from polarstream.ops.boxes import box_iou_bev
 from polarstream.ops.canvas import scatter_to_canvas
+from polarstream.ops.context_pad import context_pad, warped_rows
 from polarstream.ops.decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
 from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
+from polarstream.ops.mmcv_compat import box_iou_rotated, nms_rotated
+from polarstream.ops.nms import nms_bev
 from polarstream.ops.pillar_index import PillarIndex, pillar_index
+from polarstream.ops.range_stratified_norm import range_stratified_norm
+from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
+                                         stateful_nms)
 
 __all__ = [
     "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID", "PillarIndex",
     "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS", "cuda_kernels_built",
     "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_segments",
     "scatter_to_canvas",
+    "context_pad", "range_stratified_norm", "warped_rows",
+    "StatefulNMS", "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated",
+    "nms_bev", "nms_rotated", "stateful_nms",
 ]

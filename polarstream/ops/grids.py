@@ -49,6 +49,13 @@ class PolarGrid:
         return replace(self, azimuth_bounds=(low, low + width), shape=(rows // num_sectors, cols),
                        azimuth_offset=self.azimuth_offset + index * width)
 
+    def downsampled(self, stride: int) -> "PolarGrid":
+        """Grid of a feature map at ``stride``: shape ``(H / stride, W / stride)``, same bounds."""
+        rows, cols = self.shape
+        if stride <= 0 or rows % stride or cols % stride:
+            raise ValueError(f"stride={stride} must be positive and divide the shape {self.shape}")
+        return replace(self, shape=(rows // stride, cols // stride))
+
     def schema_args(self) -> Tuple[bool, List[float], List[float], List[int], float]:
         """Arguments (polar, low, high, shape, azimuth_offset) of the native ops."""
         return (True,

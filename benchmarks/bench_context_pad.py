@@ -1,0 +1,94 @@
+"""Benchmark of the padded-input assembly of one sector: all 16 backbone 3x3 convs.
+
+Per sector count n, for the inputs of the 16 convs of the PointPillars backbone (blocks of 4/6/6
+convs, channels 128/128/256, first conv of each block at stride 2; DESIGN.md §2), times:
+  ours       context_pad(x, trailing, leading) for each conv
+  reference  F.pad(torch.cat([trailing, x, leading], dim=2), (1, 1)), as the released code does
+  copy       dst.copy_(src) of tensors of the padded size: the plain copy of the same bytes
+On CUDA each path is timed eagerly and replayed from a CUDA graph (device time without host
+launch overhead); the goal is ours within 1.2x of copy.
+
+Usage: python benchmarks/bench_context_pad.py [--device cuda] [--dtype float16] [--batch 1]
+       [--sectors 1 2 4 8 16 32] [--channels-last] [--repeats 50]
+"""
+
+import argparse
+
+import torch
+import torch.nn.functional as F
+
+from common import device_name, measure, print_table, write_json
+from polarstream import ops
+
+# (channels, rows of the full sweep, columns) of the input of each backbone conv.
+BACKBONE_INPUTS = ([(128, 512, 512)] + [(128, 256, 256)] * 3 + [(128, 256, 256)]
+                   + [(128, 128, 128)] * 5 + [(128, 128, 128)] + [(256, 64, 64)] * 5)
+
+
+def sector_tensors(n, batch, dtype, device, channels_last):
+    """x, trailing, leading of every conv input of one sector of n."""
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    made = []
+    for c, rows, cols in BACKBONE_INPUTS:
+        h = max(rows // n, 1)
+        make = lambda r: torch.randn(batch, c, r, cols, device=device, dtype=dtype).contiguous(memory_format=fmt)
+        made.append((make(h), make(1), make(1)))
+    return made
+
+
+def paths(tensors):
+    outs = [torch.empty_like(ops.context_pad(x, t, l)) for x, t, l in tensors]
+    srcs = [torch.randn_like(o) for o in outs]
+    return {
+        "ours": lambda: [ops.context_pad(x, t, l) for x, t, l in tensors],
+        "reference": lambda: [F.pad(torch.cat([t, x, l], dim=2), (1, 1)) for x, t, l in tensors],
+        "copy": lambda: [o.copy_(s) for o, s in zip(outs, srcs)],
+    }
+
+
+def graphed(fn):
+    """fn captured in a CUDA graph; returns the replay."""
+    stream = torch.cuda.Stream()
+    stream.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(stream):
+        for _ in range(3):
+            fn()
+    torch.cuda.current_stream().wait_stream(stream)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        fn()
+    return graph.replay
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float16", "bfloat16"])
+    parser.add_argument("--batch", type=int, default=1)
+    parser.add_argument("--sectors", type=int, nargs="+", default=[1, 2, 4, 8, 16, 32])
+    parser.add_argument("--channels-last", action="store_true")
+    parser.add_argument("--repeats", type=int, default=50)
+    args = parser.parse_args()
+    device, dtype = torch.device(args.device), getattr(torch, args.dtype)
+    rows = []
+    for n in args.sectors:
+        tensors = sector_tensors(n, args.batch, dtype, device, args.channels_last)
+        for (x, t, l), ref in zip(tensors, paths(tensors)["reference"]()):
+            assert torch.equal(ops.context_pad(x, t, l), ref)
+        row = {"sectors": n, "MB_written": round(sum(
+            ops.context_pad(x, t, l).numel() for x, t, l in tensors) * x.element_size() / 2**20, 2)}
+        modes = [("eager", lambda f: f)] + ([("graph", graphed)] if device.type == "cuda" else [])
+        for mode, wrap in modes:
+            for name, fn in paths(tensors).items():
+                row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)
+            row[f"ours/copy_{mode}"] = round(row[f"ours_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
+            row[f"ref/ours_{mode}"] = round(row[f"reference_{mode}_ms"] / row[f"ours_{mode}_ms"], 3)
+        rows.append(row)
+    print(f"device: {device_name(device)}  dtype: {args.dtype}  batch: {args.batch}  "
+          f"channels_last: {args.channels_last}  (16 convs per sector, times in ms)")
+    print_table(rows, list(rows[0].keys()))
+    write_json("bench_context_pad", device, rows, {"args": vars(args)})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+// CUDA kernels of polarstream::range_stratified_norm_train and range_stratified_norm_apply:
+// a two-level (count, mean, M2) reduction for the per-(n, s, g) statistics and one vectorised
+// normalize + affine (+ ReLU) pass.
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
+#include <torch/library.h>
+
+#include <tuple>
+
+#include "stratified_norm.cuh"
+
+namespace polarstream {
+namespace {
+
+template <typename scalar_t, typename acc_t>
+struct StatsVisit {
+  const scalar_t* x;
+  __device__ MeanM2<acc_t> identity() const { return {acc_t(0), acc_t(0), acc_t(0)}; }
+  __device__ int context(int64_t, int64_t, int64_t) const { return 0; }
+  __device__ void operator()(MeanM2<acc_t>& a, int64_t off, int) const {
+    a.push(static_cast<acc_t>(x[off]));
+  }
+};
+
+// One thread per (n, s, g): merges the partials of the group's channels and the chunks.
+template <typename acc_t>
+__global__ void finalize_stats_kernel(StrataGeometry g, const MeanM2<acc_t>* __restrict__ partials,
+                                      int64_t chunks, acc_t eps, acc_t* __restrict__ mean,
+                                      acc_t* __restrict__ invstd, acc_t* __restrict__ var) {
+  PS_CUDA_LOOP(k, g.stat_batches * g.strata * g.groups) {
+    const int64_t gi = k % g.groups, ns = k / g.groups;
+    MeanM2<acc_t> acc{acc_t(0), acc_t(0), acc_t(0)};
+    for (int64_t c = gi * g.group_size; c < (gi + 1) * g.group_size; ++c)
+      for (int64_t ch = 0; ch < chunks; ++ch) acc.merge(partials[(ns * g.channels + c) * chunks + ch]);
+    const acc_t v = acc.n > acc_t(0) ? acc.m2 / acc.n : acc_t(0);
+    mean[k] = acc.mean;
+    var[k] = v;
+    invstd[k] = acc_t(1) / std::sqrt(v + eps);
+  }
+}
+
+template <typename scalar_t, typename acc_t>
+struct ApplyOp {
+  const scalar_t* x;
+  scalar_t* y;
+  const acc_t *mean, *invstd, *weight, *bias;
+  StrataGeometry g;
+  bool relu;
+
+  template <int VEC, bool CL>
+  __device__ void apply(int64_t i, int64_t n, int64_t s, int64_t c) const {
+    const Vec<scalar_t, VEC> in = *reinterpret_cast<const Vec<scalar_t, VEC>*>(x + i);
+    Vec<scalar_t, VEC> out;
+#pragma unroll
+    for (int j = 0; j < VEC; ++j) {
+      const int64_t cj = CL ? c + j : c;
+      const int64_t gi = (n * g.strata + s) * g.groups + cj / g.group_size;
+      const int64_t p = s * g.channels + cj;
+      const acc_t scale = invstd[gi] * (weight != nullptr ? weight[p] : acc_t(1));
+      acc_t v = (static_cast<acc_t>(in.v[j]) - mean[gi]) * scale + (bias != nullptr ? bias[p] : acc_t(0));
+      if (relu && v < acc_t(0)) v = acc_t(0);
+      out.v[j] = static_cast<scalar_t>(v);
+    }
+    *reinterpret_cast<Vec<scalar_t, VEC>*>(y + i) = out;
+  }
+};
+
+template <typename scalar_t>
+void apply_launch(const at::Tensor& x, const at::Tensor& mean, const at::Tensor& invstd,
+                  const c10::optional<at::Tensor>& weight, const c10::optional<at::Tensor>& bias,
+                  const StrataGeometry& g, bool relu, at::Tensor& out, cudaStream_t stream) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const ApplyOp<scalar_t, acc_t> op{x.data_ptr<scalar_t>(), out.data_ptr<scalar_t>(),
+                                    mean.data_ptr<acc_t>(), invstd.data_ptr<acc_t>(),
+                                    weight.has_value() ? weight->data_ptr<acc_t>() : nullptr,
+                                    bias.has_value() ? bias->data_ptr<acc_t>() : nullptr, g, relu};
+  constexpr int bytes = sizeof(scalar_t) * vec_width<scalar_t>();
+  const bool aligned = is_aligned(op.x, bytes) && is_aligned(op.y, bytes);
+  launch_elementwise<scalar_t>(g, x.suggest_memory_format() == at::MemoryFormat::ChannelsLast,
+                               aligned, x.numel(), op, stream);
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> train_cuda(
+    const at::Tensor& x_in, const c10::optional<at::Tensor>& weight_in,
+    const c10::optional<at::Tensor>& bias_in, int64_t num_strata, int64_t num_groups,
+    bool per_sample, double eps, bool relu) {
+  const StrataGeometry g = strata_geometry(x_in, num_strata, num_groups, per_sample ? x_in.size(0) : 1);
+  TORCH_CHECK(eps >= 0, "eps must be non-negative, got ", eps);
+  c10::cuda::CUDAGuard guard(x_in.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const auto weight = affine_param(weight_in, "weight", g, x_in);
+  const auto bias = affine_param(bias_in, "bias", g, x_in);
+  const auto fmt = x_in.suggest_memory_format();
+  const at::Tensor x = x_in.contiguous(fmt);
+  const auto opts = x.options().dtype(stats_dtype(x.scalar_type()));
+  at::Tensor mean = at::empty({g.stat_batches, g.strata, g.groups}, opts);
+  at::Tensor invstd = at::empty_like(mean), var = at::empty_like(mean);
+  at::Tensor out = at::empty_like(x);
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_train", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    at::Tensor partials;
+    const int64_t chunks = launch_partial_reduce<MeanM2<acc_t>>(
+        g, fmt == at::MemoryFormat::ChannelsLast, StatsVisit<scalar_t, acc_t>{x.data_ptr<scalar_t>()},
+        x, partials, stream);
+    if (mean.numel() > 0) {
+      finalize_stats_kernel<acc_t><<<blocks_for(mean.numel()), kThreads, 0, stream>>>(
+          g, reinterpret_cast<const MeanM2<acc_t>*>(partials.data_ptr<uint8_t>()), chunks,
+          static_cast<acc_t>(eps), mean.data_ptr<acc_t>(), invstd.data_ptr<acc_t>(),
+          var.data_ptr<acc_t>());
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    }
+    apply_launch<scalar_t>(x, mean, invstd, weight, bias, g, relu, out, stream);
+  });
+  return {out, mean, invstd, var};
+}
+
+at::Tensor apply_cuda(const at::Tensor& x_in, const at::Tensor& mean_in, const at::Tensor& invstd_in,
+                      const c10::optional<at::Tensor>& weight_in,
+                      const c10::optional<at::Tensor>& bias_in, int64_t num_strata, bool relu) {
+  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
+  check_stats_like(invstd_in, "invstd", g, false, mean_in.scalar_type(), x_in);
+  c10::cuda::CUDAGuard guard(x_in.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const auto weight = affine_param(weight_in, "weight", g, x_in);
+  const auto bias = affine_param(bias_in, "bias", g, x_in);
+  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
+  const at::Tensor mean = mean_in.contiguous(), invstd = invstd_in.contiguous();
+  at::Tensor out = at::empty_like(x);
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_apply", [&] {
+    apply_launch<scalar_t>(x, mean, invstd, weight, bias, g, relu, out, stream);
+  });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("range_stratified_norm_train", &train_cuda);
+  m.impl("range_stratified_norm_apply", &apply_cuda);
+}
+
+}  // namespace polarstream

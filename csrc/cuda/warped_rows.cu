@@ -1,0 +1,95 @@
+// CUDA kernel of polarstream::warped_rows: one thread per output element, the bilinear taps of
+// its cell computed with the same warp_taps as on the CPU.
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/ops/empty.h>
+#include <torch/library.h>
+
+#include "../context_pad.h"
+#include "cuda_utils.cuh"
+
+namespace polarstream {
+namespace {
+
+struct WarpGeometry {
+  int64_t batch, channels, height, width, rows;
+  int64_t mb, mc, mh, mw;  // strides of prev_map
+  int64_t ob, oc, oh, ow;  // strides of the output
+  bool channels_last;      // decides the thread order (channels innermost when true)
+};
+
+template <typename scalar_t, typename acc_t>
+__global__ void warped_rows_kernel(WarpGeometry g, const scalar_t* __restrict__ map,
+                                   const int64_t* __restrict__ row_ids,
+                                   const acc_t* __restrict__ ego, acc_t r0, acc_t dr, acc_t th0,
+                                   acc_t dth, scalar_t* __restrict__ out) {
+  PS_CUDA_LOOP(i, g.batch * g.channels * g.rows * g.width) {
+    int64_t b, c, k, col;
+    if (g.channels_last) {
+      c = i % g.channels;
+      col = (i / g.channels) % g.width;
+      k = (i / (g.channels * g.width)) % g.rows;
+      b = i / (g.channels * g.width * g.rows);
+    } else {
+      col = i % g.width;
+      k = (i / g.width) % g.rows;
+      c = (i / (g.width * g.rows)) % g.channels;
+      b = i / (g.width * g.rows * g.channels);
+    }
+    const acc_t* e = ego + 3 * b;
+    const acc_t cy = std::cos(e[2]), sy = std::sin(e[2]);
+    const BilinearTaps<acc_t> tp = warp_taps<acc_t>(wrap_row(row_ids[k], g.height), col, g.height,
+                                                    g.width, r0, dr, th0, dth, e[0], e[1], cy, sy);
+    acc_t acc = tp.finite ? acc_t(0) : acc_t(NAN);
+    if (tp.finite) {
+      const scalar_t* plane = map + b * g.mb + c * g.mc;
+      const int64_t c1 = tp.col0 + 1;
+      if (tp.col0 >= 0 && tp.col0 < g.width) {
+        acc += (1 - tp.frow) * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row0 * g.mh + tp.col0 * g.mw]);
+        acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row1 * g.mh + tp.col0 * g.mw]);
+      }
+      if (c1 >= 0 && c1 < g.width) {
+        acc += (1 - tp.frow) * tp.fcol * static_cast<acc_t>(plane[tp.row0 * g.mh + c1 * g.mw]);
+        acc += tp.frow * tp.fcol * static_cast<acc_t>(plane[tp.row1 * g.mh + c1 * g.mw]);
+      }
+    }
+    out[b * g.ob + c * g.oc + k * g.oh + col * g.ow] = static_cast<scalar_t>(acc);
+  }
+}
+
+at::Tensor warped_rows_cuda(const at::Tensor& prev_map, const at::Tensor& rows_in,
+                            const at::Tensor& ego_in, c10::ArrayRef<double> low,
+                            c10::ArrayRef<double> high, double azimuth_offset) {
+  check_warped_rows_args(prev_map, "prev_map", rows_in, ego_in, low, high);
+  c10::cuda::CUDAGuard guard(prev_map.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
+  const auto fmt = prev_map.suggest_memory_format();
+  at::Tensor out = at::empty({prev_map.size(0), prev_map.size(1), rows.size(0), prev_map.size(3)},
+                             prev_map.options().memory_format(fmt));
+  if (out.numel() == 0) return out;
+  TORCH_CHECK(prev_map.size(2) > 0, "prev_map must have at least one row to sample from");
+  const WarpGeometry g{prev_map.size(0), prev_map.size(1), prev_map.size(2), prev_map.size(3),
+                       rows.size(0), prev_map.stride(0), prev_map.stride(1), prev_map.stride(2),
+                       prev_map.stride(3), out.stride(0), out.stride(1), out.stride(2),
+                       out.stride(3), fmt == at::MemoryFormat::ChannelsLast};
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, prev_map.scalar_type(), "warped_rows", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    const at::Tensor ego = ego_in.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+    const acc_t dr = (high[0] - low[0]) / g.width, dth = (high[1] - low[1]) / g.height;
+    warped_rows_kernel<scalar_t, acc_t><<<blocks_for(out.numel()), kThreads, 0, stream>>>(
+        g, prev_map.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(), ego.data_ptr<acc_t>(),
+        static_cast<acc_t>(low[0]), dr, static_cast<acc_t>(low[1] + azimuth_offset), dth,
+        out.data_ptr<scalar_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("warped_rows", &warped_rows_cuda);
+}
+
+}  // namespace polarstream

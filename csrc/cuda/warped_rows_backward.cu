@@ -1,0 +1,84 @@
+// CUDA kernel of polarstream::warped_rows_backward: each gradient element adds its four bilinear
+// contributions to a float accumulator map with atomics (fp64 for fp64 inputs).
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include "../context_pad.h"
+#include "cuda_utils.cuh"
+
+namespace polarstream {
+namespace {
+
+struct GradGeometry {
+  int64_t batch, channels, height, width, rows;
+  int64_t gb, gc, gh, gw;  // strides of grad
+};
+
+template <typename scalar_t, typename acc_t>
+__global__ void warped_rows_backward_kernel(GradGeometry g, const scalar_t* __restrict__ grad,
+                                            const int64_t* __restrict__ row_ids,
+                                            const acc_t* __restrict__ ego, acc_t r0, acc_t dr,
+                                            acc_t th0, acc_t dth, acc_t* __restrict__ acc_map) {
+  PS_CUDA_LOOP(i, g.batch * g.channels * g.rows * g.width) {
+    const int64_t col = i % g.width, k = (i / g.width) % g.rows;
+    const int64_t c = (i / (g.width * g.rows)) % g.channels;
+    const int64_t b = i / (g.width * g.rows * g.channels);
+    const acc_t* e = ego + 3 * b;
+    const acc_t cy = std::cos(e[2]), sy = std::sin(e[2]);
+    const BilinearTaps<acc_t> tp = warp_taps<acc_t>(wrap_row(row_ids[k], g.height), col, g.height,
+                                                    g.width, r0, dr, th0, dth, e[0], e[1], cy, sy);
+    if (!tp.finite) continue;
+    const acc_t gv = static_cast<acc_t>(grad[b * g.gb + c * g.gc + k * g.gh + col * g.gw]);
+    acc_t* plane = acc_map + (b * g.channels + c) * g.height * g.width;
+    const int64_t c1 = tp.col0 + 1;
+    if (tp.col0 >= 0 && tp.col0 < g.width) {
+      atomicAdd(plane + tp.row0 * g.width + tp.col0, gv * (1 - tp.frow) * (1 - tp.fcol));
+      atomicAdd(plane + tp.row1 * g.width + tp.col0, gv * tp.frow * (1 - tp.fcol));
+    }
+    if (c1 >= 0 && c1 < g.width) {
+      atomicAdd(plane + tp.row0 * g.width + c1, gv * (1 - tp.frow) * tp.fcol);
+      atomicAdd(plane + tp.row1 * g.width + c1, gv * tp.frow * tp.fcol);
+    }
+  }
+}
+
+at::Tensor warped_rows_backward_cuda(const at::Tensor& grad, const at::Tensor& rows_in,
+                                     const at::Tensor& ego_in, c10::ArrayRef<double> low,
+                                     c10::ArrayRef<double> high, double azimuth_offset,
+                                     int64_t height) {
+  check_warped_rows_args(grad, "grad", rows_in, ego_in, low, high);
+  TORCH_CHECK(grad.size(2) == rows_in.size(0), "grad must have one row per entry of rows, got ",
+              grad.size(2), " and ", rows_in.size(0));
+  TORCH_CHECK(height > 0, "height must be positive, got ", height);
+  c10::cuda::CUDAGuard guard(grad.device());
+  cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
+  const auto acc_type = grad.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
+  at::Tensor acc_map =
+      at::zeros({grad.size(0), grad.size(1), height, grad.size(3)}, grad.options().dtype(acc_type));
+  const GradGeometry g{grad.size(0), grad.size(1), height, grad.size(3), grad.size(2),
+                       grad.stride(0), grad.stride(1), grad.stride(2), grad.stride(3)};
+  if (grad.numel() > 0) {
+    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, grad.scalar_type(), "warped_rows_backward", [&] {
+      using acc_t = at::opmath_type<scalar_t>;
+      const at::Tensor ego = ego_in.to(acc_type).contiguous();
+      const acc_t dr = (high[0] - low[0]) / g.width, dth = (high[1] - low[1]) / g.height;
+      warped_rows_backward_kernel<scalar_t, acc_t><<<blocks_for(grad.numel()), kThreads, 0, stream>>>(
+          g, grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(), ego.data_ptr<acc_t>(),
+          static_cast<acc_t>(low[0]), dr, static_cast<acc_t>(low[1] + azimuth_offset), dth,
+          acc_map.data_ptr<acc_t>());
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    });
+  }
+  return acc_map.to(grad.scalar_type()).contiguous(grad.suggest_memory_format());
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("warped_rows_backward", &warped_rows_backward_cuda);
+}
+
+}  // namespace polarstream

@@ -1,0 +1,69 @@
+"""PointPillars RPN (DESIGN.md §2.6): three strided blocks and three deblocks to stride 4."""
+
+from typing import List
+
+import torch
+from torch import nn
+
+from polarstream.models.backbone.padding import Padding
+from polarstream.models.config import BackboneConfig
+
+
+class PaddedConvBlock(nn.Module):
+    """3x3 convs (the first with ``stride``), each fed by ``padding`` and followed by BN + ReLU."""
+
+    def __init__(self, in_channels: int, out_channels: int, num_convs: int, stride: int,
+                 eps: float, momentum: float):
+        super().__init__()
+        self.convs = nn.ModuleList(
+            nn.Conv2d(in_channels if i == 0 else out_channels, out_channels, 3,
+                      stride=stride if i == 0 else 1, padding=0, bias=False)
+            for i in range(num_convs))
+        self.norms = nn.ModuleList(nn.BatchNorm2d(out_channels, eps=eps, momentum=momentum)
+                                   for _ in range(num_convs))
+
+    def forward(self, x: torch.Tensor, padding: Padding, first_layer: int) -> torch.Tensor:
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
+            x = torch.relu(norm(conv(padding(first_layer + i, x))))
+        return x
+
+
+def _conv_norm_relu(conv: nn.Module, channels: int, eps: float, momentum: float) -> nn.Module:
+    return nn.Sequential(conv, nn.BatchNorm2d(channels, eps=eps, momentum=momentum), nn.ReLU())
+
+
+class RPNBackbone(nn.Module):
+    """Canvas ``[B, Cin, H, W]`` -> features ``[B, 3 * upsample_channels, H / 4, W / 4]``.
+
+    Blocks at strides 2, 4, 8; deblocks to stride 4: conv 2x2 s2, conv 1x1, deconv 2x2 s2.
+    ``conv_strides[l]`` is the stride (relative to the canvas) of the input of 3x3 conv ``l``.
+    """
+
+    def __init__(self, in_channels: int, config: BackboneConfig):
+        super().__init__()
+        eps, momentum = config.norm_eps, config.norm_momentum
+        up = config.upsample_channels
+        channels_in = (in_channels,) + tuple(config.channels[:-1])
+        self.blocks = nn.ModuleList(
+            PaddedConvBlock(cin, cout, n, 2, eps, momentum)
+            for cin, cout, n in zip(channels_in, config.channels, config.layers))
+        c1, c2, c3 = config.channels
+        self.deblocks = nn.ModuleList([
+            _conv_norm_relu(nn.Conv2d(c1, up, 2, stride=2, bias=False), up, eps, momentum),
+            _conv_norm_relu(nn.Conv2d(c2, up, 1, bias=False), up, eps, momentum),
+            _conv_norm_relu(nn.ConvTranspose2d(c3, up, 2, stride=2, bias=False), up, eps,
+                            momentum),
+        ])
+        self.out_channels = 3 * up
+        strides: List[int] = []
+        for block, n in enumerate(config.layers):
+            strides += [2 ** block] + [2 ** (block + 1)] * (n - 1)
+        self.conv_strides = tuple(strides)
+
+    def forward(self, canvas: torch.Tensor, padding: Padding) -> torch.Tensor:
+        x, layer, outputs = canvas, 0, []
+        for block in self.blocks:
+            x = block(x, padding, layer)
+            layer += len(block.convs)
+            outputs.append(x)
+        return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)

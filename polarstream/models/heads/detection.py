@@ -1,0 +1,87 @@
+"""CenterPoint-style detection head on polar features (DESIGN.md §2.8, §4)."""
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from polarstream.models.config import DetectionHeadConfig, NormMode
+from polarstream.models.heads.undistortion import FeatureUndistortion
+from polarstream.nn import RangeStratifiedBatchNorm2d, RangeStratifiedConv2d, RangeStratifiedGroupNorm
+from polarstream.ops import Grid
+
+REGRESSION_CHANNELS = (("offset", 2), ("height", 1), ("size", 3), ("rotation", 2),
+                       ("velocity", 2))
+
+
+class DetectionMaps(NamedTuple):
+    """Head outputs for a ``[h, w]`` head grid (stride 4), all ``[B, ch, h, w]``.
+
+    heatmap: class logits (num_classes); offset: (dx, dy) metres from the cell centre; height: z;
+    size: (log w, log l, log h); rotation: (sin, cos) of the yaw; velocity: (vx, vy). With
+    ``rotation_invariant`` the yaw and velocity are relative to the centre's azimuth.
+    """
+
+    heatmap: torch.Tensor
+    offset: torch.Tensor
+    height: torch.Tensor
+    size: torch.Tensor
+    rotation: torch.Tensor
+    velocity: torch.Tensor
+
+    def regression(self) -> torch.Tensor:
+        """``[B, 10, h, w]``: (dx, dy, z, log w, log l, log h, vx, vy, sin, cos)."""
+        return torch.cat((self.offset, self.height, self.size, self.velocity, self.rotation), 1)
+
+
+def _stratified_norm(channels: int, config: DetectionHeadConfig, relu: bool) -> nn.Module:
+    if config.stratified_norm == NormMode.BATCH:
+        return RangeStratifiedBatchNorm2d(channels, config.num_strata, relu=relu)
+    return RangeStratifiedGroupNorm(config.stratified_groups, channels, config.num_strata,
+                                    relu=relu)
+
+
+def _conv_branch(in_channels: int, hidden: int, out_channels: int) -> nn.Module:
+    return nn.Sequential(nn.Conv2d(in_channels, hidden, 3, padding=1, bias=False),
+                         nn.BatchNorm2d(hidden), nn.ReLU(),
+                         nn.Conv2d(hidden, out_channels, 3, padding=1))
+
+
+class DetectionHead(nn.Module):
+    """Backbone features ``[B, Cin, h, w]`` -> :class:`DetectionMaps`.
+
+    Shared conv3x3 + range-stratified norm + ReLU; heat map: feature undistortion (polar) then
+    conv + instance norm + ReLU + conv; offset: range-stratified conv + norm + ReLU +
+    range-stratified conv; the others conv + BN + ReLU + conv. ``head_grid`` is the canonical
+    sector's grid at the head stride.
+    """
+
+    def __init__(self, in_channels: int, head_grid: Grid, config: DetectionHeadConfig):
+        super().__init__()
+        shared, hidden, strata = config.shared_channels, config.head_channels, config.num_strata
+        self.shared = nn.Sequential(nn.Conv2d(in_channels, shared, 3, padding=1, bias=False),
+                                    _stratified_norm(shared, config, relu=True))
+        self.undistortion = (FeatureUndistortion(head_grid, shared)
+                             if config.feature_undistortion else None)
+        self.heatmap = nn.Sequential(nn.Conv2d(shared, hidden, 3, padding=1, bias=False),
+                                     nn.InstanceNorm2d(hidden, affine=True), nn.ReLU(),
+                                     nn.Conv2d(hidden, config.num_classes, 3, padding=1))
+        if config.stratified_offset:
+            self.offset = nn.Sequential(RangeStratifiedConv2d(shared, hidden, 3, strata, bias=False),
+                                        _stratified_norm(hidden, config, relu=True),
+                                        RangeStratifiedConv2d(hidden, 2, 3, strata))
+        else:
+            self.offset = _conv_branch(shared, hidden, 2)
+        self.height = _conv_branch(shared, hidden, 1)
+        self.size = _conv_branch(shared, hidden, 3)
+        self.rotation = _conv_branch(shared, hidden, 2)
+        self.velocity = _conv_branch(shared, hidden, 2)
+        prior = config.heatmap_prior
+        nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - prior) / prior))
+
+    def forward(self, features: torch.Tensor) -> DetectionMaps:
+        shared = self.shared(features)
+        undistorted = shared if self.undistortion is None else self.undistortion(shared)
+        return DetectionMaps(self.heatmap(undistorted), self.offset(shared), self.height(shared),
+                             self.size(shared), self.rotation(shared), self.velocity(shared))

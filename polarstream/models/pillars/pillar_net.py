@@ -1,0 +1,63 @@
+"""Dynamic-pillar feature net (DESIGN.md §2.4-2.5) on a polar or Cartesian grid."""
+
+from typing import NamedTuple, Optional
+
+import torch
+from torch import nn
+
+from polarstream import ops
+from polarstream.models.config import PillarConfig
+from polarstream.ops import Grid, PillarIndex, PillarSegments
+
+NUM_POINT_FEATURES = 5  # x, y, z, intensity, time_lag
+NUM_DECORATIONS = 16
+
+
+class Pillars(NamedTuple):
+    """Output of :class:`PillarFeatureNet` for N points, M pillars and a ``[B, C, H, W]`` canvas.
+
+    canvas: [B, C, H, W] pillar features on the grid (zeros where no pillar).
+    index:  the :class:`~polarstream.ops.PillarIndex` of the points (inverse -1 for dropped points).
+    """
+
+    canvas: torch.Tensor
+    index: PillarIndex
+
+
+class PillarFeatureNet(nn.Module):
+    """Points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas ``[B, channels[1], H, W]``.
+
+    Every point inside ``grid`` is used; points outside it or non-finite are dropped. Two layers:
+    Linear(16 -> c0) + BN + ReLU, pillar max, concat (2 * c0), Linear(2 * c0 -> c1) + BN + ReLU,
+    pillar max. BatchNorm statistics are over the points kept.
+    """
+
+    def __init__(self, config: PillarConfig):
+        super().__init__()
+        c0, c1 = config.channels
+        norm = dict(eps=config.norm_eps, momentum=config.norm_momentum)
+        self.out_channels = c1
+        self.layer0 = nn.Sequential(nn.Linear(NUM_DECORATIONS, c0, bias=False),
+                                    nn.BatchNorm1d(c0, **norm), nn.ReLU())
+        self.layer1 = nn.Sequential(nn.Linear(2 * c0, c1, bias=False),
+                                    nn.BatchNorm1d(c1, **norm), nn.ReLU())
+
+    def forward(self, points: torch.Tensor, grid: Grid, batch_size: int = 1,
+                batch: Optional[torch.Tensor] = None) -> Pillars:
+        """``points [N, 5]`` in the grid's frame, ``batch [N]`` sample index (all 0 if None)."""
+        if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
+            raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
+                             f"time_lag), got {tuple(points.shape)}")
+        index = ops.pillar_index(points, grid, batch)
+        kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
+        segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
+        inverse = index.inverse.index_select(0, kept)
+        decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
+        hidden = self.layer0(decorated)
+        pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+        hidden = self.layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+        pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max",
+                                                 segments)
+        rows, cols = grid.shape
+        canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
+        return Pillars(canvas, index)

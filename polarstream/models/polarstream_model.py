@@ -1,0 +1,65 @@
+"""The PolarStream network: pillar net, context-padded backbone, detection and segmentation heads."""
+
+from typing import NamedTuple, Optional
+
+import torch
+from torch import nn
+
+from polarstream.models.backbone import Padding, RPNBackbone, ZeroPadding
+from polarstream.models.config import ModelConfig
+from polarstream.models.geometry import grid_at_stride
+from polarstream.models.heads import DetectionHead, DetectionMaps, SegmentationHead
+from polarstream.models.pillars import PillarFeatureNet, Pillars
+
+
+class SectorOutput(NamedTuple):
+    """Network outputs for one sector (or a full sweep) of B samples.
+
+    pillars: canvas ``[B, C, H, W]`` and the points' pillar index; features: backbone output
+    ``[B, 3 * up, H / 4, W / 4]``; detection: head maps at stride 4; segmentation: class logits
+    ``[B, 16, H, W]`` (class k + 1 of the 16 challenge classes in channel k).
+    """
+
+    pillars: Pillars
+    features: torch.Tensor
+    detection: DetectionMaps
+    segmentation: torch.Tensor
+
+
+class PolarStreamModel(nn.Module):
+    """The whole network for ``config.sector_grid`` inputs (the full grid when n = 1).
+
+    The weights do not depend on ``num_sectors`` or ``context``; only the undistortion's position
+    code does (it is a non-persistent buffer built from the sector grid).
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        grid = config.sector_grid
+        self.pillar_net = PillarFeatureNet(config.pillars)
+        self.backbone = RPNBackbone(self.pillar_net.out_channels, config.backbone)
+        self.detection_head = DetectionHead(self.backbone.out_channels,
+                                            grid_at_stride(grid, config.head_stride),
+                                            config.detection)
+        self.segmentation_head = SegmentationHead(self.backbone.out_channels,
+                                                  self.pillar_net.out_channels,
+                                                  config.head_stride, config.segmentation)
+
+    def pillarize(self, points: torch.Tensor, batch_size: int = 1,
+                  batch: Optional[torch.Tensor] = None) -> Pillars:
+        """Canonical-frame points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas."""
+        return self.pillar_net(points, self.config.sector_grid, batch_size, batch)
+
+    def heads(self, features: torch.Tensor, canvas: torch.Tensor):
+        """(detection maps, segmentation logits) from backbone features and the canvas."""
+        return self.detection_head(features), self.segmentation_head(features, canvas)
+
+    def forward(self, points: torch.Tensor, batch_size: int = 1,
+                batch: Optional[torch.Tensor] = None,
+                padding: Optional[Padding] = None) -> SectorOutput:
+        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding."""
+        pillars = self.pillarize(points, batch_size, batch)
+        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding)
+        detection, segmentation = self.heads(features, pillars.canvas)
+        return SectorOutput(pillars, features, detection, segmentation)

@@ -1,0 +1,69 @@
+"""Head maps -> scored candidate boxes in the canonical sector frame, then the sweep frame."""
+
+from typing import List, NamedTuple
+
+import torch
+
+from polarstream.models.config import PostprocessConfig
+from polarstream.models.geometry import cell_centres, rotate_xy
+from polarstream.models.heads.detection import DetectionMaps
+from polarstream.ops import Grid
+
+
+class Detections(NamedTuple):
+    """K boxes of one sample: boxes [K, 7] (x, y, z, l, w, h, yaw), velocities [K, 2],
+    scores [K], labels [K] int64 (indices into DETECTION_CLASSES)."""
+
+    boxes: torch.Tensor
+    velocities: torch.Tensor
+    scores: torch.Tensor
+    labels: torch.Tensor
+
+    def rotated(self, angle: float) -> "Detections":
+        """The same boxes in a frame rotated by ``-angle`` (boxes turn by ``+angle``)."""
+        boxes = self.boxes.clone()
+        boxes[:, :2] = rotate_xy(self.boxes[:, :2], angle)
+        boxes[:, 6] = torch.remainder(self.boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
+        return Detections(boxes, rotate_xy(self.velocities, angle), self.scores, self.labels)
+
+    def select(self, index: torch.Tensor) -> "Detections":
+        return Detections(*(t.index_select(0, index) for t in self))
+
+
+def decode_detections(maps: DetectionMaps, head_grid: Grid, config: PostprocessConfig,
+                      rotation_invariant: bool) -> List[Detections]:
+    """Per sample, the top ``config.top_k`` cells with sigmoid score > ``score_threshold``.
+
+    Centre = cell centre + offset; yaw = atan2(sin, cos) (+ azimuth of the centre when
+    ``rotation_invariant``), velocity likewise rotated; sizes from (log w, log l, log h).
+    """
+    batch, num_classes, rows, cols = maps.heatmap.shape
+    centres = cell_centres(head_grid, maps.offset.dtype, maps.offset.device)
+    scores = torch.sigmoid(maps.heatmap).reshape(batch, -1)
+    k = min(config.top_k, scores.shape[1])
+    top_scores, top_index = scores.topk(k, dim=1)
+    out = []
+    for b in range(batch):
+        keep = top_scores[b] > config.score_threshold
+        s, flat = top_scores[b][keep], top_index[b][keep]
+        labels, cell = flat // (rows * cols), flat % (rows * cols)
+
+        def at(t: torch.Tensor) -> torch.Tensor:
+            return t[b].reshape(t.shape[1], -1)[:, cell].transpose(0, 1)
+
+        offset, height, size = at(maps.offset), at(maps.height), at(maps.size)
+        rotation, velocity = at(maps.rotation), at(maps.velocity)
+        cx = centres.x.reshape(-1)[cell] + offset[:, 0]
+        cy = centres.y.reshape(-1)[cell] + offset[:, 1]
+        yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
+        if rotation_invariant:
+            azimuth = torch.atan2(cy, cx)
+            yaw = yaw + azimuth
+            cos, sin = torch.cos(azimuth), torch.sin(azimuth)
+            velocity = torch.stack((cos * velocity[:, 0] - sin * velocity[:, 1],
+                                    sin * velocity[:, 0] + cos * velocity[:, 1]), 1)
+        yaw = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
+        dims = torch.exp(size.clamp(max=6.0))
+        boxes = torch.stack((cx, cy, height[:, 0], dims[:, 1], dims[:, 0], dims[:, 2], yaw), 1)
+        out.append(Detections(boxes, velocity, s, labels))
+    return out

@@ -1,0 +1,57 @@
+"""The boxes of one sweep, updated sector by sector with the stateful NMS (DESIGN.md §5)."""
+
+from typing import NamedTuple
+
+import torch
+
+from polarstream.models.config import PostprocessConfig
+from polarstream.models.postprocess.decode import Detections
+from polarstream.ops import StatefulNMS
+
+
+class SectorUpdate(NamedTuple):
+    """What one sector changed: ``added`` boxes (with their stable ``added_ids`` [A]) and the
+    ids of earlier boxes it removed (``removed_ids`` [R], union mode or the box cap)."""
+
+    added: Detections
+    added_ids: torch.Tensor
+    removed_ids: torch.Tensor
+
+
+class SweepDetections:
+    """Stateful NMS of one sweep plus the velocities of the kept boxes (bounded by the box cap)."""
+
+    def __init__(self, config: PostprocessConfig):
+        self.nms = StatefulNMS(config.nms_iou, config.per_class_nms, config.nms_mode.value,
+                               config.max_boxes_per_sector)
+        self.reset()
+
+    def reset(self) -> None:
+        """Starts a new sweep."""
+        self.nms.reset()
+        self._velocities = None
+        self._velocity_ids = None
+
+    def update(self, candidates: Detections) -> SectorUpdate:
+        """Runs the NMS of a sector's ``candidates`` (sweep frame) against the boxes kept so far."""
+        result = self.nms.update(candidates.boxes, candidates.scores, candidates.labels)
+        added = candidates.select(result.keep)
+        if self._velocities is None:
+            self._velocities, self._velocity_ids = added.velocities, result.ids
+        else:
+            self._velocities = torch.cat((self._velocities, added.velocities))
+            self._velocity_ids = torch.cat((self._velocity_ids, result.ids))
+        order = torch.argsort(self._velocity_ids)
+        position = order[torch.searchsorted(self._velocity_ids[order], self.nms.ids)]
+        self._velocities = self._velocities.index_select(0, position)
+        self._velocity_ids = self.nms.ids
+        return SectorUpdate(added, result.ids, result.removed_ids)
+
+    def kept(self) -> Detections:
+        """The boxes kept so far in this sweep, in rank order (empty before the first sector)."""
+        if self.nms.boxes is None:
+            raise RuntimeError("no sector has been added to this sweep")
+        return Detections(self.nms.boxes, self._velocities, self.nms.scores, self.nms.labels)
+
+    def kept_ids(self) -> torch.Tensor:
+        return self.nms.ids

@@ -1,0 +1,117 @@
+"""Context padding of a sector's conv input (DESIGN.md §3): ``context_pad`` and ``warped_rows``.
+
+Before every 3x3 conv of the backbone a sector ``[B, C, H, W]`` (H azimuth rows, W range columns)
+gets ``pad_rows`` rows above row 0 from the preceding sector (``trailing``), ``pad_rows`` rows below
+row H-1 from the following sector of the previous sweep (``leading``, warped into the current frame
+by :func:`warped_rows`) and ``pad_cols`` zero columns on both range sides.
+See docs/context_padding.md for the conventions of ``ego``, ``rows`` and the azimuth seam.
+"""
+
+from typing import Optional, Sequence, Union
+
+import torch
+from torch._prims_common import suggest_memory_format
+
+from polarstream.ops._library import ops
+from polarstream.ops.grids import PolarGrid
+
+
+def context_pad(x: torch.Tensor, trailing: Optional[torch.Tensor] = None,
+                leading: Optional[torch.Tensor] = None, pad_rows: int = 1,
+                pad_cols: int = 1) -> torch.Tensor:
+    """Padded conv input ``[B, C, H + 2 * pad_rows, W + 2 * pad_cols]`` of ``x [B, C, H, W]``.
+
+    Output rows ``[0, pad_rows)`` are ``trailing [B, C, pad_rows, W]``, rows
+    ``[pad_rows, pad_rows + H)`` are ``x`` and the last ``pad_rows`` rows are
+    ``leading [B, C, pad_rows, W]``; a missing source and the ``pad_cols`` range columns on each
+    side are zeros. Sources must share x's dtype (fp16, bf16, fp32, fp64) and device; the output
+    is channels_last when x is. Differentiable with respect to x and both sources.
+    """
+    return ops.context_pad(x, trailing, leading, pad_rows, pad_cols)
+
+
+def warped_rows(prev_map: torch.Tensor, rows: Union[torch.Tensor, Sequence[int]],
+                ego: torch.Tensor, grid: PolarGrid) -> torch.Tensor:
+    """Rows of the current frame sampled from the previous sweep's map ``prev_map [B, C, H, W]``.
+
+    ``grid`` is the polar grid of ``prev_map``'s layer (``grid.shape == (H, W)``, e.g.
+    ``PAPER_POLAR_GRID.downsampled(stride)``). ``rows [R]`` (int64, or a sequence of ints) are row
+    indices of the current frame's full-sweep map at that layer, taken modulo H (so the rows after
+    the last sector may be given as ``H, H + 1, ...``). ``ego [B, 3]`` is ``(dx, dy, dyaw)``, the
+    rigid motion from current-frame to previous-frame coordinates:
+    ``p_prev = R(dyaw) @ p_cur + (dx, dy)`` (metres, radians).
+
+    Each output cell ``(b, :, k, col)`` is the bilinear sample of ``prev_map[b]`` at the position
+    of the centre of current cell ``(rows[k], col)`` in the previous frame; rows wrap across the
+    azimuth seam with period H, range taps outside ``[0, W)`` read zero. Returns
+    ``[B, C, R, W]`` in prev_map's dtype and memory format, ready to be ``context_pad``'s
+    ``leading``. Differentiable with respect to ``prev_map``.
+    """
+    if not isinstance(grid, PolarGrid):
+        raise TypeError(f"grid must be a PolarGrid, got {type(grid).__name__}")
+    if prev_map.dim() != 4 or tuple(prev_map.shape[2:]) != tuple(grid.shape):
+        raise ValueError(f"prev_map must be [B, C, H, W] with (H, W) = grid.shape {grid.shape}, "
+                         f"got {tuple(prev_map.shape)}")
+    if not isinstance(rows, torch.Tensor):
+        rows = torch.as_tensor(list(rows), dtype=torch.long, device=prev_map.device)
+    low, high = _bounds(grid)
+    return ops.warped_rows(prev_map, rows, ego, low, high, float(grid.azimuth_offset))
+
+
+def _bounds(grid: PolarGrid):
+    return ([float(grid.range_bounds[0]), float(grid.azimuth_bounds[0])],
+            [float(grid.range_bounds[1]), float(grid.azimuth_bounds[1])])
+
+
+@torch.library.register_fake("polarstream::context_pad")
+def _(x, trailing, leading, pad_rows, pad_cols):
+    shape = (x.shape[0], x.shape[1], x.shape[2] + 2 * pad_rows, x.shape[3] + 2 * pad_cols)
+    return x.new_empty(shape).contiguous(memory_format=suggest_memory_format(x))
+
+
+@torch.library.register_fake("polarstream::warped_rows")
+def _(prev_map, rows, ego, low, high, azimuth_offset):
+    shape = (prev_map.shape[0], prev_map.shape[1], rows.shape[0], prev_map.shape[3])
+    return prev_map.new_empty(shape).contiguous(memory_format=suggest_memory_format(prev_map))
+
+
+@torch.library.register_fake("polarstream::warped_rows_backward")
+def _(grad, rows, ego, low, high, azimuth_offset, height):
+    shape = (grad.shape[0], grad.shape[1], height, grad.shape[3])
+    return grad.new_empty(shape).contiguous(memory_format=suggest_memory_format(grad))
+
+
+def _context_pad_setup(ctx, inputs, output):
+    x, trailing, leading, pad_rows, pad_cols = inputs
+    ctx.shape = x.shape
+    ctx.pads = (pad_rows, pad_cols)
+    ctx.has_sources = (trailing is not None, leading is not None)
+
+
+def _context_pad_backward(ctx, grad):
+    p, q = ctx.pads
+    h, w = ctx.shape[2], ctx.shape[3]
+    inner = grad[:, :, :, q:q + w]
+    grad_x = inner[:, :, p:p + h]
+    grad_trailing = inner[:, :, :p] if ctx.has_sources[0] else None
+    grad_leading = inner[:, :, p + h:] if ctx.has_sources[1] else None
+    return grad_x, grad_trailing, grad_leading, None, None
+
+
+def _warped_rows_setup(ctx, inputs, output):
+    prev_map, rows, ego, low, high, azimuth_offset = inputs
+    ctx.save_for_backward(rows, ego)
+    ctx.args = (low, high, azimuth_offset, prev_map.shape[2])
+
+
+def _warped_rows_backward(ctx, grad):
+    rows, ego = ctx.saved_tensors
+    low, high, azimuth_offset, height = ctx.args
+    grad_map = ops.warped_rows_backward(grad, rows, ego, low, high, azimuth_offset, height)
+    return grad_map, None, None, None, None, None
+
+
+torch.library.register_autograd("polarstream::context_pad", _context_pad_backward,
+                                setup_context=_context_pad_setup)
+torch.library.register_autograd("polarstream::warped_rows", _warped_rows_backward,
+                                setup_context=_warped_rows_setup)

@@ -1,0 +1,123 @@
+"""``polarstream stream``: stream every sample of a split sector by sector through the runtime,
+write devkit-format results and per-sector latencies, print the devkit scores and a latency table."""
+
+import argparse
+import json
+import os
+import statistics
+from typing import Dict, List
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from polarstream.data.sectors import SECTOR_COUNTS, slice_points
+from polarstream.models import ContextMode, PolarStreamModel, paper_config
+from polarstream.models.checkpoint import load_model
+from polarstream.streaming.runtime import StreamingRuntime, SweepResult
+from polarstream.streaming.timing import STAGES
+
+LATENCY_NAME = "latency.json"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataroot", required=True, help="nuScenes dataroot")
+    parser.add_argument("--version", default="v1.0-mini", help="dataset version (default: %(default)s)")
+    parser.add_argument("--split", default="mini_val", help="devkit split (default: %(default)s)")
+    parser.add_argument("--checkpoint", help="model checkpoint; a randomly initialised paper "
+                                             "network when omitted")
+    parser.add_argument("--sectors", type=int, default=1, choices=SECTOR_COUNTS,
+                        help="sectors per sweep (default: %(default)s)")
+    parser.add_argument("--context", default=ContextMode.BIDIRECTIONAL.value,
+                        choices=[m.value for m in ContextMode],
+                        help="context padding (default: %(default)s)")
+    parser.add_argument("--out", required=True, help="results folder")
+    parser.add_argument("--device", choices=("cuda", "cpu"),
+                        default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--nsweeps", type=int, default=10, help="sweeps per cloud (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of a randomly initialised model")
+    parser.add_argument("--cache-dir", help="sample index cache folder")
+
+
+def stream_cloud(runtime: StreamingRuntime, points: np.ndarray, num_keyframe: int,
+                 pose: np.ndarray) -> SweepResult:
+    """Feeds one accumulated cloud ``[N, 5]`` sector by sector and ends the sweep."""
+    for sector in slice_points(points, runtime.num_sectors):
+        runtime.process_sector(points[sector.indices], sector.sector, pose,
+                               indices=sector.indices, keyframe=sector.indices < num_keyframe)
+    return runtime.end_sweep()
+
+
+def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
+    """Mean per-sector milliseconds of each stage, runtime and end-to-end; per-sweep runtime."""
+    keys = STAGES + ("runtime", "capture", "end_to_end")
+    summary = {f"sector_{k}_ms": statistics.fmean(r[k] for r in records) for k in keys}
+    summary["sweep_runtime_ms"] = summary["sector_runtime_ms"] * num_sectors
+    return summary
+
+
+def format_latency(summary: Dict[str, float]) -> str:
+    lines = ["latency (mean ms per sector)"]
+    lines += [f"  {key[len('sector_'):-3]:14s} {value:9.3f}" for key, value in summary.items()
+              if key.startswith("sector_")]
+    lines.append(f"  {'sweep runtime':14s} {summary['sweep_runtime_ms']:9.3f}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    from nuscenes import NuScenes
+
+    from polarstream.data.dataset import LidarKeyframeDataset
+    from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
+    from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all, format_summary
+    from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
+
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda but no CUDA device is available")
+    context = ContextMode(args.context)
+    torch.manual_seed(args.seed)
+    model = load_model(args.checkpoint, paper_config(args.sectors, context))
+    model = _with_streaming(model, args.sectors, context).to(args.device).eval()
+    nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+    dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=args.nsweeps,
+                                   with_previous=context == ContextMode.BIDIRECTIONAL,
+                                   cache_dir=args.cache_dir, nusc=nusc)
+    os.makedirs(args.out, exist_ok=True)
+    runtime = StreamingRuntime(model, torch.device(args.device))
+    detections, latencies = {}, []
+    for i in tqdm(range(len(dataset)), desc=f"stream n={args.sectors} {context.value}", unit="sample"):
+        item = dataset[i]
+        pose, token = item["global_from_lidar"], item["sample_token"]
+        runtime.reset()
+        if context == ContextMode.BIDIRECTIONAL and "prev_points" in item:
+            previous = item["prev_points"]
+            stream_cloud(runtime, previous, len(previous), pose @ item["prev_to_current"])
+        num_key = item["num_keyframe_points"]
+        sweep = stream_cloud(runtime, item["points"], num_key, pose)
+        if not torch.equal(sweep.point_indices, torch.arange(num_key)):
+            raise RuntimeError(f"{token}: the sweep did not label every key-frame point")
+        found = sweep.detections
+        detections[token] = lidar_detections_to_results(
+            token, pose, found.boxes.double().numpy(), found.velocities.double().numpy(),
+            found.labels.numpy(), found.scores.double().numpy())
+        write_lidarseg(args.out, args.split, item["lidar_token"], sweep.labels.numpy())
+        write_panoptic(args.out, args.split, item["lidar_token"], sweep.panoptic.numpy())
+        latencies += [{"sample_token": token, "sector": s, **t.as_dict()}
+                      for s, t in zip(sweep.sectors, sweep.timings)]
+    write_detection_results(os.path.join(args.out, DETECTION_RESULTS_NAME), detections,
+                            [s["sample_token"] for s in dataset.samples])
+    summary = latency_summary(latencies, args.sectors)
+    with open(os.path.join(args.out, LATENCY_NAME), "w") as f:
+        json.dump({"device": args.device, "sectors": args.sectors, "context": context.value,
+                   "summary": summary, "per_sector": latencies}, f, indent=1)
+    print(format_summary(evaluate_all(nusc, args.out, args.split)))
+    print(format_latency(summary))
+    return 0
+
+
+def _with_streaming(model: PolarStreamModel, num_sectors: int,
+                    context: ContextMode) -> PolarStreamModel:
+    """The same weights run with another sector count and context mode."""
+    streamed = PolarStreamModel(model.config.with_streaming(num_sectors, context))
+    streamed.load_state_dict(model.state_dict())
+    return streamed

@@ -1,0 +1,114 @@
+"""Context-padding state of a stream (DESIGN.md §3): trailing rows and the previous sweep's maps.
+
+For every backbone 3x3 conv ``l`` the state holds
+
+- ``trailing[l]``: the last input row ``[B, C, 1, W]`` of conv ``l`` in the sector just processed
+  (trailing and bidirectional modes);
+- ``current[l]`` / ``previous[l]``: the conv's full-sweep input ``[B, C, H_l, W_l]`` of this sweep
+  (filled sector by sector as it streams) and of the previous sweep (bidirectional mode). At the
+  end of a sweep the two buffers swap, so nothing is recomputed and nothing grows.
+
+A skipped sector leaves zeros in ``current`` and no trailing row for the next sector.
+"""
+
+from typing import List, Optional, Sequence
+
+import torch
+
+from polarstream import ops
+from polarstream.models.config import ContextMode
+from polarstream.ops import PolarGrid
+
+
+class StreamContext:
+    """Per-conv state plus the padding callback the backbone uses for one sector."""
+
+    def __init__(self, mode: ContextMode, grid: PolarGrid, num_sectors: int,
+                 conv_strides: Sequence[int]):
+        self.mode = ContextMode(mode)
+        self.num_sectors = num_sectors
+        self.layer_grids = [grid.downsampled(s) for s in conv_strides]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets everything: the next sector starts a stream (no previous sweep)."""
+        count = len(self.layer_grids)
+        self.trailing: List[Optional[torch.Tensor]] = [None] * count
+        self.current: List[Optional[torch.Tensor]] = [None] * count
+        self.previous: List[Optional[torch.Tensor]] = [None] * count
+        self.has_previous = False
+        self.ego: Optional[torch.Tensor] = None
+        self.sector = -1
+        self.last_sector = -1
+
+    def begin_sector(self, sector: int, ego: Optional[torch.Tensor]) -> None:
+        """Prepares sector ``sector`` of the current sweep; ``ego [B, 3]`` current -> previous."""
+        if sector != self.last_sector + 1:
+            self.trailing = [None] * len(self.trailing)
+            self._zero_rows(range(self.last_sector + 1, sector))
+        self.sector = self.last_sector = sector
+        self.ego = ego
+
+    def end_sweep(self) -> None:
+        """Zeros the rows of sectors that never arrived and makes this sweep the previous one."""
+        self._zero_rows(range(self.last_sector + 1, self.num_sectors))
+        if self.mode == ContextMode.BIDIRECTIONAL and self.current[0] is not None:
+            self.previous, self.current = self.current, self.previous
+            self.has_previous = True
+        self.trailing = [None] * len(self.trailing)
+        self.sector = self.last_sector = -1
+
+    def set_previous(self, maps: Sequence[torch.Tensor]) -> None:
+        """Uses ``maps[l]`` (full-sweep conv inputs, e.g. from ``CircularPadding``) as the
+        previous sweep."""
+        if len(maps) != len(self.layer_grids):
+            raise ValueError(f"expected {len(self.layer_grids)} maps, got {len(maps)}")
+        for layer, (m, grid) in enumerate(zip(maps, self.layer_grids)):
+            if tuple(m.shape[2:]) != tuple(grid.shape):
+                raise ValueError(f"map {layer} has shape {tuple(m.shape)}, expected H, W = "
+                                 f"{grid.shape}")
+        self.previous = [m.detach().clone() for m in maps]
+        self.has_previous = True
+
+    def nbytes(self) -> int:
+        """Bytes held by the state tensors."""
+        return sum(t.numel() * t.element_size()
+                   for t in self.trailing + self.current + self.previous if t is not None)
+
+    def _zero_rows(self, sectors) -> None:
+        for buffer in self.current:
+            if buffer is None:
+                continue
+            rows = buffer.shape[2] // self.num_sectors
+            for s in sectors:
+                buffer[:, :, s * rows:(s + 1) * rows] = 0
+
+    def _warped(self, layer: int, row: int, like: torch.Tensor) -> torch.Tensor:
+        prev = self.previous[layer]
+        ego = self.ego if self.ego is not None else prev.new_zeros(prev.shape[0], 3)
+        rows = torch.tensor([row], dtype=torch.long, device=prev.device)
+        return ops.warped_rows(prev, rows, ego.to(prev.dtype), self.layer_grids[layer]).to(like.dtype)
+
+    def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
+        """Padded input of conv ``layer`` for sector ``self.sector``'s input ``x [B, C, h, W]``."""
+        if self.mode == ContextMode.NONE:
+            return ops.context_pad(x, None, None)
+        h = x.shape[2]
+        trailing = self.trailing[layer]
+        leading = None
+        if self.mode == ContextMode.BIDIRECTIONAL:
+            self._store(layer, x)
+            if self.has_previous:
+                leading = self._warped(layer, (self.sector + 1) * h, x)
+                if self.sector == 0:
+                    trailing = self._warped(layer, -1, x)
+        self.trailing[layer] = x[:, :, h - 1:].clone()
+        return ops.context_pad(x, trailing, leading)
+
+    def _store(self, layer: int, x: torch.Tensor) -> None:
+        b, c, h, w = x.shape
+        shape = (b, c, h * self.num_sectors, w)
+        buffer = self.current[layer]
+        if buffer is None or tuple(buffer.shape) != shape or buffer.dtype != x.dtype:
+            buffer = self.current[layer] = x.new_zeros(shape)
+        buffer[:, :, self.sector * h:(self.sector + 1) * h] = x

@@ -1,0 +1,251 @@
+"""The streaming runtime: sectors in, per-sector and per-sweep detections and labels out.
+
+Usage::
+
+    runtime = StreamingRuntime(model)          # model.config gives n and the context mode
+    for sweep in stream:
+        for sector, points in sweep:           # sectors in increasing order, any may be missing
+            result = runtime.process_sector(points, sector, ego_pose)
+        sweep_result = runtime.end_sweep()
+
+Defined behaviour for imperfect streams:
+
+- a sector with no points runs like any other (its canvas is empty) and keeps the state going;
+- a missing sector (index jumps from j to i > j + 1): the next sector has no trailing context
+  and the missing rows of this sweep's maps are zeros for the next sweep's leading edges;
+- a dropped sweep (never fed): the previous sweep is the last one ended, warped by the ego
+  motion between its pose and the new one;
+- ``reset()`` forgets everything (the next sweep has no previous sweep);
+- sector indices that do not increase within a sweep, a second pose within one sweep, or points
+  that are not ``[N, 5]`` raise ``ValueError``; NaN / infinite points are dropped from the pillars
+  and get the label of the clamped cell at the origin's side.
+"""
+
+import math
+from typing import List, NamedTuple, Optional
+
+import numpy as np
+import torch
+
+from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
+from polarstream.models.geometry import grid_at_stride, rotate_xy, sector_angle
+from polarstream.models.heads.segmentation import point_cells, point_logits
+from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,
+                                            decode_detections, panoptic_ids)
+from polarstream.streaming.context import StreamContext
+from polarstream.streaming.timing import SectorTiming, StageTimer
+
+MAX_INSTANCES = 999  # panoptic instance ids are 1..999
+
+
+class SectorResult(NamedTuple):
+    """Outputs of one sector (CPU tensors, sweep frame).
+
+    added: boxes kept by the stateful NMS from this sector, with ``added_ids [A]``;
+    removed_ids [R]: ids of earlier boxes this sector removed; labels [N] int64 in 1..16 for the
+    sector's points in input order; timing: per-stage milliseconds.
+    """
+
+    sector: int
+    added: Detections
+    added_ids: torch.Tensor
+    removed_ids: torch.Tensor
+    labels: torch.Tensor
+    timing: SectorTiming
+
+
+class SweepResult(NamedTuple):
+    """Outputs of one sweep (CPU tensors, sweep frame).
+
+    detections: the kept boxes in rank order, ``box_ids [K]`` their stable ids; point_indices [M]:
+    rows (ascending) of the key-frame points delivered; labels [M] in 1..16; panoptic [M] =
+    label * 1000 + instance; sectors: the sector indices that arrived; timings: one per sector;
+    ego_motion: [1, 3] (dx, dy, dyaw) to the previous sweep's frame (None for a stream's first).
+    """
+
+    detections: Detections
+    box_ids: torch.Tensor
+    point_indices: torch.Tensor
+    labels: torch.Tensor
+    panoptic: torch.Tensor
+    sectors: List[int]
+    timings: List[SectorTiming]
+    ego_motion: Optional[torch.Tensor]
+
+
+class _SectorPoints(NamedTuple):
+    indices: torch.Tensor
+    labels: torch.Tensor
+    xy: torch.Tensor
+    panoptic: Optional[torch.Tensor]
+
+
+def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
+    """``[1, 3]`` float64 (dx, dy, dyaw) of ``p_prev = R(dyaw) p_cur + (dx, dy)`` from two
+    4x4 poses (world_from_lidar) of the previous and the current sweep."""
+    prev_from_cur = np.linalg.solve(previous_pose, pose)
+    yaw = math.atan2(prev_from_cur[1, 0], prev_from_cur[0, 0])
+    return torch.tensor([[prev_from_cur[0, 3], prev_from_cur[1, 3], yaw]], dtype=torch.float64)
+
+
+class StreamingRuntime:
+    """Runs a :class:`PolarStreamModel` (in eval mode) on one lidar's stream of sectors.
+
+    Owns all state: the context padding (:class:`StreamContext`), the sweep's stateful NMS, the
+    previous sweep's pose and the sweep's per-point outputs. All of it is bounded by one sweep.
+    """
+
+    def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None):
+        config = model.config
+        if not config.grid.polar and config.num_sectors != 1:
+            raise ValueError("streaming needs a polar grid")
+        self.model = model.eval()
+        self.config = config
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.dtype = next(model.parameters()).dtype
+        self.num_sectors = config.num_sectors
+        self.sector_grid = config.sector_grid
+        self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
+        self.context = (StreamContext(config.context, config.grid, config.num_sectors,
+                                      model.backbone.conv_strides) if config.grid.polar
+                        else StreamContext(ContextMode.NONE, config.grid, 1, ()))
+        self.detections = SweepDetections(config.postprocess)
+        self.fusion_table = PanopticFusionTable.from_devkit()
+        self.timer = StageTimer(self.device, config.num_sectors)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets the stream: context, previous pose, and the current sweep."""
+        self.context.reset()
+        self.previous_pose: Optional[np.ndarray] = None
+        self._begin_sweep()
+
+    def _begin_sweep(self) -> None:
+        self.detections.reset()
+        self.pose: Optional[np.ndarray] = None
+        self.ego: Optional[torch.Tensor] = None
+        self.last_sector = -1
+        self.next_index = 0
+        self.sector_points: List[_SectorPoints] = []
+        self.sectors: List[int] = []
+        self.timings: List[SectorTiming] = []
+        self.stateful_instances = {}
+
+    def _check_sector(self, points, sector: int, pose: np.ndarray) -> None:
+        if not 0 <= sector < self.num_sectors:
+            raise ValueError(f"sector {sector} is outside [0, {self.num_sectors})")
+        if sector <= self.last_sector:
+            raise ValueError(f"sector {sector} arrived after sector {self.last_sector} of the "
+                             "same sweep; sectors must increase within a sweep (call end_sweep())")
+        if points.dim() != 2 or points.shape[1] != 5:
+            raise ValueError(f"points must be [N, 5] (x, y, z, intensity, time_lag), got "
+                             f"{tuple(points.shape)}")
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError("ego_pose must be a finite 4x4 world_from_lidar matrix")
+        if self.pose is not None and not np.allclose(pose, self.pose, atol=1e-6):
+            raise ValueError("all sectors of a sweep must share the sweep's ego pose (the frame "
+                             "of its points)")
+
+    @torch.no_grad()
+    def process_sector(self, points, sector: int, ego_pose, indices=None,
+                       keyframe=None) -> SectorResult:
+        """Runs one sector.
+
+        points [N, 5]: x, y, z, intensity, time_lag in the sweep's lidar frame (numpy or torch);
+        ego_pose [4, 4]: world_from_lidar of that frame; indices [N]: rows of the points in the
+        sweep's cloud (default: consecutive over the sectors fed); keyframe [N] bool: points that
+        get labels in the sweep result (default: all).
+        """
+        points = torch.as_tensor(points)
+        pose = np.asarray(ego_pose, dtype=np.float64)
+        self._check_sector(points, sector, pose)
+        n = points.shape[0]
+        indices = (torch.arange(self.next_index, self.next_index + n) if indices is None
+                   else torch.as_tensor(indices, dtype=torch.long).reshape(-1))
+        keyframe = (torch.ones(n, dtype=torch.bool) if keyframe is None
+                    else torch.as_tensor(keyframe, dtype=torch.bool).reshape(-1))
+        if indices.shape[0] != n or keyframe.shape[0] != n:
+            raise ValueError("indices and keyframe must have one entry per point")
+        if self.pose is None:
+            self.pose = pose
+            if self.previous_pose is not None:
+                self.ego = ego_motion(self.previous_pose, pose).to(self.device)
+        self.timer.start()
+        angle = sector_angle(sector, self.num_sectors)
+        points = points.to(self.device, self.dtype)
+        canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
+        pillars = self.model.pillarize(canonical)
+        self.timer.mark()
+        self.context.begin_sector(sector, self.ego)
+        features = self.model.backbone(pillars.canvas, self.context)
+        self.timer.mark()
+        maps, seg_logits = self.model.heads(features, pillars.canvas)
+        self.timer.mark()
+        candidates = decode_detections(maps, self.head_grid, self.config.postprocess,
+                                       self.config.detection.rotation_invariant)[0]
+        update = self.detections.update(candidates.rotated(angle))
+        cells = point_cells(canonical, pillars.index, self.sector_grid)
+        labels = point_logits(seg_logits, cells).argmax(1) + 1
+        key = keyframe.to(self.device)
+        panoptic = None
+        if self.config.postprocess.panoptic_fusion == PanopticFusion.STATEFUL:
+            panoptic = self._stateful_panoptic(points[key, :2], labels[key])
+        result_labels = labels.cpu()
+        added = Detections(*(t.cpu() for t in update.added))
+        self.timer.mark()
+        timing = self.timer.finish()
+        self.sector_points.append(_SectorPoints(indices[keyframe], result_labels[keyframe],
+                                                points[key, :2], panoptic))
+        self.sectors.append(sector)
+        self.timings.append(timing)
+        self.last_sector = sector
+        self.next_index += n
+        return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
+                            result_labels, timing)
+
+    def _stateful_panoptic(self, xy: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Instance ids from the boxes kept so far; a box keeps its instance for the sweep."""
+        kept, ids = self.detections.kept(), self.detections.kept_ids().tolist()
+        for box_id in ids:
+            if box_id not in self.stateful_instances and len(self.stateful_instances) < MAX_INSTANCES:
+                self.stateful_instances[box_id] = len(self.stateful_instances) + 1
+        instance = torch.tensor([self.stateful_instances.get(i, 0) for i in ids],
+                                dtype=torch.long, device=kept.boxes.device)
+        usable = instance > 0
+        return panoptic_ids(xy, labels, kept.select(usable.nonzero().flatten()),
+                            instance[usable], self.fusion_table,
+                            self.config.postprocess.panoptic_score).cpu()
+
+    def state_nbytes(self) -> int:
+        """Bytes of tensors held between calls: context, NMS state and the sweep's point outputs."""
+        kept = [t for t in (self.detections.nms.boxes, self.detections.nms.scores,
+                            self.detections.nms.labels, self.detections.nms.ids) if t is not None]
+        points = [t for p in self.sector_points for t in p if t is not None]
+        return self.context.nbytes() + sum(t.numel() * t.element_size() for t in kept + points)
+
+    @torch.no_grad()
+    def end_sweep(self) -> SweepResult:
+        """Finishes the sweep: its boxes and the key-frame points' labels and panoptic ids."""
+        if not self.sectors:
+            raise RuntimeError("end_sweep() without any sector: a dropped sweep is simply not fed")
+        kept = self.detections.kept()
+        box_ids = self.detections.kept_ids()
+        indices = torch.cat([p.indices for p in self.sector_points])
+        labels = torch.cat([p.labels for p in self.sector_points])
+        if self.config.postprocess.panoptic_fusion == PanopticFusion.STATEFUL:
+            panoptic = torch.cat([p.panoptic for p in self.sector_points])
+        else:
+            xy = torch.cat([p.xy for p in self.sector_points])
+            score_ok = kept.scores > self.config.postprocess.panoptic_score
+            usable = score_ok.nonzero().flatten()[:MAX_INSTANCES]
+            instance = torch.arange(1, usable.shape[0] + 1, device=kept.boxes.device)
+            panoptic = panoptic_ids(xy, labels.to(xy.device), kept.select(usable), instance,
+                                    self.fusion_table, self.config.postprocess.panoptic_score).cpu()
+        order = torch.argsort(indices)
+        result = SweepResult(Detections(*(t.cpu() for t in kept)), box_ids.cpu(), indices[order],
+                             labels[order], panoptic[order], list(self.sectors), list(self.timings),
+                             None if self.ego is None else self.ego.cpu())
+        self.context.end_sweep()
+        self.previous_pose = self.pose
+        self._begin_sweep()
+        return result

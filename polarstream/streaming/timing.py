@@ -1,0 +1,56 @@
+"""Per-stage latency of one sector: CUDA events on GPU, the host clock on CPU."""
+
+import time
+from typing import Dict, List, NamedTuple
+
+import torch
+
+STAGES = ("pillarization", "backbone", "heads", "postprocess")
+SWEEP_PERIOD_MS = 50.0  # nuScenes lidar at 20 Hz
+
+
+class SectorTiming(NamedTuple):
+    """Milliseconds per stage of one sector, its runtime, capture time 50/n and their sum."""
+
+    pillarization: float
+    backbone: float
+    heads: float
+    postprocess: float
+    runtime: float
+    capture: float
+    end_to_end: float
+
+    def as_dict(self) -> Dict[str, float]:
+        return self._asdict()
+
+
+class StageTimer:
+    """Marks stage boundaries; ``finish`` waits for the device once and returns the timing."""
+
+    def __init__(self, device: torch.device, num_sectors: int):
+        self.cuda = device.type == "cuda"
+        self.capture = SWEEP_PERIOD_MS / num_sectors
+        self._marks: List = []
+
+    def start(self) -> None:
+        self._marks = []
+        self.mark()
+
+    def mark(self) -> None:
+        if self.cuda:
+            event = torch.cuda.Event(enable_timing=True)
+            event.record()
+            self._marks.append(event)
+        else:
+            self._marks.append(time.perf_counter())
+
+    def finish(self) -> SectorTiming:
+        if len(self._marks) != len(STAGES) + 1:
+            raise RuntimeError(f"expected {len(STAGES) + 1} marks, got {len(self._marks)}")
+        if self.cuda:
+            self._marks[-1].synchronize()
+            spans = [a.elapsed_time(b) for a, b in zip(self._marks, self._marks[1:])]
+        else:
+            spans = [(b - a) * 1e3 for a, b in zip(self._marks, self._marks[1:])]
+        runtime = sum(spans)
+        return SectorTiming(*spans, runtime, self.capture, self.capture + runtime)

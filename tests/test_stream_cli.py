@@ -1,0 +1,51 @@
+"""``polarstream stream`` end to end on the tiny synthetic dataset with a random small model."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
+from model_fixtures import one_thread  # noqa: F401  (fixture)
+from polarstream.cli import main
+from polarstream.models import PolarStreamModel, small_config
+from polarstream.models.checkpoint import save_checkpoint
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def test_stream_writes_results_latencies_and_scores(tiny_dataroot, cache_dir, tmp_path, seed,
+                                                    capsys):
+    checkpoint = str(tmp_path / "small.pt")
+    save_checkpoint(checkpoint, PolarStreamModel(small_config(1)))
+    out = tmp_path / "results"
+    code = main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
+                 checkpoint, "--sectors", "2", "--context", "bidirectional", "--out", str(out),
+                 "--device", "cpu", "--cache-dir", cache_dir])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "mAP" in printed and "mIoU" in printed and "PQ" in printed and "end_to_end" in printed
+    results = json.load(open(out / "detection_results.json"))["results"]
+    assert len(results) == 6  # 2 val scenes x 3 key frames
+    latency = json.load(open(out / "latency.json"))
+    assert len(latency["per_sector"]) == 6 * 2
+    assert latency["summary"]["sector_capture_ms"] == pytest.approx(25.0)
+    lidarseg = os.listdir(out / "lidarseg" / "mini_val")
+    panoptic = os.listdir(out / "panoptic" / "mini_val")
+    assert sum(f.endswith(".bin") for f in lidarseg) == 6
+    assert sum(f.endswith(".npz") for f in panoptic) == 6
+    labels = np.fromfile(out / "lidarseg" / "mini_val" / next(f for f in lidarseg if f.endswith(".bin")),
+                         dtype=np.uint8)
+    assert labels.min() >= 1 and labels.max() <= 16
+    assert json.load(open(out / "eval" / "metrics.json"))["detection"]["mAP"] >= 0
+
+
+def test_stream_rejects_a_file_that_is_not_a_checkpoint(tiny_dataroot, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    torch.save({"weights": 1}, bad)
+    code = main(["stream", "--dataroot", tiny_dataroot, "--checkpoint", str(bad), "--out",
+                 str(tmp_path / "o"), "--device", "cpu"])
+    assert code == 2
+    assert "not a polarstream checkpoint" in capsys.readouterr().err
