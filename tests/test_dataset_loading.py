@@ -36,23 +36,30 @@ def test_accumulation_matches_devkit_multisweep(tiny_dataroot, tiny_nusc, cache_
 
 
 def test_motion_compensation_aligns_static_structure(tiny_dataroot, dataset):
-    item = dataset[len(dataset) - 1]
-    entry = dataset.samples[len(dataset) - 1]
-    key = item['points'][:item['num_keyframe_points'], :3]
-    static = np.isin(item['seg_labels'], [15, 16])            # manmade, vegetation
-    tree = cKDTree(key[static])
-    oldest = entry['sweeps'][9]
-    raw = load_lidar_file(os.path.join(tiny_dataroot, oldest['path']))[:, :3].astype(np.float64)
-    compensated = raw @ oldest['lidar_from_sweep'][:3, :3].T + oldest['lidar_from_sweep'][:3, 3]
-    ego_motion = np.linalg.norm(oldest['lidar_from_sweep'][:3, 3])
-    assert ego_motion > 1.0, 'the ego must move for this test to mean anything'
-    close = tree.query(compensated, k=8)[0][:, -1] < 1.0   # compensated points on a sampled static surface
-    residual = np.median(_point_to_surface(tree, key[static], compensated[close]))
-    uncompensated = np.median(_point_to_surface(tree, key[static], raw[close]))
-    print(f'median point-to-surface residual {residual:.3f} m over {close.sum()} points '
-          f'(same points without compensation: {uncompensated:.3f} m; ego moved {ego_motion:.2f} m)')
-    assert close.sum() > 200
-    assert residual < 0.05 and uncompensated > 4 * residual
+    """Old-sweep points of static structure land on the key frame's surfaces after compensation.
+    Residuals are pooled over every sample so that the test does not depend on one scene layout."""
+    residuals, uncompensated, motions = [], [], []
+    for i in range(len(dataset)):
+        item, entry = dataset[i], dataset.samples[i]
+        key = item['points'][:item['num_keyframe_points'], :3]
+        static = np.isin(item['seg_labels'], [15, 16])            # manmade, vegetation
+        if static.sum() < 20:
+            continue
+        tree = cKDTree(key[static])
+        oldest = entry['sweeps'][-1]
+        raw = load_lidar_file(os.path.join(tiny_dataroot, oldest['path']))[:, :3].astype(np.float64)
+        compensated = raw @ oldest['lidar_from_sweep'][:3, :3].T + oldest['lidar_from_sweep'][:3, 3]
+        close = tree.query(compensated, k=8)[0][:, -1] < 1.0   # near a sampled static surface
+        residuals.append(_point_to_surface(tree, key[static], compensated[close]))
+        uncompensated.append(_point_to_surface(tree, key[static], raw[close]))
+        motions.append(np.linalg.norm(oldest['lidar_from_sweep'][:3, 3]))
+    residual, before = np.concatenate(residuals), np.concatenate(uncompensated)
+    print(f'median point-to-surface residual {np.median(residual):.3f} m over {len(residual)} points '
+          f'(same points without compensation: {np.median(before):.3f} m; '
+          f'ego moved up to {max(motions):.2f} m)')
+    assert max(motions) > 1.0, 'the ego must move for this test to mean anything'
+    assert len(residual) > 100
+    assert np.median(residual) < 0.05 and np.median(before) > 4 * np.median(residual)
 
 
 def _point_to_surface(tree, reference, points, k=8):

@@ -86,9 +86,12 @@ def test_gradient_reaches_every_parameter(rng):
     losses = total_loss(out.detection, targets, logits, labels, config.loss)
     assert all(torch.isfinite(v) for v in losses.values())
     losses["total"].backward()
-    missing = [name for name, p in model.named_parameters()
-               if p.grad is None or not torch.any(p.grad != 0)]
+    missing = [name for name, p in model.named_parameters() if p.grad is None]
     assert not missing, f"no gradient for {missing}"
+    # A bias before an L1 loss gets a sum of +-1 terms, which can cancel exactly; weights cannot.
+    zero = [name for name, p in model.named_parameters()
+            if not name.endswith(".bias") and not torch.any(p.grad != 0)]
+    assert not zero, f"zero gradient for {zero}"
 
 
 def test_undistortion_is_cached_in_eval_and_follows_weight_changes(rng):

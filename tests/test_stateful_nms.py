@@ -50,7 +50,7 @@ def unambiguous_sweep(rng, threshold, sectors=6, n=60):
 @pytest.mark.parametrize("mode", ["union", "fixed"])
 @pytest.mark.parametrize("per_class", [True, False])
 def test_sweep_matches_oracle(rng, device, mode, per_class):
-    threshold, per_sector = 0.1, 25
+    threshold, per_sector = 0.1, 12
     nms = StatefulNMS(threshold, per_class=per_class, mode=mode, max_boxes_per_sector=per_sector)
     state = dict(boxes=torch.zeros(0, 5), scores=torch.zeros(0), labels=torch.zeros(0, dtype=torch.long),
                  ids=torch.zeros(0, dtype=torch.long))

@@ -1,7 +1,8 @@
 """Native operators of polarstream (``torch.ops.polarstream``) with thin Python wrappers.
 
-Every op has CPU and CUDA kernels, fake kernels for ``torch.compile`` / ``torch.export`` and,
-where it has float outputs, an autograd formula.
+Every op has CPU and CUDA kernels and fake kernels for ``torch.compile`` / ``torch.export``.
+The differentiable ones (dynamic scatter, decorations, canvas, context padding, stratified norm)
+have autograd formulas; box IoU and the NMS ops have no gradient.
 """
 
 from polarstream.ops._library import cuda_kernels_built
@@ -20,11 +21,14 @@ from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, Statef
                                          stateful_nms)
 
 __all__ = [
+    # grids and polar dynamic scatter
     "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID", "PillarIndex",
-    "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS", "cuda_kernels_built",
-    "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_segments",
-    "scatter_to_canvas",
+    "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS", "dynamic_scatter",
+    "pillar_decorations", "pillar_index", "pillar_segments", "scatter_to_canvas",
+    # context padding and range-stratified normalisation
     "context_pad", "range_stratified_norm", "warped_rows",
+    # rotated IoU and NMS
     "StatefulNMS", "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated",
     "nms_bev", "nms_rotated", "stateful_nms",
+    "cuda_kernels_built",
 ]
