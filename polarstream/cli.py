@@ -6,6 +6,7 @@ from typing import List, Optional
 from polarstream.data.synthetic import cli as synth_cli
 from polarstream.eval import cli as eval_cli
 from polarstream.streaming import cli as stream_cli
+from polarstream.train import cli as train_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +24,10 @@ def build_parser() -> argparse.ArgumentParser:
                                  description=stream_cli.__doc__)
     stream_cli.add_arguments(stream)
     stream.set_defaults(run=stream_cli.main)
+    training = commands.add_parser('train', help='train the network sector by sector with context',
+                                   description=train_cli.__doc__)
+    train_cli.add_arguments(training)
+    training.set_defaults(run=train_cli.main)
     return parser
 
 

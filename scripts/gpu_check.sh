@@ -8,10 +8,12 @@ cd "$(dirname "$0")/.."
 out=${OUT:-benchmarks/results}
 mkdir -p "$out"
 python=${PYTHON:-python3}
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"  # the in-place build
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 POLARSTREAM_CUDA=1 MAX_JOBS=${MAX_JOBS:-16} "$python" setup.py -q build_ext --inplace 2>&1 | tail -20
 "$python" -m pytest tests -q -p no:cacheprovider ${PYTEST_ARGS:-} 2>&1 | tee "$out/pytest.txt" | tail -40
 for bench in ${BENCHMARKS:-benchmarks/bench_*.py}; do
-  "$python" "$bench" --device cuda 2>&1 | tee "$out/$(basename "$bench" .py).txt" | tail -30
+  timeout "${BENCH_TIMEOUT:-600}" "$python" "$bench" --device cuda 2>&1 \
+    | tee "$out/$(basename "$bench" .py).txt" | tail -30
 done
 cp benchmarks/results/*.json "$out/" 2>/dev/null || true

@@ -135,5 +135,5 @@ def test_cuda_gradients_and_misaligned_sources(seed):
     for source in (x, t, l):
         source.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda a, b, c: ops.context_pad(a, b, c), (x, t, l))
-    flat = torch.randn(1 + 2 * 8 * 12, device="cuda")[1:].view(2, 8, 1, 12)  # offset storage
+    flat = torch.randn(1 + 2 * 8 * 12, device="cuda", dtype=torch.float64)[1:].view(2, 8, 1, 12)  # offset storage
     torch.testing.assert_close(ops.context_pad(x.detach(), flat), reference(x.detach(), flat, None, 1, 1))

@@ -61,7 +61,7 @@ def test_backward_parity(rng):
     grid = ops.PAPER_POLAR_GRID
     grads = []
     for device in ("cpu", "cuda"):
-        p = points.to(device).requires_grad_()
+        p = points.to(device, copy=True).requires_grad_()
         index = ops.pillar_index(p.detach(), grid)
         feats = ops.pillar_decorations(p, index, grid)
         pooled, _ = ops.dynamic_scatter(feats, index.inverse, index.num_pillars)

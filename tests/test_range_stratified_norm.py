@@ -247,8 +247,11 @@ def test_bad_input_names_the_argument():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.bfloat16, torch.float64])
 @pytest.mark.parametrize("channels_last", [False, True])
 @pytest.mark.parametrize("mode", ["batch", "group"])
+@pytest.mark.parametrize("relu", [False, True])
 @pytest.mark.parametrize("shape", [(8, 64, 16, 128), (2, 6, 5, 12), (3, 40, 2, 24)])
-def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape):
+def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape, relu):
+    """Outputs, gradients and running stats agree. With ReLU only the outputs are compared: values
+    within rounding of 0 may fall on either side of the kink, which flips their gradient."""
     s, c = 4, shape[1]
     fmt = torch.channels_last if channels_last else torch.contiguous_format
     x = (torch.randn(shape) * 2 + 1e3).to(dtype).contiguous(memory_format=fmt)
@@ -259,9 +262,9 @@ def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape):
         xd = x.to(device).requires_grad_()
         wd, bd = w.to(device).requires_grad_(), b.to(device).requires_grad_()
         rm, rv = (None, None) if mode == "group" else (torch.zeros(s, c, device=device), torch.ones(s, c, device=device))
-        y = ops.range_stratified_norm(xd, wd, bd, rm, rv, s, True, mode=mode, num_groups=groups, relu=True)
+        y = ops.range_stratified_norm(xd, wd, bd, rm, rv, s, True, mode=mode, num_groups=groups, relu=relu)
         g = torch.ones_like(y) * torch.linspace(-1, 1, shape[3], device=device, dtype=y.dtype)
-        grads = torch.autograd.grad(y, (xd, wd, bd), g)
+        grads = () if relu else torch.autograd.grad(y, (xd, wd, bd), g)
         results.append([t.cpu().float() for t in (y, *grads)] + ([] if rm is None else [rm.cpu(), rv.cpu()]))
         assert y.is_contiguous(memory_format=fmt)
     tol = {torch.float32: 1e-3, torch.float64: 1e-7}.get(dtype, 5e-2)

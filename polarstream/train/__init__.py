@@ -1,0 +1,1 @@
+"""Training: sector-wise losses with context, optimiser and schedule, checkpoints, DDP, the CLI."""

@@ -1,0 +1,80 @@
+"""The training forward pass of one batch of sweeps: every sector in order, one loss per sweep."""
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.heads.segmentation import point_cells, point_logits
+from polarstream.models.losses import total_loss
+from polarstream.streaming.context import StreamContext
+from polarstream.streaming.runtime import ego_motion
+from polarstream.train.batches import model_points
+from polarstream.train.sweep_padding import SweepPadding
+
+
+def ego_from_prev_to_current(prev_to_current: torch.Tensor) -> torch.Tensor:
+    """``[B, 3]`` (dx, dy, dyaw) current -> previous frame from ``[B, 4, 4]`` current_from_prev."""
+    eye = np.eye(4)
+    return torch.cat([ego_motion(m, eye) for m in prev_to_current.double().cpu().numpy()])
+
+
+class SweepLoss(nn.Module):
+    """``forward(batch)`` -> loss dict (``total_loss``) of a batch from ``TrainingCollate``.
+
+    The sectors run in order with :class:`SweepPadding`. In bidirectional mode the previous
+    sweep (``prev_sectors``) first streams through a :class:`StreamContext` with the model in
+    eval mode and no gradients, as the streaming runtime would have run it; a batch without
+    previous clouds starts a stream (zero leading edges). Heat maps, regression targets and
+    point logits of all sectors are concatenated, so the loss is that of whole sweeps.
+    """
+
+    def __init__(self, model: PolarStreamModel, class_weights: Optional[torch.Tensor] = None):
+        super().__init__()
+        self.model = model
+        self.register_buffer('class_weights', class_weights, persistent=False)
+        config = model.config
+        self.layer_grids = ([config.grid.downsampled(s) for s in model.backbone.conv_strides]
+                            if config.grid.polar else [])
+
+    def _previous_sweep(self, sectors: Sequence[Dict], batch_size: int):
+        """Conv inputs of the previous sweep, streamed without gradients in eval mode."""
+        config = self.model.config
+        context = StreamContext(ContextMode.BIDIRECTIONAL, config.grid, config.num_sectors,
+                                self.model.backbone.conv_strides)
+        was_training = self.model.training
+        self.model.eval()
+        with torch.no_grad():
+            for index, sector in enumerate(sectors):
+                pillars = self.model.pillarize(model_points(sector['features']), batch_size,
+                                               sector['batch_index'])
+                context.begin_sector(index, None)
+                self.model.backbone(pillars.canvas, context)
+        context.end_sweep()
+        self.model.train(was_training)
+        return context.previous
+
+    def forward(self, batch: Dict) -> Dict[str, torch.Tensor]:
+        config = self.model.config
+        batch_size = len(batch['meta'])
+        previous, ego = None, None
+        if config.context == ContextMode.BIDIRECTIONAL and 'prev_sectors' in batch:
+            previous = self._previous_sweep(batch['prev_sectors'], batch_size)
+            ego = ego_from_prev_to_current(batch['prev_to_current']).to(previous[0].device)
+        padding = SweepPadding(config.context, self.layer_grids, previous, ego)
+        maps, logits, labels = [], [], []
+        for index, sector in enumerate(batch['sectors']):
+            points = model_points(sector['features'])
+            pillars = self.model.pillarize(points, batch_size, sector['batch_index'])
+            padding.begin_sector(index)
+            features = self.model.backbone(pillars.canvas, padding)
+            detection, segmentation = self.model.heads(features, pillars.canvas)
+            cells = point_cells(points, pillars.index, config.sector_grid)
+            logits.append(point_logits(segmentation, cells, sector['batch_index']))
+            labels.append(sector['seg_labels'])
+            maps.append(detection)
+        stacked = DetectionMaps(*(torch.cat(field) for field in zip(*maps)))
+        return total_loss(stacked, batch['targets'], torch.cat(logits), torch.cat(labels),
+                          config.loss, self.class_weights)

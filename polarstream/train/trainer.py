@@ -1,0 +1,251 @@
+"""The training loop: data, model, optimiser, schedule, checkpoints, logs, evaluation, DDP."""
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from polarstream.data.augment import GlobalAugmentation
+from polarstream.data.dataset import LidarKeyframeDataset
+from polarstream.models import ContextMode, ModelConfig, PolarStreamModel, paper_config, small_config
+from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate, batch_to_device
+from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segmentation_label_counts
+from polarstream.train.csv_log import CsvLog
+from polarstream.train.distributed import (ProcessInfo, barrier, mean_over_processes,
+                                           setup_processes, teardown)
+from polarstream.train.evaluation import SplitEvaluator, headline_metrics
+from polarstream.train.optim import OptimConfig, build_optimizer, build_schedule, clip_gradients
+from polarstream.data.sampling import visible_box_classes
+from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size
+from polarstream.train.state import load_training_state, save_training_state
+from polarstream.train.sweep_loss import SweepLoss
+
+PRESETS = ('paper', 'small')
+LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
+STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds')
+EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
+LAST_CHECKPOINT = 'last.pt'
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """Everything a run needs (the CLI fills it). ``batch_size`` is per process; ``max_steps``
+    stops early (smoke tests) without changing the schedule; ``eval_every`` 0 never evaluates."""
+
+    dataroot: str
+    out: str
+    version: str = 'v1.0-mini'
+    split: str = 'mini_train'
+    val_split: str = 'mini_val'
+    preset: str = 'paper'
+    sectors: int = 1
+    context: str = ContextMode.BIDIRECTIONAL.value
+    epochs: int = 20
+    batch_size: int = 4
+    lr: float = 0.01
+    weight_decay: float = 0.01
+    grad_clip: float = 35.0
+    workers: int = 2
+    device: str = 'cpu'
+    resume: Optional[str] = None
+    eval_every: int = 1
+    seed: int = 0
+    max_steps: Optional[int] = None
+    amp: bool = False
+    sync_bn: bool = False
+    nsweeps: int = 10
+    augment: bool = True
+    class_balanced: bool = False
+    cache_dir: Optional[str] = None
+
+
+def model_config(options: TrainOptions) -> ModelConfig:
+    """The network of ``options.preset`` with the requested sectors and context."""
+    if options.preset == 'paper':
+        return paper_config(options.sectors, ContextMode(options.context))
+    if options.preset == 'small':
+        return small_config(options.sectors, ContextMode(options.context))
+    raise ValueError(f'preset must be one of {PRESETS}, got {options.preset!r}')
+
+
+def _check(options: TrainOptions, info: ProcessInfo) -> None:
+    if options.epochs < 1 or options.batch_size < 1 or options.workers < 0:
+        raise ValueError('epochs and batch size must be >= 1 and workers >= 0')
+    if options.max_steps is not None and options.max_steps < 1:
+        raise ValueError('max_steps must be >= 1')
+    if options.sync_bn and info.device.type != 'cuda':
+        raise ValueError('SyncBatchNorm needs CUDA devices')
+
+
+RESUME_MUST_MATCH = ('preset', 'sectors', 'context', 'batch_size', 'epochs', 'lr', 'weight_decay',
+                     'seed', 'augment', 'class_balanced', 'nsweeps', 'dataroot', 'split')
+
+
+def _check_resumable(state: Dict, options: TrainOptions, info: ProcessInfo) -> None:
+    """A resumed run continues the same data order and schedule only with the same settings."""
+    saved = state['options']
+    changed = [key for key in RESUME_MUST_MATCH if saved.get(key) != getattr(options, key)]
+    if state['progress'].get('world_size') != info.world_size:
+        changed.append('number of processes')
+    if changed:
+        raise ValueError(f'cannot resume {options.resume}: {", ".join(changed)} differ from the '
+                         'checkpoint\'s run')
+
+
+class Trainer:
+    """One process of a run; ``run()`` trains to the end (or ``max_steps``) and returns a summary."""
+
+    def __init__(self, options: TrainOptions, info: ProcessInfo):
+        _check(options, info)
+        self.options, self.info = options, info
+        self.resumed = load_training_state(options.resume) if options.resume else None
+        if self.resumed:
+            _check_resumable(self.resumed, options, info)
+        config = (ModelConfig.from_dict(self.resumed['config']) if self.resumed
+                  else model_config(options))
+        torch.manual_seed(options.seed)
+        self.dataset = LidarKeyframeDataset(
+            options.dataroot, options.version, options.split, nsweeps=options.nsweeps,
+            with_previous=config.context == ContextMode.BIDIRECTIONAL, cache_dir=options.cache_dir)
+        self.train_set = EpochAugmentedSectors(
+            self.dataset, config.num_sectors, GlobalAugmentation() if options.augment else None,
+            options.seed)
+        self.class_weights = (self.resumed['class_weights'] if self.resumed else
+                              inverse_sqrt_frequency_weights(segmentation_label_counts(self.dataset)))
+        model = PolarStreamModel(config)
+        if self.resumed:
+            model.load_state_dict(self.resumed['model'])
+        if options.sync_bn:
+            model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        self.model = model.to(info.device).train()
+        self.loss = SweepLoss(self.model, self.class_weights).to(info.device)
+        self.forward = (DistributedDataParallel(self.loss, device_ids=[info.local_rank]
+                                                if info.device.type == 'cuda' else None)
+                        if info.distributed else self.loss)
+        self.optim = OptimConfig(lr=options.lr, weight_decay=options.weight_decay,
+                                 grad_clip=options.grad_clip)
+        self.sample_classes = (visible_box_classes(self.dataset) if options.class_balanced
+                               else None)
+        self.steps_per_epoch = math.ceil(
+            shard_size(len(self._epoch_order(0)), info.world_size) / options.batch_size)
+        self.optimizer = build_optimizer(self.model, self.optim)
+        self.schedule = build_schedule(self.optimizer, self.optim,
+                                       options.epochs * self.steps_per_epoch)
+        self.progress = {'epoch': 0, 'batch_in_epoch': 0, 'step': 0,
+                         'world_size': info.world_size}
+        if self.resumed:
+            self.optimizer.load_state_dict(self.resumed['optimizer'])
+            self.schedule.load_state_dict(self.resumed['schedule'])
+            self.progress = dict(self.resumed['progress'])
+        self.evaluator = None
+
+    def _epoch_order(self, epoch: int) -> torch.Tensor:
+        return epoch_order(len(self.dataset), self.options.seed, epoch, self.sample_classes,
+                           self.model.config.detection.num_classes)
+
+    def _loader(self, epoch: int, start_batch: int) -> DataLoader:
+        self.train_set.epoch = epoch
+        sampler = EpochShardSampler(self._epoch_order(epoch), self.info.rank,
+                                    self.info.world_size, start_batch * self.options.batch_size)
+        return DataLoader(self.train_set, batch_size=self.options.batch_size, sampler=sampler,
+                          num_workers=self.options.workers,
+                          collate_fn=TrainingCollate(self.model.config),
+                          pin_memory=self.info.device.type == 'cuda')
+
+    def step(self, batch: Dict) -> Dict[str, float]:
+        """One optimiser step on a collated batch; returns the losses (mean over processes)."""
+        batch = batch_to_device(batch, self.info.device)
+        self.optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(self.info.device.type, dtype=torch.bfloat16, enabled=self.options.amp):
+            losses = self.forward(batch)
+        if not torch.isfinite(losses['total']):
+            raise FloatingPointError(f'non-finite loss at step {self.progress["step"]}: '
+                                     f'{ {k: float(v) for k, v in losses.items()} }')
+        losses['total'].backward()
+        grad_norm = clip_gradients(self.model, self.optim.grad_clip)
+        self.optimizer.step()
+        self.schedule.step()
+        return mean_over_processes({**{k: losses[k] for k in LOSS_NAMES},
+                                    'grad_norm': grad_norm}, self.info)
+
+    def save(self, name: str) -> str:
+        path = os.path.join(self.options.out, name)
+        if self.info.is_main:
+            save_training_state(path, self.model, self.optimizer, self.schedule, self.progress,
+                                self.class_weights, dataclasses.asdict(self.options))
+        return path
+
+    def evaluate(self, epoch: int) -> Optional[Dict[str, float]]:
+        """Devkit scores of the current weights on the validation split (main process only)."""
+        metrics = None
+        if self.info.is_main:
+            if self.evaluator is None:
+                self.evaluator = SplitEvaluator(self.options.dataroot, self.options.version,
+                                                self.options.val_split, self.options.nsweeps,
+                                                self.model.config.context, self.options.cache_dir)
+            summary = self.evaluator.evaluate(self.model, os.path.join(
+                self.options.out, 'eval', f'epoch_{epoch + 1:03d}'), self.info.device)
+            metrics = headline_metrics(summary)
+            CsvLog(os.path.join(self.options.out, 'eval_log.csv'), EVAL_COLUMNS).write(
+                {'epoch': epoch + 1, 'step': self.progress['step'], **metrics})
+            tqdm.write(f'epoch {epoch + 1} ' + '  '.join(f'{k} {v:.4f}' for k, v in metrics.items()))
+        barrier(self.info)
+        return metrics
+
+    def run(self) -> Dict:
+        options, info = self.options, self.info
+        os.makedirs(options.out, exist_ok=True)
+        log = CsvLog(os.path.join(options.out, 'train_log.csv'), STEP_COLUMNS) if info.is_main else None
+        last_losses, metrics = None, None
+        stop = options.max_steps is not None and self.progress['step'] >= options.max_steps
+        while self.progress['epoch'] < options.epochs and not stop:
+            epoch = self.progress['epoch']
+            bar = tqdm(total=self.steps_per_epoch, initial=self.progress['batch_in_epoch'],
+                       desc=f'epoch {epoch + 1}/{options.epochs}', disable=not info.is_main,
+                       dynamic_ncols=True)
+            for batch in self._loader(epoch, self.progress['batch_in_epoch']):
+                started = time.perf_counter()
+                last_losses = self.step(batch)
+                self.progress['step'] += 1
+                self.progress['batch_in_epoch'] += 1
+                group = self.optimizer.param_groups[0]
+                if log is not None:
+                    log.write({'step': self.progress['step'], 'epoch': epoch + 1, 'lr': group['lr'],
+                               'momentum': group['betas'][0], **last_losses,
+                               'seconds': time.perf_counter() - started})
+                bar.set_postfix({k: f'{last_losses[k]:.3f}' for k in LOSS_NAMES}, refresh=False)
+                bar.update()
+                if options.max_steps is not None and self.progress['step'] >= options.max_steps:
+                    stop = True
+                    break
+            bar.close()
+            if not stop:
+                self.progress.update(epoch=epoch + 1, batch_in_epoch=0)
+                self.save(f'epoch_{epoch + 1:03d}.pt')
+                if options.eval_every and (epoch + 1) % options.eval_every == 0:
+                    metrics = self.evaluate(epoch)
+            self.save(LAST_CHECKPOINT)
+            barrier(info)
+        return {'progress': dict(self.progress), 'losses': last_losses, 'metrics': metrics,
+                'checkpoint': os.path.join(options.out, LAST_CHECKPOINT)}
+
+
+def train(options: TrainOptions) -> Dict:
+    """Runs training in this process (one of ``torchrun``'s, or alone); returns the summary."""
+    info = setup_processes(options.device)
+    try:
+        summary = Trainer(options, info).run()
+        if info.is_main:
+            with open(os.path.join(options.out, 'summary.json'), 'w') as f:
+                json.dump(summary, f, indent=2)
+        return summary
+    finally:
+        teardown(info)
