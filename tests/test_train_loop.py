@@ -40,8 +40,8 @@ def test_a_small_model_overfits_two_sweeps(tiny_dataroot, cache_dir, seed):
         history.append({k: float(v.detach()) for k, v in losses.items()})
     first, last = history[0], history[-1]
     print(first, last)
-    assert last["total"] < first["total"] / 3
-    assert last["heatmap"] < first["heatmap"] / 5
+    assert last["total"] < first["total"] / 4
+    assert last["heatmap"] < first["heatmap"] / 8
     assert last["segmentation"] < first["segmentation"] / 2
     assert last["regression"] < first["regression"] / 2
 

@@ -3,6 +3,7 @@ import os
 from typing import Dict, Optional
 
 import torch
+from torch.utils.data import DataLoader
 
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
@@ -19,15 +20,22 @@ def headline_metrics(summary: Dict) -> Dict[str, float]:
             'mIoU': summary['lidarseg']['mIoU'], 'PQ': summary['panoptic']['PQ']}
 
 
+def _only_item(items):
+    """Collate of a batch of one: the dataset item itself, arrays untouched."""
+    return items[0]
+
+
 class SplitEvaluator:
     """Holds the devkit tables and the split's dataset; ``evaluate(model, out_dir)`` streams every
     key frame (after its previous sweep in bidirectional mode), writes the results folder and
-    returns the devkit summary (detection, lidarseg, panoptic)."""
+    returns the devkit summary (detection, lidarseg, panoptic). ``workers`` processes load the
+    clouds ahead of the streaming."""
 
     def __init__(self, dataroot: str, version: str, split: str, nsweeps: int,
-                 context: ContextMode, cache_dir: Optional[str] = None):
+                 context: ContextMode, cache_dir: Optional[str] = None, workers: int = 0):
         from nuscenes import NuScenes
         self.split = split
+        self.workers = workers
         self.nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
         self.dataset = LidarKeyframeDataset(dataroot, version, split, nsweeps=nsweeps,
                                             with_previous=context == ContextMode.BIDIRECTIONAL,
@@ -44,8 +52,8 @@ class SplitEvaluator:
         bidirectional = model.config.context == ContextMode.BIDIRECTIONAL
         os.makedirs(out_dir, exist_ok=True)
         detections = {}
-        for i in range(len(self.dataset)):
-            item = self.dataset[i]
+        for item in DataLoader(self.dataset, batch_size=1, num_workers=self.workers,
+                               collate_fn=_only_item):
             pose, token = item['global_from_lidar'], item['sample_token']
             runtime.reset()
             if bidirectional and 'prev_points' in item:

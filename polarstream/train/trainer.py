@@ -190,7 +190,8 @@ class Trainer:
             if self.evaluator is None:
                 self.evaluator = SplitEvaluator(self.options.dataroot, self.options.version,
                                                 self.options.val_split, self.options.nsweeps,
-                                                self.model.config.context, self.options.cache_dir)
+                                                self.model.config.context, self.options.cache_dir,
+                                                self.options.workers)
             summary = self.evaluator.evaluate(self.model, os.path.join(
                 self.options.out, 'eval', f'epoch_{epoch + 1:03d}'), self.info.device)
             metrics = headline_metrics(summary)
