@@ -1,4 +1,4 @@
-"""Compiles every csrc/cuda/*.cu to an object file (no link, no GPU needed): a compile check.
+"""Compiles every csrc/cuda/*.cu to PTX objects (no ptxas, no link, no GPU needed): a compile check.
 
 Uses torch's include folders and the shim for torch's CPU wheel; exits non-zero on any error.
 Usage: python .ci/check_cuda_compile.py [--arch 90] [--jobs N]

@@ -128,7 +128,7 @@ def test_400k_points(rng):
 
 def test_sector_offset_equals_rotated_points(rng):
     grid, num_sectors, sector = ops.PAPER_POLAR_GRID, 8, 3
-    points = random_cloud(rng, 20000)
+    points = random_cloud(rng, 40000)
     offset = grid.sector(num_sectors, sector).azimuth_offset
     c, s = math.cos(-offset), math.sin(-offset)
     rotated = points.copy()
