@@ -46,6 +46,15 @@ inline void check_segments(const at::Tensor& order, const at::Tensor& offsets) {
   check_same_device(order, "order", offsets, "offsets");
 }
 
+// Checks shared by segment_max and segment_sum on both backends.
+inline void check_segment_reduce_args(const at::Tensor& feats, const at::Tensor& order,
+                                      const at::Tensor& offsets) {
+  check_dim(feats, 2, "feats");
+  check_floating(feats, "feats");
+  check_segments(order, offsets);
+  check_same_device(feats, "feats", order, "order");
+}
+
 // Defined in arg_checks.cpp; shared by the CPU and CUDA kernels.
 struct GridSpec;
 GridSpec check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,

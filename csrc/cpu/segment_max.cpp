@@ -5,7 +5,6 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include <cmath>
 
 #include "segments.h"
 
@@ -40,13 +39,13 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
       for (int64_t j = off[p] + 1; j < off[p + 1]; ++j) {
         const int64_t point = ord[j];
         const scalar_t* frow = f + point * c;
+        // Branch-free so that the compiler can vectorise the channel loop.
         for (int64_t k = 0; k < c; ++k) {
           const acc_t best = static_cast<acc_t>(orow[k]);
           const acc_t v = static_cast<acc_t>(frow[k]);
-          if (!std::isnan(best) && (std::isnan(v) || v > best)) {
-            orow[k] = frow[k];
-            arow[k] = point;
-          }
+          const bool take = (v > best) | ((v != v) & (best == best));
+          orow[k] = take ? frow[k] : orow[k];
+          arow[k] = take ? point : arow[k];
         }
       }
     }
@@ -56,9 +55,7 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
 std::tuple<at::Tensor, at::Tensor> segment_max_cpu(const at::Tensor& feats_in,
                                                    const at::Tensor& order,
                                                    const at::Tensor& offsets) {
-  check_dim(feats_in, 2, "feats");
-  check_floating(feats_in, "feats");
-  check_same_device(feats_in, "feats", order, "order");
+  check_segment_reduce_args(feats_in, order, offsets);
   const at::Tensor feats = feats_in.contiguous();
   check_segments_cpu(order, offsets, feats.size(0));
   const int64_t m = offsets.size(0) - 1;

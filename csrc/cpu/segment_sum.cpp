@@ -38,9 +38,7 @@ void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
 
 at::Tensor segment_sum_cpu(const at::Tensor& feats_in, const at::Tensor& order,
                            const at::Tensor& offsets) {
-  check_dim(feats_in, 2, "feats");
-  check_floating(feats_in, "feats");
-  check_same_device(feats_in, "feats", order, "order");
+  check_segment_reduce_args(feats_in, order, offsets);
   const at::Tensor feats = feats_in.contiguous();
   check_segments_cpu(order, offsets, feats.size(0));
   at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());

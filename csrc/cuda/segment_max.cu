@@ -39,10 +39,7 @@ struct MaxReducer {
 std::tuple<at::Tensor, at::Tensor> segment_max_cuda(const at::Tensor& feats_in,
                                                     const at::Tensor& order,
                                                     const at::Tensor& offsets) {
-  check_dim(feats_in, 2, "feats");
-  check_floating(feats_in, "feats");
-  check_segments(order, offsets);
-  check_same_device(feats_in, "feats", order, "order");
+  check_segment_reduce_args(feats_in, order, offsets);
   c10::cuda::CUDAGuard guard(feats_in.device());
   const at::Tensor feats = feats_in.contiguous();
   const int64_t m = offsets.size(0) - 1;
