@@ -1,4 +1,5 @@
-// Full validation of CSR pillar segments on the CPU (cheap there: one pass over order/offsets).
+// Value checks of CSR pillar segments on the CPU (cheap there: one pass over order/offsets);
+// callers have already run check_segments (shapes and dtypes).
 #pragma once
 
 #include "../checks.h"
@@ -7,7 +8,6 @@ namespace polarstream {
 
 inline void check_segments_cpu(const at::Tensor& order, const at::Tensor& offsets,
                                int64_t num_points) {
-  check_segments(order, offsets);
   TORCH_CHECK(order.is_contiguous() && offsets.is_contiguous(),
               "order and offsets must be contiguous");
   const int64_t* off = offsets.data_ptr<int64_t>();
