@@ -47,12 +47,15 @@ def maps_from_targets(targets, shape):
 def test_targets_decode_back_to_the_boxes(rng):
     config = small_config(4)
     head_grid = grid_at_stride(config.sector_grid, config.head_stride)
-    boxes = random_boxes(rng, 3, config.sector_grid)
     velocities = torch.from_numpy(rng.normal(0, 3, (3, 2))).float()
     labels = torch.tensor([0, 4, 8])
-    targets = detection_targets(boxes[None], velocities[None], labels[None],
-                                torch.ones(1, 3, dtype=torch.bool), head_grid, 10, True,
-                                config.loss)
+    while True:  # one object per head cell: a shared cell keeps only one regression target
+        boxes = random_boxes(rng, 3, config.sector_grid)
+        targets = detection_targets(boxes[None], velocities[None], labels[None],
+                                    torch.ones(1, 3, dtype=torch.bool), head_grid, 10, True,
+                                    config.loss)
+        if len(set(targets.cells[0].tolist())) == 3:
+            break
     rows, cols = head_grid.shape
     maps = maps_from_targets(targets, (1, 10, rows, cols))
     decoded = decode_detections(maps, head_grid, config.postprocess, True)[0]
