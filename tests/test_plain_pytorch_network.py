@@ -69,9 +69,17 @@ class Recorder:
 
 
 def assert_detections_close(actual, expected):
-    assert actual.labels.tolist() == expected.labels.tolist()
-    for a, e in zip(actual[:3], expected[:3]):
-        torch.testing.assert_close(a, e, **TOL)
+    """Same boxes, labels and scores; boxes whose scores tie within fp32 rounding may come in
+    either order, so each box is matched to its counterpart (same label, close values)."""
+    assert actual.labels.shape == expected.labels.shape
+    rows = [torch.cat([d.boxes, d.velocities, d.scores[:, None]], dim=1) for d in (actual, expected)]
+    close = (rows[0][:, None] - rows[1][None]).abs() <= TOL["atol"] + TOL["rtol"] * rows[1][None].abs()
+    match = close.all(dim=2) & (actual.labels[:, None] == expected.labels[None])
+    assert (match.sum(dim=1) == 1).all() and (match.sum(dim=0) == 1).all(), "unmatched boxes"
+    partner = match.int().argmax(dim=1)
+    moved = partner != torch.arange(len(partner))
+    assert ((expected.scores[moved] - actual.scores[moved]).abs() <= 2 * TOL["atol"]).all(), \
+        "boxes out of order beyond a score tie"
 
 
 def assert_streams_agree(config, rng):

@@ -5,7 +5,7 @@ import argparse
 import json
 import os
 import statistics
-from typing import Dict, List
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -14,10 +14,14 @@ from tqdm import tqdm
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
 from polarstream.models.checkpoint import load_model
-from polarstream.streaming.runtime import StreamingRuntime, SweepResult
+from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepResult
 from polarstream.streaming.timing import STAGES
 
 LATENCY_NAME = "latency.json"
+# on_sector(points [Ni, 5], keyframe [Ni] bool, result) after each sector of a sweep.
+SectorCallback = Callable[[np.ndarray, np.ndarray, SectorResult], None]
+# on_item(dataset index, item) -> the on_sector callback of that item's sweep, or None.
+ItemCallback = Callable[[int, Dict], Optional[SectorCallback]]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,12 +44,66 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def stream_cloud(runtime: StreamingRuntime, points: np.ndarray, num_keyframe: int,
-                 pose: np.ndarray) -> SweepResult:
-    """Feeds one accumulated cloud ``[N, 5]`` sector by sector and ends the sweep."""
+                 pose: np.ndarray, on_sector: Optional[SectorCallback] = None) -> SweepResult:
+    """Feeds one accumulated cloud ``[N, 5]`` sector by sector and ends the sweep.
+
+    ``on_sector(points [Ni, 5], keyframe [Ni] bool, result)`` is called after every sector.
+    """
     for sector in slice_points(points, runtime.num_sectors):
-        runtime.process_sector(points[sector.indices], sector.sector, pose,
-                               indices=sector.indices, keyframe=sector.indices < num_keyframe)
+        keyframe = sector.indices < num_keyframe
+        result = runtime.process_sector(points[sector.indices], sector.sector, pose,
+                                        indices=sector.indices, keyframe=keyframe)
+        if on_sector is not None:
+            on_sector(points[sector.indices], keyframe, result)
     return runtime.end_sweep()
+
+
+def stream_item(runtime: StreamingRuntime, item: Dict,
+                on_sector: Optional[SectorCallback] = None) -> SweepResult:
+    """Streams one dataset item as a fresh stream: in bidirectional mode its previous cloud first
+    (the previous sweep), then its own cloud (``on_sector`` sees only the latter's sectors)."""
+    pose, token = item["global_from_lidar"], item["sample_token"]
+    runtime.reset()
+    if runtime.config.context == ContextMode.BIDIRECTIONAL and "prev_points" in item:
+        previous = item["prev_points"]
+        stream_cloud(runtime, previous, len(previous), pose @ item["prev_to_current"])
+    num_key = item["num_keyframe_points"]
+    sweep = stream_cloud(runtime, item["points"], num_key, pose, on_sector)
+    if not torch.equal(sweep.point_indices, torch.arange(num_key)):
+        raise RuntimeError(f"{token}: the sweep did not label every key-frame point")
+    return sweep
+
+
+def stream_samples(runtime: StreamingRuntime, dataset, indices: Sequence[int], out: str,
+                   on_item: Optional[ItemCallback] = None) -> List[Dict]:
+    """Streams the dataset items ``indices`` and writes their results into ``out``.
+
+    Writes ``detection_results.json`` (exactly these samples' tokens), ``lidarseg/<split>`` and
+    ``panoptic/<split>``; returns one latency record per sector (sample token, sector, stages).
+    ``on_item(index, item)`` may return an ``on_sector`` callback for that item's sweep.
+    """
+    from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
+    from polarstream.eval.evaluate import DETECTION_RESULTS_NAME
+    from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
+
+    os.makedirs(out, exist_ok=True)
+    detections, latencies, tokens = {}, [], []
+    context = runtime.config.context.value
+    for i in tqdm(indices, desc=f"stream n={runtime.num_sectors} {context}", unit="sample"):
+        item = dataset[i]
+        token = item["sample_token"]
+        sweep = stream_item(runtime, item, on_item(i, item) if on_item is not None else None)
+        found = sweep.detections
+        detections[token] = lidar_detections_to_results(
+            token, item["global_from_lidar"], found.boxes.double().numpy(),
+            found.velocities.double().numpy(), found.labels.numpy(), found.scores.double().numpy())
+        write_lidarseg(out, dataset.split, item["lidar_token"], sweep.labels.numpy())
+        write_panoptic(out, dataset.split, item["lidar_token"], sweep.panoptic.numpy())
+        latencies += [{"sample_token": token, "sector": s, **t.as_dict()}
+                      for s, t in zip(sweep.sectors, sweep.timings)]
+        tokens.append(token)
+    write_detection_results(os.path.join(out, DETECTION_RESULTS_NAME), detections, tokens)
+    return latencies
 
 
 def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
@@ -53,6 +111,16 @@ def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
     keys = STAGES + ("runtime", "capture", "end_to_end")
     summary = {f"sector_{k}_ms": statistics.fmean(r[k] for r in records) for k in keys}
     summary["sweep_runtime_ms"] = summary["sector_runtime_ms"] * num_sectors
+    return summary
+
+
+def write_latency(out: str, records: List[Dict], device: str, num_sectors: int,
+                  context: ContextMode) -> Dict[str, float]:
+    """Writes ``latency.json`` (summary + per-sector records) into ``out``; returns the summary."""
+    summary = latency_summary(records, num_sectors)
+    with open(os.path.join(out, LATENCY_NAME), "w") as f:
+        json.dump({"device": device, "sectors": num_sectors, "context": ContextMode(context).value,
+                   "summary": summary, "per_sector": records}, f, indent=1)
     return summary
 
 
@@ -64,59 +132,36 @@ def format_latency(summary: Dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def check_device(device: str) -> None:
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda but no CUDA device is available")
+
+
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
     from polarstream.data.dataset import LidarKeyframeDataset
-    from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
-    from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all, format_summary
-    from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
+    from polarstream.eval.evaluate import evaluate_all, format_summary
 
-    if args.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda but no CUDA device is available")
+    check_device(args.device)
     context = ContextMode(args.context)
     torch.manual_seed(args.seed)
     model = load_model(args.checkpoint, paper_config(args.sectors, context))
-    model = _with_streaming(model, args.sectors, context).to(args.device).eval()
+    model = with_streaming(model, args.sectors, context).to(args.device).eval()
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=args.nsweeps,
                                    with_previous=context == ContextMode.BIDIRECTIONAL,
                                    cache_dir=args.cache_dir, nusc=nusc)
-    os.makedirs(args.out, exist_ok=True)
     runtime = StreamingRuntime(model, torch.device(args.device))
-    detections, latencies = {}, []
-    for i in tqdm(range(len(dataset)), desc=f"stream n={args.sectors} {context.value}", unit="sample"):
-        item = dataset[i]
-        pose, token = item["global_from_lidar"], item["sample_token"]
-        runtime.reset()
-        if context == ContextMode.BIDIRECTIONAL and "prev_points" in item:
-            previous = item["prev_points"]
-            stream_cloud(runtime, previous, len(previous), pose @ item["prev_to_current"])
-        num_key = item["num_keyframe_points"]
-        sweep = stream_cloud(runtime, item["points"], num_key, pose)
-        if not torch.equal(sweep.point_indices, torch.arange(num_key)):
-            raise RuntimeError(f"{token}: the sweep did not label every key-frame point")
-        found = sweep.detections
-        detections[token] = lidar_detections_to_results(
-            token, pose, found.boxes.double().numpy(), found.velocities.double().numpy(),
-            found.labels.numpy(), found.scores.double().numpy())
-        write_lidarseg(args.out, args.split, item["lidar_token"], sweep.labels.numpy())
-        write_panoptic(args.out, args.split, item["lidar_token"], sweep.panoptic.numpy())
-        latencies += [{"sample_token": token, "sector": s, **t.as_dict()}
-                      for s, t in zip(sweep.sectors, sweep.timings)]
-    write_detection_results(os.path.join(args.out, DETECTION_RESULTS_NAME), detections,
-                            [s["sample_token"] for s in dataset.samples])
-    summary = latency_summary(latencies, args.sectors)
-    with open(os.path.join(args.out, LATENCY_NAME), "w") as f:
-        json.dump({"device": args.device, "sectors": args.sectors, "context": context.value,
-                   "summary": summary, "per_sector": latencies}, f, indent=1)
+    latencies = stream_samples(runtime, dataset, range(len(dataset)), args.out)
+    summary = write_latency(args.out, latencies, args.device, args.sectors, context)
     print(format_summary(evaluate_all(nusc, args.out, args.split)))
     print(format_latency(summary))
     return 0
 
 
-def _with_streaming(model: PolarStreamModel, num_sectors: int,
-                    context: ContextMode) -> PolarStreamModel:
+def with_streaming(model: PolarStreamModel, num_sectors: int,
+                   context: ContextMode) -> PolarStreamModel:
     """The same weights run with another sector count and context mode."""
     streamed = PolarStreamModel(model.config.with_streaming(num_sectors, context))
     streamed.load_state_dict(model.state_dict())

@@ -98,8 +98,26 @@ def _positions(agents, layout, t):
     return xy, heading
 
 
-def agent_solids(agents: Agents, xy: np.ndarray, yaw: np.ndarray):
-    """Solid parts of all agents at the given poses -> (boxes, ellipsoids) Primitives."""
+@dataclass
+class AgentParts:
+    """The solid parts of one kind of all agents, in agent-local coordinates (Q parts).
+
+    kind 'box' or 'ellipsoid'; agent (Q,) index of the owning agent; offset (Q, 2) part centre
+    along the agent's heading and to its left; z (Q,) part centre height; size (Q, 3) box extents
+    or ellipsoid semi-axes; label (Q,) raw lidarseg index, instance (Q,) = agent + 1, reflectance (Q,).
+    """
+    kind: str
+    agent: np.ndarray
+    offset: np.ndarray
+    z: np.ndarray
+    size: np.ndarray
+    label: np.ndarray
+    instance: np.ndarray
+    reflectance: np.ndarray
+
+
+def agent_parts(agents: Agents):
+    """The solid parts of every agent -> (box parts, ellipsoid parts) AgentParts."""
     rows = {'box': [], 'ellipsoid': []}
     for k, category in enumerate(agents.category):
         l, w, h = agents.size[k]
@@ -108,22 +126,27 @@ def agent_solids(agents: Agents, xy: np.ndarray, yaw: np.ndarray):
         else:
             parts = PARTS[category]
         reflectance = next(v for key, v in REFLECTANCE.items() if category.startswith(key))
-        c, s = np.cos(yaw[k]), np.sin(yaw[k])
         for kind, fx, fy, z0, z1, fl, fw in parts:
-            px, py = fx * l, fy * w
             size = (max(fl * l - 2 * _SHRINK, 0.05), max(fw * w - 2 * _SHRINK, 0.05),
                     max((z1 - z0) * h - _SHRINK, 0.03))
             if kind == 'ellipsoid':
                 size = (size[0] / 2, size[1] / 2, size[2] / 2)
-            z_center = (z0 + z1) / 2 * h
-            rows[kind].append((xy[k, 0] + c * px - s * py, xy[k, 1] + s * px + c * py, z_center,
-                               *size, yaw[k], RAW[category], k + 1, reflectance))
+            rows[kind].append((k, fx * l, fy * w, (z0 + z1) / 2 * h, *size, RAW[category], k + 1, reflectance))
     out = []
     for kind in ('box', 'ellipsoid'):
         a = np.array(rows[kind], dtype=float).reshape(-1, 10)
-        out.append(Primitives(kind, a[:, 0:3], a[:, 3:6], a[:, 6], a[:, 7].astype(np.int64),
-                              a[:, 8].astype(np.int64), a[:, 9]))
-    return out
+        out.append(AgentParts(kind, a[:, 0].astype(np.int64), a[:, 1:3], a[:, 3], a[:, 4:7],
+                              a[:, 7].astype(np.int64), a[:, 8].astype(np.int64), a[:, 9]))
+    return tuple(out)
+
+
+def agent_solids(parts: AgentParts, xy: np.ndarray, yaw: np.ndarray) -> Primitives:
+    """World solids of the parts for agent poses xy (K, 2), yaw (K,)."""
+    part_yaw = yaw[parts.agent]
+    c, s = np.cos(part_yaw), np.sin(part_yaw)
+    px, py = parts.offset[:, 0], parts.offset[:, 1]
+    centre = np.stack([xy[parts.agent, 0] + c * px - s * py, xy[parts.agent, 1] + s * px + c * py, parts.z], 1)
+    return Primitives(parts.kind, centre, parts.size, part_yaw, parts.label, parts.instance, parts.reflectance)
 
 
 class _Spawner:

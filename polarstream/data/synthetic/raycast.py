@@ -1,13 +1,21 @@
-"""Vectorised ray casting against yaw-oriented boxes, axis-aligned ellipsoids and the ground plane.
+"""Exact ray casting of one lidar revolution against yaw-oriented boxes, axis-aligned ellipsoids and
+the ground plane.
 
-Rays are only tested against the primitives whose azimuth span (seen from the ray origin) contains
-the ray's azimuth, which keeps a sweep at a few hundred thousand ray-primitive tests.
+A solid is tested only against the rays that can reach it: the rays inside its azimuth span (seen
+from the ray origin) on the beams whose elevations meet its height range (``RayGrid.pairs``). The
+bounds hold for the whole solid, so culling never loses a hit; a sweep costs tens of thousands of
+ray-solid tests instead of rays x solids.
 """
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-_AZIMUTH_MARGIN = 0.01  # rad added to every primitive's azimuth span
+from polarstream.data.synthetic.raygrid import RayGrid
+
+_INSIDE = 0.05   # m: a ray origin this close to a solid's footprint sees it all around
+_MARGIN = 1e-6   # rad added to every azimuth and elevation bound against rounding
+_FIELDS = ('center', 'size', 'yaw', 'label', 'instance', 'reflectance')
 
 
 @dataclass
@@ -30,6 +38,10 @@ class Primitives:
     def __len__(self):
         return len(self.center)
 
+    def take(self, index) -> 'Primitives':
+        """The solids at ``index`` (integer array or boolean mask)."""
+        return Primitives(self.kind, *[getattr(self, f)[index] for f in _FIELDS])
+
     @staticmethod
     def concatenate(kind: str, parts):
         """Join several Primitives of the same kind."""
@@ -37,160 +49,190 @@ class Primitives:
         if not parts:
             return Primitives(kind, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
                               np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
-        return Primitives(kind, *[np.concatenate([getattr(p, f) for p in parts])
-                                  for f in ('center', 'size', 'yaw', 'label', 'instance', 'reflectance')])
+        return Primitives(kind, *[np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS])
 
 
 @dataclass
 class Hits:
-    """Nearest hit per ray (R rays): distance t (inf = none), normal (R, 3) and the hit solid's
-    label, instance and reflectance (undefined where t is inf)."""
+    """Nearest hit per ray (R rays): distance t (inf = none), |cosine| of the incidence angle and
+    the hit solid's label, instance and reflectance (undefined where t is inf)."""
     t: np.ndarray
-    normal: np.ndarray
+    cos_incidence: np.ndarray
     label: np.ndarray
     instance: np.ndarray
     reflectance: np.ndarray
 
 
-def _azimuth_span(origin, prims: Primitives, max_range: float):
-    """Centre azimuth, half width (rad; >= pi means all around) and reachability of each solid."""
-    offset = prims.center[:, :2] - origin[:2]
-    distance = np.hypot(offset[:, 0], offset[:, 1])
-    centre = np.arctan2(offset[:, 1], offset[:, 0])
-    if prims.kind == 'box':
-        half = prims.size[:, :2] / 2
-        radius = np.hypot(half[:, 0], half[:, 1])
-        cos, sin = np.cos(prims.yaw), np.sin(prims.yaw)
-        corner_sign = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
-        local = corner_sign[None] * half[:, None]                      # (P, 4, 2)
-        corners = np.stack([cos[:, None] * local[..., 0] - sin[:, None] * local[..., 1],
-                            sin[:, None] * local[..., 0] + cos[:, None] * local[..., 1]], -1)
-        corners = corners + offset[:, None]
-        angles = np.arctan2(corners[..., 1], corners[..., 0]) - centre[:, None]
-        angles = (angles + np.pi) % (2 * np.pi) - np.pi
-        width = np.abs(angles).max(axis=1)
-        # Origin inside the footprint (or nearly): the solid surrounds the ray origin.
-        local_origin_x = cos * -offset[:, 0] + sin * -offset[:, 1]
-        local_origin_y = -sin * -offset[:, 0] + cos * -offset[:, 1]
-        inside = (np.abs(local_origin_x) <= half[:, 0] + 0.05) & (np.abs(local_origin_y) <= half[:, 1] + 0.05)
-    else:
-        radius = prims.size[:, :2].max(axis=1)
-        inside = distance <= radius + 0.05
-        width = np.arcsin(np.clip(radius / np.maximum(distance, 1e-9), 0.0, 1.0))
-    width = np.where(inside, np.pi, width + _AZIMUTH_MARGIN)
-    reachable = distance - radius <= max_range
-    return centre, width, reachable
-
-
-def _candidate_pairs(origin, ray_azimuth_sorted, prims: Primitives, max_range: float):
-    """(ray position in the azimuth-sorted order, primitive index) pairs to test."""
-    centre, width, reachable = _azimuth_span(origin, prims, max_range)
-    starts, stops, owners = [], [], []
-    for lo, hi, idx in _wrapped_intervals(centre, width, np.flatnonzero(reachable)):
-        starts.append(np.searchsorted(ray_azimuth_sorted, lo, 'left'))
-        stops.append(np.searchsorted(ray_azimuth_sorted, hi, 'right'))
-        owners.append(idx)
-    start, stop, owner = (np.concatenate(a) for a in (starts, stops, owners))
-    counts = np.maximum(stop - start, 0)
-    total = int(counts.sum())
-    first = np.repeat(np.cumsum(counts) - counts, counts)
-    ray_pos = np.repeat(start, counts) + (np.arange(total) - first)
-    return ray_pos, np.repeat(owner, counts)
-
-
-def _wrapped_intervals(centre, width, indices):
-    """Split azimuth intervals [centre - width, centre + width] at the +-pi seam."""
-    c, w = centre[indices], width[indices]
-    full = w >= np.pi
-    lo, hi = c - w, c + w
-    part = ~full
-    yield np.full(full.sum(), -np.inf), np.full(full.sum(), np.inf), indices[full]
-    yield np.maximum(lo[part], -np.pi), np.minimum(hi[part], np.pi), indices[part]
-    low_wrap = part & (lo < -np.pi)
-    yield lo[low_wrap] + 2 * np.pi, np.full(low_wrap.sum(), np.pi), indices[low_wrap]
-    high_wrap = part & (hi > np.pi)
-    yield np.full(high_wrap.sum(), -np.pi), hi[high_wrap] - 2 * np.pi, indices[high_wrap]
-
-
-def _intersect_boxes(origin, directions, prims: Primitives, index):
-    """Entry distance (P,) (inf = miss) and outward normals (P, 3) for ray/box pairs."""
-    cos, sin = np.cos(prims.yaw[index]), np.sin(prims.yaw[index])
-    rel = origin[None] - prims.center[index]
-    o = np.stack([cos * rel[:, 0] + sin * rel[:, 1], -sin * rel[:, 0] + cos * rel[:, 1], rel[:, 2]], 1)
-    d = np.stack([cos * directions[:, 0] + sin * directions[:, 1],
-                  -sin * directions[:, 0] + cos * directions[:, 1], directions[:, 2]], 1)
-    half = prims.size[index] / 2
-    with np.errstate(divide='ignore', invalid='ignore'):
-        inv = 1.0 / d
-        t1, t2 = (-half - o) * inv, (half - o) * inv
-    near, far = np.fmin(t1, t2), np.fmax(t1, t2)
-    axis = np.argmax(near, axis=1)
-    t_near, t_far = near.max(axis=1), far.min(axis=1)
-    t = np.where((t_near <= t_far) & (t_near > 0), t_near, np.inf)
-    local_normal = np.zeros_like(o)
-    rows = np.arange(len(o))
-    local_normal[rows, axis] = -np.sign(d[rows, axis])
-    normal = np.stack([cos * local_normal[:, 0] - sin * local_normal[:, 1],
-                       sin * local_normal[:, 0] + cos * local_normal[:, 1], local_normal[:, 2]], 1)
-    return t, normal
-
-
-def _intersect_ellipsoids(origin, directions, prims: Primitives, index):
-    """Entry distance (P,) (inf = miss) and outward normals (P, 3) for ray/ellipsoid pairs."""
-    radii = prims.size[index]
-    o = (origin[None] - prims.center[index]) / radii
-    d = directions / radii
-    a = (d * d).sum(1)
-    b = (o * d).sum(1)
-    c = (o * o).sum(1) - 1.0
-    disc = b * b - a * c
-    with np.errstate(invalid='ignore'):
-        t = (-b - np.sqrt(disc)) / a
-    t = np.where((disc >= 0) & (t > 0), t, np.inf)
-    point = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
-    normal = point / radii
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    return t, normal
-
-
-def cast(origin: np.ndarray, directions: np.ndarray, solids, max_range: float) -> Hits:
-    """Nearest solid hit for every ray.
+def cast(origin: np.ndarray, grid: RayGrid, solids: Sequence[Primitives], max_range: float) -> Hits:
+    """Nearest solid hit for every ray of the grid.
 
     :param origin: (3,) ray origin (world frame).
-    :param directions: (R, 3) unit directions (world frame).
-    :param solids: iterable of Primitives.
+    :param grid: the revolution's world-frame rays.
+    :param solids: Primitives of kind 'box' or 'ellipsoid'.
     :param max_range: hits farther than this are ignored (m).
     """
-    n = len(directions)
-    azimuth = np.arctan2(directions[:, 1], directions[:, 0])
-    order = np.argsort(azimuth, kind='stable')
-    azimuth_sorted = azimuth[order]
-    best_t = np.full(n, np.inf)
-    hits = Hits(best_t, np.zeros((n, 3)), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+    best = np.full(grid.size, np.inf)
+    found = []
     for prims in solids:
-        if not len(prims):
+        view = (_BoxView if prims.kind == 'box' else _EllipsoidView)(origin, prims, max_range)
+        if not len(view.index):
             continue
-        ray_pos, index = _candidate_pairs(origin, azimuth_sorted, prims, max_range)
-        if not len(index):
-            continue
-        ray = order[ray_pos]
-        intersect = _intersect_boxes if prims.kind == 'box' else _intersect_ellipsoids
-        t, normal = intersect(origin, directions[ray], prims, index)
-        t = np.where(t <= max_range, t, np.inf)
-        keep = np.isfinite(t)
-        ray, index, t, normal = ray[keep], index[keep], t[keep], normal[keep]
-        np.minimum.at(best_t, ray, t)
-        win = t == best_t[ray]
-        ray, index = ray[win], index[win]
-        hits.normal[ray] = normal[win]
-        hits.label[ray] = prims.label[index]
-        hits.instance[ray] = prims.instance[index]
-        hits.reflectance[ray] = prims.reflectance[index]
+        ray, solid = grid.pairs(*view.rows())
+        t = view.distance(grid, ray, solid)
+        hit = t <= max_range
+        ray, solid, t = ray[hit], solid[hit], t[hit]
+        np.minimum.at(best, ray, t)
+        found.append((prims, view, ray, solid, t))
+    hits = Hits(best, np.zeros(grid.size), np.zeros(grid.size, np.int64), np.zeros(grid.size, np.int64),
+                np.zeros(grid.size))
+    for prims, view, ray, solid, t in found:
+        win = t == best[ray]
+        ray, solid, t = ray[win], solid[win], t[win]
+        hits.cos_incidence[ray] = view.cos_incidence(grid, ray, solid, t)
+        source = view.index[solid]
+        hits.label[ray] = prims.label[source]
+        hits.instance[ray] = prims.instance[source]
+        hits.reflectance[ray] = prims.reflectance[source]
     return hits
 
 
-def ground_distance(origin: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
-    """Distance (R,) along each ray to the ground plane z = 0 (inf if not hit within max_range)."""
+def ground_distance(origin: np.ndarray, dz: np.ndarray, max_range: float) -> np.ndarray:
+    """Distance (R,) along each ray to the ground plane z = 0 (inf if not hit within max_range).
+
+    :param dz: (R,) z components of the unit ray directions.
+    """
     with np.errstate(divide='ignore', invalid='ignore'):
-        t = -origin[2] / directions[:, 2]
-    return np.where((directions[:, 2] < 0) & (t <= max_range), t, np.inf)
+        t = -origin[2] / dz
+    return np.where((dz < 0) & (t <= max_range), t, np.inf)
+
+
+class _View:
+    """The reachable solids of one kind seen from a ray origin (subclasses fill the bounds).
+
+    index (S,): positions of the reachable solids in the Primitives; azimuth (S,) of the centre,
+    az_lo / az_hi (S,) span around it (rad), inside (S,) True where the origin is (almost) in the
+    footprint, el_lo / el_hi (S,) elevation bounds (rad).
+    """
+    index: np.ndarray
+    azimuth: np.ndarray
+    az_lo: np.ndarray
+    az_hi: np.ndarray
+    inside: np.ndarray
+    el_lo: np.ndarray
+    el_hi: np.ndarray
+
+    def _set_elevation(self, bottom, top, rho_min, rho_max):
+        """Elevation bounds of a solid between heights bottom..top (relative to the origin) whose
+        footprint lies at horizontal distances rho_min..rho_max."""
+        self.el_lo = np.arctan2(bottom, np.where(bottom <= 0, rho_min, rho_max)) - _MARGIN
+        self.el_hi = np.arctan2(top, np.where(top >= 0, rho_min, rho_max)) + _MARGIN
+
+    def rows(self):
+        """Azimuth intervals within [-pi, pi] (split at the seam) for RayGrid.pairs."""
+        lo = self.azimuth + self.az_lo - _MARGIN
+        hi = self.azimuth + self.az_hi + _MARGIN
+        lo, hi = np.where(self.inside, -np.pi, lo), np.where(self.inside, np.pi, hi)
+        solid = np.arange(len(lo))
+        low, high = lo < -np.pi, hi > np.pi
+        owner = np.concatenate([solid, solid[low], solid[high]])
+        az_lo = np.concatenate([np.maximum(lo, -np.pi), lo[low] + 2 * np.pi, np.full(high.sum(), -np.pi)])
+        az_hi = np.concatenate([np.minimum(hi, np.pi), np.full(low.sum(), np.pi), hi[high] - 2 * np.pi])
+        return owner, az_lo, az_hi, self.el_lo[owner], self.el_hi[owner]
+
+
+class _BoxView(_View):
+    """Boxes as slabs in their local frames: table (8, S) rows cos yaw, sin yaw and, per local axis,
+    the lower and upper face offsets from the ray origin."""
+
+    def __init__(self, origin, prims: Primitives, max_range):
+        offset = prims.center - origin
+        cos, sin = np.cos(prims.yaw), np.sin(prims.yaw)
+        half = prims.size / 2
+        ox = -(cos * offset[:, 0] + sin * offset[:, 1])     # ray origin in box-local coordinates
+        oy = sin * offset[:, 0] - cos * offset[:, 1]
+        gap_x, gap_y = np.abs(ox) - half[:, 0], np.abs(oy) - half[:, 1]
+        rho_min = np.hypot(np.maximum(gap_x, 0.0), np.maximum(gap_y, 0.0))
+        self.index = np.flatnonzero(rho_min <= max_range)
+        i = self.index
+        cos, sin, ox, oy, half, offset, rho_min = cos[i], sin[i], ox[i], oy[i], half[i], offset[i], rho_min[i]
+        hx, hy, hz, oz = half[:, 0], half[:, 1], half[:, 2], -offset[:, 2]
+        self.table = np.stack([cos, sin, -hx - ox, hx - ox, -hy - oy, hy - oy, -hz - oz, hz - oz])
+        self.azimuth = np.arctan2(offset[:, 1], offset[:, 0])
+        u = np.stack([hx, hx, -hx, -hx], 1) - ox[:, None]   # footprint corners relative to the origin
+        v = np.stack([hy, -hy, hy, -hy], 1) - oy[:, None]
+        corner = np.arctan2(sin[:, None] * u + cos[:, None] * v, cos[:, None] * u - sin[:, None] * v)
+        relative = (corner - self.azimuth[:, None] + np.pi) % (2 * np.pi) - np.pi
+        self.az_lo, self.az_hi = relative.min(axis=1), relative.max(axis=1)
+        self.inside = rho_min <= _INSIDE
+        self._set_elevation(offset[:, 2] - hz, offset[:, 2] + hz, rho_min,
+                            np.hypot(np.abs(ox) + hx, np.abs(oy) + hy))
+
+    def _slabs(self, grid, ray, solid):
+        """Per-axis (near, far) slab distances and local directions for ray/box pairs."""
+        cos, sin, lx, hx, ly, hy, lz, hz = self.table[:, solid]
+        dx, dy, dz = grid.d[:, ray]
+        local_x, local_y = cos * dx + sin * dy, cos * dy - sin * dx
+        slabs = []
+        with np.errstate(divide='ignore', invalid='ignore'):
+            for lo, hi, d in ((lx, hx, local_x), (ly, hy, local_y), (lz, hz, dz)):
+                inv = 1.0 / d
+                a, b = lo * inv, hi * inv
+                slabs.append((np.fmin(a, b), np.fmax(a, b), d))
+        return slabs
+
+    def distance(self, grid, ray, solid):
+        """Entry distance (N,) of each ray/box pair (inf = miss)."""
+        (nx, fx, _), (ny, fy, _), (nz, fz, _) = self._slabs(grid, ray, solid)
+        near = np.maximum(np.maximum(nx, ny), nz)
+        far = np.minimum(np.minimum(fx, fy), fz)
+        return np.where((near <= far) & (near > 0), near, np.inf)
+
+    def cos_incidence(self, grid, ray, solid, t):
+        """|cos| between each ray and the normal of the face it enters."""
+        (nx, _, dx), (ny, _, dy), (nz, _, dz) = self._slabs(grid, ray, solid)
+        return np.abs(np.where((nx >= ny) & (nx >= nz), dx, np.where(ny >= nz, dy, dz)))
+
+
+class _EllipsoidView(_View):
+    """Ellipsoids in unit-sphere coordinates: table (7, S) rows ray origin (x, y, z) in units of
+    the semi-axes, inverse semi-axes (x, y, z) and |origin|^2 - 1."""
+
+    def __init__(self, origin, prims: Primitives, max_range):
+        offset = prims.center - origin
+        radius = prims.size[:, :2].max(axis=1)   # the footprint lies in this circle
+        distance = np.hypot(offset[:, 0], offset[:, 1])
+        rho_min = np.maximum(distance - radius, 0.0)
+        self.index = np.flatnonzero(rho_min <= max_range)
+        i = self.index
+        offset, radius, distance, rho_min = offset[i], radius[i], distance[i], rho_min[i]
+        inverse = 1.0 / prims.size[i]
+        scaled = -offset * inverse
+        self.table = np.concatenate([scaled.T, inverse.T, [(scaled * scaled).sum(1) - 1.0]])
+        self.azimuth = np.arctan2(offset[:, 1], offset[:, 0])
+        half = np.arcsin(np.clip(radius / np.maximum(distance, 1e-9), 0.0, 1.0))
+        self.az_lo, self.az_hi = -half, half
+        self.inside = distance <= radius + _INSIDE
+        self._set_elevation(offset[:, 2] - prims.size[i, 2], offset[:, 2] + prims.size[i, 2], rho_min,
+                            distance + radius)
+
+    def _scaled(self, grid, ray, solid):
+        ox, oy, oz, ix, iy, iz, c = self.table[:, solid]
+        dx, dy, dz = grid.d[:, ray]
+        return (ox, oy, oz), (dx * ix, dy * iy, dz * iz), (ix, iy, iz), c
+
+    def distance(self, grid, ray, solid):
+        """Entry distance (N,) of each ray/ellipsoid pair (inf = miss)."""
+        (ox, oy, oz), (dx, dy, dz), _, c = self._scaled(grid, ray, solid)
+        a = dx * dx + dy * dy + dz * dz
+        b = ox * dx + oy * dy + oz * dz
+        disc = b * b - a * c
+        with np.errstate(invalid='ignore'):
+            t = (-b - np.sqrt(disc)) / a
+        return np.where((disc >= 0) & (t > 0), t, np.inf)
+
+    def cos_incidence(self, grid, ray, solid, t):
+        """|cos| between each ray and the surface normal where it enters."""
+        (ox, oy, oz), (dx, dy, dz), (ix, iy, iz), _ = self._scaled(grid, ray, solid)
+        nx, ny, nz = (ox + t * dx) * ix, (oy + t * dy) * iy, (oz + t * dz) * iz   # gradient direction
+        wx, wy, wz = grid.d[:, ray]
+        return np.abs(nx * wx + ny * wy + nz * wz) / np.maximum(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-12)

@@ -4,8 +4,9 @@ from dataclasses import dataclass
 import numpy as np
 from pyquaternion import Quaternion
 
-from polarstream.data.synthetic.agents import Agents, agent_poses, agent_solids, spawn_agents
+from polarstream.data.synthetic.agents import Agents, agent_parts, agent_poses, agent_solids, spawn_agents
 from polarstream.data.synthetic.raycast import Primitives, cast, ground_distance
+from polarstream.data.synthetic.raygrid import RayGrid
 from polarstream.data.synthetic.sensor import LidarSpec, ray_directions, sensor_to_ego
 from polarstream.data.synthetic.street import (LANES_FORWARD, RAW, SIDEWALK_OUTER, StreetLayout,
                                                build_layout)
@@ -38,6 +39,7 @@ class World:
         _clear_site(layout, side, site_s)
         self.layout: StreetLayout = layout
         self.agents: Agents = spawn_agents(rng, layout, self.ego_speed, duration, side, site_s)
+        self._parts = agent_parts(self.agents)
         self._rays, self._ring = ray_directions(spec)
         self._rng = rng
         self._sensor_to_ego = sensor_to_ego()
@@ -64,50 +66,49 @@ class World:
         """Cast one full revolution at time t (the world is frozen during the revolution)."""
         spec, rng = self.spec, self._rng
         pose = self.sensor_pose(t)
-        origin, rotation = pose[:3, 3], pose[:3, :3]
-        directions = self._rays @ rotation.T
+        origin = pose[:3, 3]
+        grid = RayGrid((self._rays @ pose[:3, :3].T).reshape(spec.azimuth_steps, spec.beams, 3))
         xy, yaw = agent_poses(self.agents, self.layout, t)
-        agent_boxes, agent_ellipsoids = agent_solids(self.agents, xy, yaw)
-        solids = [Primitives.concatenate('box', [self.layout.boxes, agent_boxes]),
-                  Primitives.concatenate('ellipsoid', [self.layout.ellipsoids, agent_ellipsoids])]
-        hits = cast(origin, directions, solids, spec.max_range)
-        t_ground = ground_distance(origin, directions, spec.max_range)
-        on_ground = t_ground < hits.t
-        distance = np.where(on_ground, t_ground, hits.t)
-        normal = np.where(on_ground[:, None], np.array([0.0, 0.0, 1.0]), hits.normal)
-        hit_points = origin + distance[:, None] * directions
-        label = np.where(on_ground, 0, hits.label)
+        solids = [Primitives.concatenate('box', [self.layout.boxes, agent_solids(self._parts[0], xy, yaw)]),
+                  Primitives.concatenate('ellipsoid', [self.layout.ellipsoids,
+                                                       agent_solids(self._parts[1], xy, yaw)])]
+        hits = cast(origin, grid, solids, spec.max_range)
+        t_ground = ground_distance(origin, grid.d[2], spec.max_range)
+
+        n = grid.size
+        spurious = rng.random(n, dtype=np.float32) < spec.noise_rate
+        dropped = rng.random(n, dtype=np.float32) < spec.dropout
+        distance = np.minimum(t_ground, hits.t)
+        kept = np.flatnonzero((spurious | ((distance >= spec.min_range) & np.isfinite(distance))) & ~dropped)
+        spurious, distance = spurious[kept], distance[kept]
+        on_ground = (t_ground[kept] < hits.t[kept]) & ~spurious
+        label = hits.label[kept]
         ground = np.flatnonzero(on_ground)
-        label[ground] = self.layout.ground_label(hit_points[ground, 0], hit_points[ground, 1])
-        instance = np.where(on_ground, 0, hits.instance)
-        reflectance = np.where(on_ground, _ground_reflectance(label), hits.reflectance)
+        ground_xy = origin[:2, None] + distance[ground] * grid.d[:2, kept[ground]]
+        label[ground] = self.layout.ground_label(ground_xy[0], ground_xy[1])
+        label[spurious] = RAW['noise']
+        instance = np.where(on_ground | spurious, 0, hits.instance[kept])
+        reflectance = np.where(on_ground, _GROUND_REFLECTANCE[label], hits.reflectance[kept])
+        cos_incidence = np.where(on_ground, np.abs(grid.d[2, kept]), hits.cos_incidence[kept])
 
-        n = len(directions)
-        spurious = rng.random(n) < spec.noise_rate
-        distance = np.where(spurious, rng.uniform(spec.min_range, 25.0, n), distance)
-        label = np.where(spurious, RAW['noise'], label)
-        instance = np.where(spurious, 0, instance)
-        keep = np.isfinite(distance) & (distance >= spec.min_range) & (rng.random(n) >= spec.dropout)
-        distance = np.where(keep, distance + rng.normal(0.0, spec.range_noise, n), 0.0)
-
-        cos_incidence = np.abs((normal * directions).sum(1))
+        noisy = np.flatnonzero(spurious)
+        distance[noisy] = rng.uniform(spec.min_range, 25.0, len(noisy))
+        distance += spec.range_noise * rng.standard_normal(len(kept), dtype=np.float32)
         intensity = 255.0 * reflectance * (0.25 + 0.75 * cos_incidence) * (1.0 - 0.5 * distance / spec.max_range)
-        intensity = np.clip(np.round(intensity + rng.normal(0.0, 2.0, n)), 0, 255)
-        intensity = np.where(spurious, rng.integers(0, 8, n), intensity)
+        intensity += 2.0 * rng.standard_normal(len(kept), dtype=np.float32)
+        intensity = np.clip(np.round(intensity), 0, 255)
+        intensity[noisy] = rng.integers(0, 8, len(noisy))
 
-        points = np.concatenate([distance[:, None] * self._rays, intensity[:, None], self._ring[:, None]], 1)
-        return Sweep(points[keep].astype(np.float32), label[keep].astype(np.uint8), instance[keep])
+        points = np.empty((len(kept), 5), np.float32)
+        points[:, :3] = distance[:, None] * self._rays[kept]
+        points[:, 3] = intensity
+        points[:, 4] = self._ring[kept]
+        return Sweep(points, label.astype(np.uint8), instance)
 
 
-_GROUND_REFLECTANCE = {RAW['flat.driveable_surface']: 0.12, RAW['flat.sidewalk']: 0.25,
-                       RAW['flat.terrain']: 0.3, RAW['flat.other']: 0.18}
-
-
-def _ground_reflectance(label):
-    out = np.zeros(len(label))
-    for raw, value in _GROUND_REFLECTANCE.items():
-        out[label == raw] = value
-    return out
+_GROUND_REFLECTANCE = np.zeros(max(RAW.values()) + 1)
+_GROUND_REFLECTANCE[[RAW['flat.driveable_surface'], RAW['flat.sidewalk'], RAW['flat.terrain'],
+                     RAW['flat.other']]] = (0.12, 0.25, 0.3, 0.18)
 
 
 def _clear_site(layout: StreetLayout, side: int, site_s: float):
@@ -116,7 +117,4 @@ def _clear_site(layout: StreetLayout, side: int, site_s: float):
         prims = getattr(layout, name)
         s, d = layout.main.to_road(prims.center[:, 0], prims.center[:, 1])
         inside = (np.abs(s - site_s) < 12.0) & (np.sign(d) == side) & (np.abs(d) > SIDEWALK_OUTER)
-        keep = ~inside
-        setattr(layout, name, Primitives(prims.kind, *[getattr(prims, f)[keep] for f in
-                                                       ('center', 'size', 'yaw', 'label', 'instance',
-                                                        'reflectance')]))
+        setattr(layout, name, prims.take(~inside))
