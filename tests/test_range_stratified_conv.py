@@ -5,7 +5,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from polarstream.nn import (RangeStratifiedBatchNorm2d, RangeStratifiedConv2d, fold_into_conv)
+from polarstream.nn import (BandAffineConv2d, RangeStratifiedBatchNorm2d, RangeStratifiedConv2d,
+                            fold_into_conv)
 from conftest import DEVICES
 
 
@@ -51,18 +52,45 @@ def test_fold_plain_and_stratified_conv_is_exact(seed, device, relu):
     s, c = 4, 6
     norm = trained_norm(c, s, relu, device)
     x = torch.randn(2, 3, 5, 16, dtype=torch.float64, device=device)
-    for conv in (nn.Conv2d(3, c, 3, padding=1).double().to(device),
-                 nn.Conv2d(3, c, 1, bias=False).double().to(device),
-                 RangeStratifiedConv2d(3, c, 3, s).double().to(device)):
+    convs = (nn.Conv2d(3, c, 3, padding=1).double().to(device),
+             nn.Conv2d(3, c, 1, bias=False).double().to(device),
+             nn.Conv2d(3, c, (3, 5), stride=(1, 2), padding=(1, 2)).double().to(device),
+             RangeStratifiedConv2d(3, c, 3, s).double().to(device))
+    for conv in convs:
+        before = [t.clone() for t in conv.parameters()]
         folded = fold_into_conv(conv, norm)
+        expected = BandAffineConv2d if isinstance(conv, nn.Conv2d) else (nn.Sequential if relu else RangeStratifiedConv2d)
+        assert isinstance(folded, expected)
         with torch.no_grad():
             torch.testing.assert_close(folded(x), norm(conv(x)), rtol=1e-12, atol=1e-12)
+            channels_last = x.contiguous(memory_format=torch.channels_last)
+            torch.testing.assert_close(folded(channels_last), norm(conv(x)), rtol=1e-12, atol=1e-12)
+        for a, b in zip(before, conv.parameters()):
+            assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_folded_shared_conv_in_low_precision(seed, device, dtype):
+    s, c = 4, 8
+    norm = trained_norm(c, s, True, device)
+    conv = nn.Conv2d(5, c, 3, padding=1).to(device)
+    x = torch.randn(2, 5, 6, 32, device=device)
+    with torch.no_grad():
+        expected = norm(conv(x))
+        folded = fold_into_conv(conv, norm).to(dtype)
+        got = folded(x.to(dtype))
+    assert got.dtype == dtype
+    tol = 1e-5 if dtype == torch.float32 else 5e-2
+    torch.testing.assert_close(got.float(), expected, rtol=tol, atol=tol)
 
 
 def test_fold_rejects_unsupported():
     norm = trained_norm(4, 2, False, "cpu")
-    with pytest.raises(ValueError, match="stride 1"):
-        fold_into_conv(nn.Conv2d(3, 4, 3, stride=2, padding=1), norm)
+    with pytest.raises(TypeError, match="nn.Conv2d or RangeStratifiedConv2d"):
+        fold_into_conv(nn.Linear(3, 4), norm)
+    with pytest.raises(RuntimeError, match="divisible|divide"):
+        fold_into_conv(nn.Conv2d(3, 4, 3, padding=0), norm)(torch.randn(1, 3, 4, 9))
     with pytest.raises(ValueError, match="output channels"):
         fold_into_conv(nn.Conv2d(3, 5, 3, padding=1), norm)
     with pytest.raises(ValueError, match="strata"):

@@ -1,8 +1,9 @@
 """``nn.Module``s built on polarstream's native ops."""
 
+from polarstream.nn.band_affine_conv import BandAffineConv2d
 from polarstream.nn.fold import fold_batch_norm, fold_into_conv
 from polarstream.nn.range_stratified_conv import RangeStratifiedConv2d
 from polarstream.nn.range_stratified_norm import RangeStratifiedBatchNorm2d, RangeStratifiedGroupNorm
 
-__all__ = ["RangeStratifiedBatchNorm2d", "RangeStratifiedConv2d", "RangeStratifiedGroupNorm",
+__all__ = ["BandAffineConv2d", "RangeStratifiedBatchNorm2d", "RangeStratifiedConv2d", "RangeStratifiedGroupNorm",
            "fold_batch_norm", "fold_into_conv"]

@@ -7,6 +7,7 @@ from typing import Union
 import torch
 from torch import nn
 
+from polarstream.nn.band_affine_conv import BandAffineConv2d
 from polarstream.nn.range_stratified_conv import RangeStratifiedConv2d
 from polarstream.nn.range_stratified_norm import RangeStratifiedBatchNorm2d
 
@@ -14,47 +15,46 @@ from polarstream.nn.range_stratified_norm import RangeStratifiedBatchNorm2d
 @torch.no_grad()
 def fold_into_conv(conv: Union[nn.Conv2d, RangeStratifiedConv2d],
                    norm: RangeStratifiedBatchNorm2d) -> nn.Module:
-    """Returns a :class:`RangeStratifiedConv2d` equal to ``norm(conv(x))`` with ``norm`` in eval.
+    """Returns a module equal to ``norm(conv(x))`` with ``norm`` in eval (and its ReLU, if any).
 
-    The norm's per-(stratum, channel) scale ``weight / sqrt(running_var + eps)`` multiplies band
-    s's kernel and its shift enters band s's bias, so the result costs one stratified conv. A plain
-    ``nn.Conv2d`` must have an odd square kernel, stride 1, padding ``k // 2``, dilation 1, one
-    group and zero padding; its kernel is copied into every band. With ``norm.relu`` the result is
-    followed by a ReLU. The inputs are not modified.
+    The norm's per-(stratum, channel) scale is ``weight / sqrt(running_var + eps)`` and its shift
+    ``bias - running_mean * scale`` (plus the conv's bias times the scale).
+
+    - :class:`RangeStratifiedConv2d`: the scale multiplies band s's kernel and the shift becomes
+      band s's bias; the result is one stratified conv (followed by ``nn.ReLU`` for ``norm.relu``).
+    - ``nn.Conv2d`` (any stride, padding or groups; its output W must split into the norm's
+      strata): the kernel stays shared and the result is a :class:`BandAffineConv2d`, the dense
+      conv plus one fused per-band scale, shift and ReLU pass.
+
+    The inputs are not modified.
     """
     if not isinstance(norm, RangeStratifiedBatchNorm2d) or norm.running_mean is None:
         raise ValueError("norm must be a RangeStratifiedBatchNorm2d with running statistics")
-    s = norm.num_strata
-    if isinstance(conv, RangeStratifiedConv2d):
-        if conv.num_strata != s:
-            raise ValueError(f"conv has {conv.num_strata} strata, norm has {s}")
-        weight, bias, k = conv.weight, conv.bias, conv.kernel_size
-    elif isinstance(conv, nn.Conv2d):
-        k = conv.kernel_size[0]
-        plain = (conv.kernel_size == (k, k) and k % 2 == 1 and conv.stride == (1, 1)
-                 and conv.padding == (k // 2, k // 2) and conv.dilation == (1, 1)
-                 and conv.groups == 1 and conv.padding_mode == "zeros")
-        if not plain:
-            raise ValueError("conv must have an odd square kernel, stride 1, padding k // 2, "
-                             f"dilation 1, one group and zero padding, got {conv}")
-        weight = conv.weight.unsqueeze(0).expand(s, -1, -1, -1, -1)
-        bias = None if conv.bias is None else conv.bias.unsqueeze(0).expand(s, -1)
-    else:
+    if not isinstance(conv, (nn.Conv2d, RangeStratifiedConv2d)):
         raise TypeError(f"conv must be nn.Conv2d or RangeStratifiedConv2d, got {type(conv).__name__}")
-    if weight.shape[1] != norm.num_features:
-        raise ValueError(f"conv has {weight.shape[1]} output channels, norm has {norm.num_features}")
+    s = norm.num_strata
+    if isinstance(conv, RangeStratifiedConv2d) and conv.num_strata != s:
+        raise ValueError(f"conv has {conv.num_strata} strata, norm has {s}")
+    out_channels = conv.weight.shape[1] if isinstance(conv, RangeStratifiedConv2d) else conv.out_channels
+    if out_channels != norm.num_features:
+        raise ValueError(f"conv has {out_channels} output channels, norm has {norm.num_features}")
     scale = torch.rsqrt(norm.running_var + norm.eps)
     if norm.weight is not None:
         scale = scale * norm.weight
     shift = -norm.running_mean * scale
     if norm.bias is not None:
         shift = shift + norm.bias
-    if bias is not None:
-        shift = shift + bias * scale
-    folded = RangeStratifiedConv2d(weight.shape[2], weight.shape[1], k, s, bias=True)
-    folded = folded.to(device=weight.device, dtype=weight.dtype)
-    folded.weight.copy_(weight * scale.to(weight.dtype)[:, :, None, None, None])
-    folded.bias.copy_(shift.to(weight.dtype))
+    if conv.bias is not None:
+        shift = shift + conv.bias * scale  # [S, C] or [C] (shared conv) broadcast over strata
+    dtype = conv.weight.dtype
+    if isinstance(conv, nn.Conv2d):
+        shared = copy.deepcopy(conv)
+        shared.bias = None
+        return BandAffineConv2d(shared, scale.to(dtype), shift.to(dtype), norm.relu)
+    folded = RangeStratifiedConv2d(conv.in_channels, out_channels, conv.kernel_size, s, bias=True)
+    folded = folded.to(device=conv.weight.device, dtype=dtype)
+    folded.weight.copy_(conv.weight * scale.to(dtype)[:, :, None, None, None])
+    folded.bias.copy_(shift.to(dtype))
     return nn.Sequential(folded, nn.ReLU()) if norm.relu else folded
 
 
