@@ -5,6 +5,8 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
+#include <algorithm>
+
 #include "../context_pad.h"
 
 namespace polarstream {
@@ -40,6 +42,37 @@ void context_pad_kernel(const at::Tensor& x, const c10::optional<at::Tensor>& tr
                                    source_of<scalar_t>(leading)};
   scalar_t* o = out.data_ptr<scalar_t>();
   const int64_t ob = out.stride(0), oc = out.stride(1), oh = out.stride(2), ow = out.stride(3);
+  if (oc == 1 && c_n > 1) {
+    // channels_last: one task per output row (b, row), whose cells hold C contiguous channels.
+    at::parallel_for(0, b_n * hp, 4, [&](int64_t begin, int64_t end) {
+      for (int64_t t = begin; t < end; ++t) {
+        const int64_t row = t % hp, b = t / hp;
+        const int which = row < p ? 0 : (row < p + h ? 1 : 2);
+        const int64_t src_row = which == 0 ? row : (which == 1 ? row - p : row - p - h);
+        scalar_t* orow = o + b * ob + row * oh;
+        const Source<scalar_t>& s = src[which];
+        for (int64_t j = 0; j < q; ++j) {
+          std::fill_n(orow + j * ow, c_n, scalar_t(0));
+          std::fill_n(orow + (q + w + j) * ow, c_n, scalar_t(0));
+        }
+        if (s.data == nullptr) {
+          for (int64_t j = 0; j < w; ++j) std::fill_n(orow + (q + j) * ow, c_n, scalar_t(0));
+          continue;
+        }
+        const scalar_t* srow = s.data + b * s.sb + src_row * s.sh;
+        for (int64_t j = 0; j < w; ++j) {
+          const scalar_t* cell = srow + j * s.sw;
+          scalar_t* ocell = orow + (q + j) * ow;
+          if (s.sc == 1) {
+            std::copy_n(cell, c_n, ocell);
+          } else {
+            for (int64_t c = 0; c < c_n; ++c) ocell[c] = cell[c * s.sc];
+          }
+        }
+      }
+    });
+    return;
+  }
   // One task per output row (b, c, row): it is read from one source row or zero.
   at::parallel_for(0, b_n * c_n * hp, 64, [&](int64_t begin, int64_t end) {
     for (int64_t t = begin; t < end; ++t) {
