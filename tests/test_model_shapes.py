@@ -74,7 +74,7 @@ def test_cartesian_preset_runs_full_sweep(rng):
     config = cartesian_config()
     assert config.sector_grid.shape == (512, 512)
     with pytest.raises(ValueError, match="Cartesian"):
-        config.with_streaming(4, ContextMode.NONE)
+        config.with_streaming(4, ContextMode.TRAILING)
 
 
 @pytest.mark.parametrize("num_sectors", [1, 2, 4, 8, 16, 32])

@@ -1,7 +1,10 @@
 """Typed configuration of the PolarStream network: one dataclass per stage, plus presets.
 
 ``paper_config(num_sectors, context)`` is the network of the paper (DESIGN.md §2) for any sector
-count and context mode; ``cartesian_config()`` is the Cartesian-pillar full-sweep baseline.
+count and context mode. The streaming baselines of the paper's §5.2 run on Cartesian pillars with
+the same backbone: ``cartesian_config(n)`` (sectors alone), ``han_config(n)`` (an LSTM carried
+from sector to sector, Han et al.) and ``strobe_config(n)`` (a multi-scale memory of the previous
+sweep, STROBE); ``small_config`` / ``small_cartesian_config`` are narrow versions for tests.
 Checkpoints store ``ModelConfig.to_dict()``; ``ModelConfig.from_dict`` rebuilds it.
 """
 
@@ -10,6 +13,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Dict, Tuple
 
 from polarstream.data.sectors import SECTOR_COUNTS
+from polarstream.models.cartesian_sectors import cartesian_sector_grid
 from polarstream.ops.grids import CartesianGrid, Grid, PolarGrid
 
 
@@ -33,6 +37,14 @@ class NMSMode(str, enum.Enum):
 
     UNION = "union"
     FIXED = "fixed"
+
+
+class MemoryMode(str, enum.Enum):
+    """Recurrent feature memory of the streaming baselines (paper §5.2, docs/model.md)."""
+
+    NONE = "none"                  # a sector sees only itself (and its context padding)
+    SECTOR_LSTM = "sector_lstm"    # Han et al.: LSTM over pooled block-3 features, per sweep
+    SWEEP_MEMORY = "sweep_memory"  # STROBE: multi-scale scene memory, previous sweep included
 
 
 class PanopticFusion(str, enum.Enum):
@@ -70,6 +82,7 @@ class DetectionHeadConfig:
     shared_channels: int = 64
     head_channels: int = 64
     num_strata: int = 8
+    stratified_shared_norm: bool = True  # range-stratified norm after the shared conv (else BN)
     stratified_norm: NormMode = NormMode.BATCH
     stratified_groups: int = 32          # channel groups of NormMode.GROUP
     feature_undistortion: bool = True
@@ -79,6 +92,28 @@ class DetectionHeadConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "stratified_norm", NormMode(self.stratified_norm))
+
+    @property
+    def uses_strata(self) -> bool:
+        """Whether any layer of the head splits the columns into range strata."""
+        return self.stratified_shared_norm or self.stratified_offset
+
+
+@dataclass(frozen=True)
+class SectorLSTMConfig:
+    """Han et al.'s stateful RNN: LSTMCell over the spatial max of block 3's output; its hidden
+    state, tiled, is fused back with 1x1 conv + BN + ReLU (MemoryMode.SECTOR_LSTM)."""
+
+    hidden_channels: int = 256
+
+
+@dataclass(frozen=True)
+class SweepMemoryConfig:
+    """STROBE's multi-scale memory (MemoryMode.SWEEP_MEMORY): the outputs of ``blocks``
+    (0-based) are fused with the memory read at the sector (concat + 1x1 conv + BN + ReLU) and
+    written back. The default fuses before blocks 2 and 3."""
+
+    blocks: Tuple[int, ...] = (0, 1)
 
 
 @dataclass(frozen=True)
@@ -120,7 +155,9 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The whole network. ``grid`` is the full-sweep grid; a sector uses ``grid.sector(n)``."""
+    """The whole network. ``grid`` is the full-sweep grid; a sector uses ``sector_grid``.
+    ``memory`` adds a streaming baseline's recurrent memory (``sector_lstm`` / ``sweep_memory``
+    configure it)."""
 
     grid: Grid = field(default_factory=PolarGrid)
     num_sectors: int = 1
@@ -131,23 +168,41 @@ class ModelConfig:
     segmentation: SegmentationHeadConfig = field(default_factory=SegmentationHeadConfig)
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    memory: MemoryMode = MemoryMode.NONE
+    sector_lstm: SectorLSTMConfig = field(default_factory=SectorLSTMConfig)
+    sweep_memory: SweepMemoryConfig = field(default_factory=SweepMemoryConfig)
 
     def __post_init__(self):
         object.__setattr__(self, "context", ContextMode(self.context))
+        object.__setattr__(self, "memory", MemoryMode(self.memory))
         if self.num_sectors not in SECTOR_COUNTS:
             raise ValueError(f"num_sectors must be one of {SECTOR_COUNTS}, got {self.num_sectors}")
-        rows, cols = self.grid.shape
-        stride = self.head_stride * 2  # the deepest block (stride 8) must split evenly
-        if rows % (self.num_sectors * stride) or cols % stride:
-            raise ValueError(f"grid {self.grid.shape} must be divisible by 8 * num_sectors rows and "
-                             f"8 columns for {self.num_sectors} sectors")
-        if (cols // self.head_stride) % self.detection.num_strata:
-            raise ValueError(f"{cols // self.head_stride} head columns are not divisible by "
-                             f"num_strata={self.detection.num_strata}")
-        if not self.grid.polar and (self.num_sectors != 1 or self.context != ContextMode.NONE):
-            raise ValueError("Cartesian grids are full-sweep only: num_sectors=1, context='none'")
         if len(self.backbone.layers) != 3 or len(self.backbone.channels) != 3:
             raise ValueError("the backbone has exactly three blocks")
+        stride = self.deepest_stride
+        if self.grid.polar:
+            rows, cols = self.grid.shape
+            if rows % (self.num_sectors * stride) or cols % stride:
+                raise ValueError(f"grid {self.grid.shape} must be divisible by 8 * num_sectors rows "
+                                 f"and 8 columns for {self.num_sectors} sectors")
+        else:
+            if self.context != ContextMode.NONE:
+                raise ValueError("Cartesian sector rectangles have no context padding: "
+                                 "context must be 'none'")
+            if any(size % stride for size in self.grid.shape):
+                raise ValueError(f"Cartesian grid {self.grid.shape} must be divisible by {stride}")
+        cols = self.sector_grid.shape[1]
+        if self.detection.uses_strata and (cols // self.head_stride) % self.detection.num_strata:
+            raise ValueError(f"{cols // self.head_stride} head columns are not divisible by "
+                             f"num_strata={self.detection.num_strata}")
+        if self.memory == MemoryMode.SWEEP_MEMORY:
+            if self.grid.polar:
+                raise ValueError("the sweep memory (STROBE) is built for Cartesian sector "
+                                 "rectangles, as in the paper")
+            blocks = self.sweep_memory.blocks
+            if not blocks or len(set(blocks)) != len(blocks) or not set(blocks) <= {0, 1, 2}:
+                raise ValueError(f"sweep_memory.blocks must be distinct blocks among 0, 1, 2, "
+                                 f"got {blocks}")
 
     @property
     def head_stride(self) -> int:
@@ -155,9 +210,23 @@ class ModelConfig:
         return 4
 
     @property
+    def deepest_stride(self) -> int:
+        """Stride of the last backbone block: every sector grid side is a multiple of it."""
+        return 2 ** len(self.backbone.layers)
+
+    @property
     def sector_grid(self) -> Grid:
-        """Grid of one sector in the canonical frame (the full grid when n = 1)."""
-        return self.grid.sector(self.num_sectors) if self.grid.polar else self.grid
+        """Grid of one sector in the canonical frame (the full grid when n = 1); for Cartesian
+        grids the rectangle around sector 0's wedge (:mod:`polarstream.models.cartesian_sectors`)."""
+        if self.grid.polar:
+            return self.grid.sector(self.num_sectors)
+        return cartesian_sector_grid(self.grid, self.num_sectors, self.deepest_stride)
+
+    @property
+    def uses_previous_sweep(self) -> bool:
+        """Whether a sweep reads the previous sweep (CPx2 context, or the STROBE memory)."""
+        return (self.context == ContextMode.BIDIRECTIONAL
+                or self.memory == MemoryMode.SWEEP_MEMORY)
 
     def with_streaming(self, num_sectors: int, context: ContextMode) -> "ModelConfig":
         """The same network run with another sector count and context mode."""
@@ -181,7 +250,10 @@ class ModelConfig:
             detection=DetectionHeadConfig(**_tuples(data["detection"])),
             segmentation=SegmentationHeadConfig(**_tuples(data["segmentation"])),
             postprocess=PostprocessConfig(**_tuples(data["postprocess"])),
-            loss=LossConfig(**_tuples(data["loss"])))
+            loss=LossConfig(**_tuples(data["loss"])),
+            memory=MemoryMode(data.get("memory", MemoryMode.NONE.value)),
+            sector_lstm=SectorLSTMConfig(**_tuples(data.get("sector_lstm", {}))),
+            sweep_memory=SweepMemoryConfig(**_tuples(data.get("sweep_memory", {}))))
 
 
 def _plain(value):
@@ -203,12 +275,32 @@ def paper_config(num_sectors: int = 1,
     return ModelConfig(grid=PolarGrid(), num_sectors=num_sectors, context=ContextMode(context))
 
 
-def cartesian_config() -> ModelConfig:
-    """Cartesian-pillar full-sweep baseline: same network, no polar head parts."""
-    return ModelConfig(grid=CartesianGrid(), num_sectors=1, context=ContextMode.NONE,
-                       detection=DetectionHeadConfig(feature_undistortion=False,
-                                                     stratified_offset=False,
-                                                     rotation_invariant=False))
+CARTESIAN_DETECTION = DetectionHeadConfig(stratified_shared_norm=False, feature_undistortion=False,
+                                          stratified_offset=False, rotation_invariant=False)
+CARTESIAN_LOSS = LossConfig(box_weight=0.25)  # the paper's box weight for Cartesian pillars
+
+
+def _cartesian(num_sectors: int, memory: MemoryMode) -> ModelConfig:
+    return ModelConfig(grid=CartesianGrid(), num_sectors=num_sectors, context=ContextMode.NONE,
+                       detection=CARTESIAN_DETECTION, loss=CARTESIAN_LOSS, memory=memory)
+
+
+def cartesian_config(num_sectors: int = 1) -> ModelConfig:
+    """Cartesian pillars (0.2 m, 512 x 512 for the full sweep, a wedge rectangle per sector):
+    the same network without the polar head parts (plain conv + BN, no undistortion, CenterPoint
+    targets), box weight 0.25."""
+    return _cartesian(num_sectors, MemoryMode.NONE)
+
+
+def han_config(num_sectors: int = 1) -> ModelConfig:
+    """Han et al. on Cartesian pillars: an LSTM carried across the sectors of a sweep."""
+    return _cartesian(num_sectors, MemoryMode.SECTOR_LSTM)
+
+
+def strobe_config(num_sectors: int = 1) -> ModelConfig:
+    """STROBE on Cartesian pillars: memory of the scene (previous sweep and the preceding
+    sectors) fused before blocks 2 and 3. The paper feeds it one lidar sweep per cloud."""
+    return _cartesian(num_sectors, MemoryMode.SWEEP_MEMORY)
 
 
 def small_config(num_sectors: int = 1, context: ContextMode = ContextMode.BIDIRECTIONAL,
@@ -224,3 +316,17 @@ def small_config(num_sectors: int = 1, context: ContextMode = ContextMode.BIDIRE
         backbone=BackboneConfig(layers=(2, 2, 2), channels=(16, 16, 24), upsample_channels=8),
         detection=DetectionHeadConfig(shared_channels=16, head_channels=8, num_strata=2,
                                       stratified_groups=4))
+
+
+def small_cartesian_config(num_sectors: int = 1, memory: MemoryMode = MemoryMode.NONE,
+                           cells: int = 64) -> ModelConfig:
+    """The narrow network of :func:`small_config` on a coarse Cartesian grid (x, y in
+    [-51.2, 51.2) with ``cells`` x ``cells`` pillars) with the Cartesian baselines' head, loss
+    and ``memory``: the tests' versions of cartesian / han / strobe configs."""
+    small = small_config()
+    return ModelConfig(
+        grid=CartesianGrid(shape=(cells, cells)), num_sectors=num_sectors,
+        context=ContextMode.NONE, pillars=small.pillars, backbone=small.backbone,
+        detection=replace(CARTESIAN_DETECTION, shared_channels=16, head_channels=8),
+        loss=CARTESIAN_LOSS, memory=MemoryMode(memory),
+        sector_lstm=SectorLSTMConfig(hidden_channels=12))

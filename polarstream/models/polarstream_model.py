@@ -5,7 +5,8 @@ from typing import NamedTuple, Optional
 import torch
 from torch import nn
 
-from polarstream.models.backbone import Padding, RPNBackbone, ZeroPadding
+from polarstream.models.backbone import (MemoryState, Padding, RPNBackbone, ZeroPadding,
+                                         memory_fusion)
 from polarstream.models.config import ModelConfig
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import DetectionHead, DetectionMaps, SegmentationHead
@@ -30,7 +31,9 @@ class PolarStreamModel(nn.Module):
     """The whole network for ``config.sector_grid`` inputs (the full grid when n = 1).
 
     The weights do not depend on ``num_sectors`` or ``context``; only the undistortion's position
-    code does (it is a non-persistent buffer built from the sector grid).
+    code does (it is a non-persistent buffer built from the sector grid). A streaming baseline's
+    memory (``config.memory``) adds its fusion weights to the backbone; its state is passed in
+    (``memory``, from :func:`~polarstream.models.backbone.memory_state`).
     """
 
     def __init__(self, config: ModelConfig):
@@ -38,7 +41,8 @@ class PolarStreamModel(nn.Module):
         self.config = config
         grid = config.sector_grid
         self.pillar_net = PillarFeatureNet(config.pillars)
-        self.backbone = RPNBackbone(self.pillar_net.out_channels, config.backbone)
+        self.backbone = RPNBackbone(self.pillar_net.out_channels, config.backbone,
+                                    memory_fusion(config))
         self.detection_head = DetectionHead(self.backbone.out_channels,
                                             grid_at_stride(grid, config.head_stride),
                                             config.detection)
@@ -57,9 +61,12 @@ class PolarStreamModel(nn.Module):
 
     def forward(self, points: torch.Tensor, batch_size: int = 1,
                 batch: Optional[torch.Tensor] = None,
-                padding: Optional[Padding] = None) -> SectorOutput:
-        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding."""
+                padding: Optional[Padding] = None,
+                memory: Optional[MemoryState] = None) -> SectorOutput:
+        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding and
+        ``memory`` to none (a sector alone: zero LSTM state, zero sweep memory)."""
         pillars = self.pillarize(points, batch_size, batch)
-        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding)
+        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding,
+                                 memory)
         detection, segmentation = self.heads(features, pillars.canvas)
         return SectorOutput(pillars, features, detection, segmentation)

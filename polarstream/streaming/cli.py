@@ -18,8 +18,8 @@ from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepR
 from polarstream.streaming.timing import STAGES
 
 LATENCY_NAME = "latency.json"
-# on_sector(points [Ni, 5], keyframe [Ni] bool, result) after each sector of a sweep.
-SectorCallback = Callable[[np.ndarray, np.ndarray, SectorResult], None]
+# on_sector(indices [Ni] rows of the sector's points in the cloud, result) after each sector.
+SectorCallback = Callable[[np.ndarray, SectorResult], None]
 # on_item(dataset index, item) -> the on_sector callback of that item's sweep, or None.
 ItemCallback = Callable[[int, Dict], Optional[SectorCallback]]
 
@@ -47,24 +47,25 @@ def stream_cloud(runtime: StreamingRuntime, points: np.ndarray, num_keyframe: in
                  pose: np.ndarray, on_sector: Optional[SectorCallback] = None) -> SweepResult:
     """Feeds one accumulated cloud ``[N, 5]`` sector by sector and ends the sweep.
 
-    ``on_sector(points [Ni, 5], keyframe [Ni] bool, result)`` is called after every sector.
+    ``on_sector(indices, result)`` is called after every sector with the rows of its points.
     """
     for sector in slice_points(points, runtime.num_sectors):
-        keyframe = sector.indices < num_keyframe
         result = runtime.process_sector(points[sector.indices], sector.sector, pose,
-                                        indices=sector.indices, keyframe=keyframe)
+                                        indices=sector.indices,
+                                        keyframe=sector.indices < num_keyframe)
         if on_sector is not None:
-            on_sector(points[sector.indices], keyframe, result)
+            on_sector(sector.indices, result)
     return runtime.end_sweep()
 
 
 def stream_item(runtime: StreamingRuntime, item: Dict,
                 on_sector: Optional[SectorCallback] = None) -> SweepResult:
-    """Streams one dataset item as a fresh stream: in bidirectional mode its previous cloud first
-    (the previous sweep), then its own cloud (``on_sector`` sees only the latter's sectors)."""
+    """Streams one dataset item as a fresh stream: when the network reads the previous sweep
+    (bidirectional context, STROBE's memory) its previous cloud first, then its own cloud
+    (``on_sector`` sees only the latter's sectors)."""
     pose, token = item["global_from_lidar"], item["sample_token"]
     runtime.reset()
-    if runtime.config.context == ContextMode.BIDIRECTIONAL and "prev_points" in item:
+    if runtime.config.uses_previous_sweep and "prev_points" in item:
         previous = item["prev_points"]
         stream_cloud(runtime, previous, len(previous), pose @ item["prev_to_current"])
     num_key = item["num_keyframe_points"]
@@ -150,7 +151,7 @@ def main(args: argparse.Namespace) -> int:
     model = with_streaming(model, args.sectors, context).to(args.device).eval()
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=args.nsweeps,
-                                   with_previous=context == ContextMode.BIDIRECTIONAL,
+                                   with_previous=model.config.uses_previous_sweep,
                                    cache_dir=args.cache_dir, nusc=nusc)
     runtime = StreamingRuntime(model, torch.device(args.device))
     latencies = stream_samples(runtime, dataset, range(len(dataset)), args.out)

@@ -12,7 +12,9 @@ Defined behaviour for imperfect streams:
 
 - a sector with no points runs like any other (its canvas is empty) and keeps the state going;
 - a missing sector (index jumps from j to i > j + 1): the next sector has no trailing context
-  and the missing rows of this sweep's maps are zeros for the next sweep's leading edges;
+  and the missing rows of this sweep's maps are zeros for the next sweep's leading edges; a
+  baseline's LSTM state goes on from sector j, and its sweep memory holds nothing (reads zeros)
+  for the missing sectors, in this sweep and as the next sweep's previous one;
 - a dropped sweep (never fed): the previous sweep is the last one ended, warped by the ego
   motion between its pose and the new one;
 - ``reset()`` forgets everything (the next sweep has no previous sweep);
@@ -28,6 +30,7 @@ import numpy as np
 import torch
 
 from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
+from polarstream.models.backbone import memory_state
 from polarstream.models.geometry import grid_at_stride, rotate_xy, sector_angle
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,
@@ -91,14 +94,14 @@ def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
 class StreamingRuntime:
     """Runs a :class:`PolarStreamModel` (in eval mode) on one lidar's stream of sectors.
 
-    Owns all state: the context padding (:class:`StreamContext`), the sweep's stateful NMS, the
-    previous sweep's pose and the sweep's per-point outputs. All of it is bounded by one sweep.
+    Owns all state: the context padding (:class:`StreamContext`), a baseline's memory state
+    (the LSTM state of Han et al., reset every sweep, or STROBE's maps of this and the previous
+    sweep), the sweep's stateful NMS, the previous sweep's pose and the sweep's per-point
+    outputs. All of it is bounded by two sweeps.
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None):
         config = model.config
-        if not config.grid.polar and config.num_sectors != 1:
-            raise ValueError("streaming needs a polar grid")
         self.model = model.eval()
         self.config = config
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
@@ -108,15 +111,18 @@ class StreamingRuntime:
         self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
         self.context = (StreamContext(config.context, config.grid, config.num_sectors,
                                       model.backbone.conv_strides) if config.grid.polar
-                        else StreamContext(ContextMode.NONE, config.grid, 1, ()))
+                        else StreamContext(ContextMode.NONE, config.grid, config.num_sectors, ()))
+        self.memory = memory_state(config)
         self.detections = SweepDetections(config.postprocess)
         self.fusion_table = PanopticFusionTable.from_devkit()
         self.timer = StageTimer(self.device, config.num_sectors)
         self.reset()
 
     def reset(self) -> None:
-        """Forgets the stream: context, previous pose, and the current sweep."""
+        """Forgets the stream: context, memory, previous pose, and the current sweep."""
         self.context.reset()
+        if self.memory is not None:
+            self.memory.reset()
         self.previous_pose: Optional[np.ndarray] = None
         self._begin_sweep()
 
@@ -177,7 +183,11 @@ class StreamingRuntime:
         pillars = self.model.pillarize(canonical)
         self.timer.mark()
         self.context.begin_sector(sector, self.ego)
-        features = self.model.backbone(pillars.canvas, self.context)
+        if self.memory is None:
+            features = self.model.backbone(pillars.canvas, self.context)
+        else:
+            self.memory.begin_sector(sector, self.ego)
+            features = self.model.backbone(pillars.canvas, self.context, self.memory)
         self.timer.mark()
         maps, seg_logits = self.model.heads(features, pillars.canvas)
         self.timer.mark()
@@ -217,11 +227,14 @@ class StreamingRuntime:
                             self.config.postprocess.panoptic_score).cpu()
 
     def state_nbytes(self) -> int:
-        """Bytes of tensors held between calls: context, NMS state and the sweep's point outputs."""
+        """Bytes of tensors held between calls: context, memory, NMS state and the sweep's point
+        outputs."""
         kept = [t for t in (self.detections.nms.boxes, self.detections.nms.scores,
                             self.detections.nms.labels, self.detections.nms.ids) if t is not None]
         points = [t for p in self.sector_points for t in p if t is not None]
-        return self.context.nbytes() + sum(t.numel() * t.element_size() for t in kept + points)
+        memory = 0 if self.memory is None else self.memory.nbytes()
+        return (self.context.nbytes() + memory
+                + sum(t.numel() * t.element_size() for t in kept + points))
 
     @torch.no_grad()
     def end_sweep(self) -> SweepResult:
@@ -246,6 +259,8 @@ class StreamingRuntime:
                              labels[order], panoptic[order], list(self.sectors), list(self.timings),
                              None if self.ego is None else self.ego.cpu())
         self.context.end_sweep()
+        if self.memory is not None:
+            self.memory.end_sweep()
         self.previous_pose = self.pose
         self._begin_sweep()
         return result

@@ -1,4 +1,5 @@
-"""``polarstream train``: train PolarStream sector by sector with context padding (AdamW, one-cycle
+"""``polarstream train``: train PolarStream (or one of the paper's streaming baselines) sector by
+sector with context padding or the baseline's memory (AdamW, one-cycle
 lr, gradient clipping, checkpoints with exact resume, devkit evaluation every epoch, CSV logs).
 Run it as is for one GPU or the CPU, or under ``torchrun --nproc_per_node N`` for N processes
 (DistributedDataParallel; NCCL on GPUs, gloo on CPU)."""
@@ -21,13 +22,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--val-split', default=defaults.val_split,
                         help='devkit split evaluated after epochs (default: %(default)s)')
     parser.add_argument('--preset', choices=PRESETS, default=defaults.preset,
-                        help="network: the paper's, or a narrow one on a coarse grid for smoke tests "
-                             '(default: %(default)s)')
+                        help="network: PolarStream (paper), the paper's streaming baselines on "
+                             'Cartesian pillars (cartesian: sectors alone, han: LSTM across the '
+                             "sectors of a sweep, strobe: memory of the previous sweep), or a "
+                             'narrow version of each on a coarse grid for smoke tests (small, '
+                             'small-cartesian, small-han, small-strobe) (default: %(default)s)')
     parser.add_argument('--sectors', type=int, choices=SECTOR_COUNTS, default=defaults.sectors,
                         help='sectors per sweep (default: %(default)s)')
     parser.add_argument('--context', choices=[m.value for m in ContextMode], default=defaults.context,
                         help='context padding: none, trailing (CPx1) or bidirectional (CPx2) '
-                             '(default: %(default)s)')
+                             '(default: bidirectional for paper / small, none for the Cartesian '
+                             'presets, which have no context padding)')
     parser.add_argument('--epochs', type=int, default=defaults.epochs, help='epochs (default: %(default)s)')
     parser.add_argument('--batch-size', type=int, default=defaults.batch_size,
                         help='samples per process and step (default: %(default)s)')
@@ -59,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--sync-bn', action='store_true',
                         help='SyncBatchNorm across processes for the backbone batch norms (CUDA)')
     parser.add_argument('--nsweeps', type=int, default=defaults.nsweeps,
-                        help='lidar sweeps accumulated per sample (default: %(default)s)')
+                        help='lidar sweeps accumulated per sample (default: 1 for the strobe '
+                             'presets, as in the paper, else 10)')
     parser.add_argument('--no-augment', dest='augment', action='store_false',
                         help='turn off the global flip / rotation / scale / translation augmentation')
     parser.add_argument('--class-balanced', action='store_true',

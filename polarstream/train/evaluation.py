@@ -9,7 +9,7 @@ from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
 from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
-from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models import PolarStreamModel
 from polarstream.streaming.cli import stream_cloud
 from polarstream.streaming.runtime import StreamingRuntime
 
@@ -27,18 +27,18 @@ def _only_item(items):
 
 class SplitEvaluator:
     """Holds the devkit tables and the split's dataset; ``evaluate(model, out_dir)`` streams every
-    key frame (after its previous sweep in bidirectional mode), writes the results folder and
-    returns the devkit summary (detection, lidarseg, panoptic). ``workers`` processes load the
-    clouds ahead of the streaming."""
+    key frame (after its previous sweep when ``with_previous``: bidirectional context, STROBE),
+    writes the results folder and returns the devkit summary (detection, lidarseg, panoptic).
+    ``workers`` processes load the clouds ahead of the streaming."""
 
     def __init__(self, dataroot: str, version: str, split: str, nsweeps: int,
-                 context: ContextMode, cache_dir: Optional[str] = None, workers: int = 0):
+                 with_previous: bool, cache_dir: Optional[str] = None, workers: int = 0):
         from nuscenes import NuScenes
         self.split = split
         self.workers = workers
         self.nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
         self.dataset = LidarKeyframeDataset(dataroot, version, split, nsweeps=nsweeps,
-                                            with_previous=context == ContextMode.BIDIRECTIONAL,
+                                            with_previous=with_previous,
                                             cache_dir=cache_dir, nusc=self.nusc)
         if len(self.dataset) == 0:
             raise ValueError(f'evaluation split {split!r} has no samples')
@@ -49,14 +49,14 @@ class SplitEvaluator:
         copy = PolarStreamModel(model.config).to(device)
         copy.load_state_dict(model.state_dict())
         runtime = StreamingRuntime(copy, device)
-        bidirectional = model.config.context == ContextMode.BIDIRECTIONAL
+        with_previous = model.config.uses_previous_sweep
         os.makedirs(out_dir, exist_ok=True)
         detections = {}
         for item in DataLoader(self.dataset, batch_size=1, num_workers=self.workers,
                                collate_fn=_only_item):
             pose, token = item['global_from_lidar'], item['sample_token']
             runtime.reset()
-            if bidirectional and 'prev_points' in item:
+            if with_previous and 'prev_points' in item:
                 previous = item['prev_points']
                 stream_cloud(runtime, previous, len(previous), pose @ item['prev_to_current'])
             sweep = stream_cloud(runtime, item['points'], item['num_keyframe_points'], pose)

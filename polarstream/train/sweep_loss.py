@@ -5,7 +5,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models import ContextMode, MemoryMode, PolarStreamModel
+from polarstream.models.backbone import memory_state
 from polarstream.models.heads.detection import DetectionMaps
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.losses import total_loss
@@ -24,11 +25,14 @@ def ego_from_prev_to_current(prev_to_current: torch.Tensor) -> torch.Tensor:
 class SweepLoss(nn.Module):
     """``forward(batch)`` -> loss dict (``total_loss``) of a batch from ``TrainingCollate``.
 
-    The sectors run in order with :class:`SweepPadding`. In bidirectional mode the previous
-    sweep (``prev_sectors``) first streams through a :class:`StreamContext` with the model in
-    eval mode and no gradients, as the streaming runtime would have run it; a batch without
-    previous clouds starts a stream (zero leading edges). Heat maps, regression targets and
-    point logits of all sectors are concatenated, so the loss is that of whole sweeps.
+    The sectors run in order with :class:`SweepPadding` and, for a streaming baseline, one
+    memory state for the sweep (the LSTM state of Han et al. or STROBE's sweep memory), kept in
+    the autograd graph so the loss of sector i also trains the sectors before it. When the
+    network reads the previous sweep (bidirectional context, STROBE) the previous sweep
+    (``prev_sectors``) first streams with the model in eval mode and no gradients, as the
+    streaming runtime would have run it; a batch without previous clouds starts a stream (zero
+    leading edges, empty memory). Heat maps, regression targets and point logits of all sectors
+    are concatenated, so the loss is that of whole sweeps.
     """
 
     def __init__(self, model: PolarStreamModel, class_weights: Optional[torch.Tensor] = None):
@@ -40,10 +44,14 @@ class SweepLoss(nn.Module):
                             if config.grid.polar else [])
 
     def _previous_sweep(self, sectors: Sequence[Dict], batch_size: int):
-        """Conv inputs of the previous sweep, streamed without gradients in eval mode."""
+        """Streams the previous sweep without gradients in eval mode; returns its conv inputs
+        (bidirectional context, else None) and the memory state it leaves (or None)."""
         config = self.model.config
-        context = StreamContext(ContextMode.BIDIRECTIONAL, config.grid, config.num_sectors,
-                                self.model.backbone.conv_strides)
+        bidirectional = config.context == ContextMode.BIDIRECTIONAL
+        context = StreamContext(ContextMode.BIDIRECTIONAL if bidirectional else ContextMode.NONE,
+                                config.grid, config.num_sectors,
+                                self.model.backbone.conv_strides if bidirectional else ())
+        memory = memory_state(config) if config.memory == MemoryMode.SWEEP_MEMORY else None
         was_training = self.model.training
         self.model.eval()
         with torch.no_grad():
@@ -51,25 +59,35 @@ class SweepLoss(nn.Module):
                 pillars = self.model.pillarize(model_points(sector['features']), batch_size,
                                                sector['batch_index'])
                 context.begin_sector(index, None)
-                self.model.backbone(pillars.canvas, context)
+                if memory is not None:
+                    memory.begin_sector(index, None)
+                self.model.backbone(pillars.canvas, context, memory)
         context.end_sweep()
+        if memory is not None:
+            memory.end_sweep()
         self.model.train(was_training)
-        return context.previous
+        return (context.previous if bidirectional else None), memory
 
     def forward(self, batch: Dict) -> Dict[str, torch.Tensor]:
         config = self.model.config
         batch_size = len(batch['meta'])
-        previous, ego = None, None
-        if config.context == ContextMode.BIDIRECTIONAL and 'prev_sectors' in batch:
-            previous = self._previous_sweep(batch['prev_sectors'], batch_size)
-            ego = ego_from_prev_to_current(batch['prev_to_current']).to(previous[0].device)
-        padding = SweepPadding(config.context, self.layer_grids, previous, ego)
+        previous, ego, memory = None, None, None
+        if config.uses_previous_sweep and 'prev_sectors' in batch:
+            previous, memory = self._previous_sweep(batch['prev_sectors'], batch_size)
+            device = next(self.model.parameters()).device
+            ego = ego_from_prev_to_current(batch['prev_to_current']).to(device)
+        if memory is None:
+            memory = memory_state(config)
+        padding = SweepPadding(config.context, self.layer_grids, previous,
+                               None if previous is None else ego)
         maps, logits, labels = [], [], []
         for index, sector in enumerate(batch['sectors']):
             points = model_points(sector['features'])
             pillars = self.model.pillarize(points, batch_size, sector['batch_index'])
             padding.begin_sector(index)
-            features = self.model.backbone(pillars.canvas, padding)
+            if memory is not None:
+                memory.begin_sector(index, ego)
+            features = self.model.backbone(pillars.canvas, padding, memory)
             detection, segmentation = self.model.heads(features, pillars.canvas)
             cells = point_cells(points, pillars.index, config.sector_grid)
             logits.append(point_logits(segmentation, cells, sector['batch_index']))

@@ -15,7 +15,9 @@ from tqdm import tqdm
 
 from polarstream.data.augment import GlobalAugmentation
 from polarstream.data.dataset import LidarKeyframeDataset
-from polarstream.models import ContextMode, ModelConfig, PolarStreamModel, paper_config, small_config
+from polarstream.models import (ContextMode, MemoryMode, ModelConfig, PolarStreamModel,
+                                cartesian_config, han_config, paper_config,
+                                small_cartesian_config, small_config, strobe_config)
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate, batch_to_device
 from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segmentation_label_counts
 from polarstream.train.csv_log import CsvLog
@@ -28,7 +30,9 @@ from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size
 from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
 
-PRESETS = ('paper', 'small')
+POLAR_PRESETS = ('paper', 'small')
+CARTESIAN_PRESETS = ('cartesian', 'han', 'strobe', 'small-cartesian', 'small-han', 'small-strobe')
+PRESETS = POLAR_PRESETS + CARTESIAN_PRESETS
 LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
 STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds')
 EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
@@ -38,7 +42,8 @@ LAST_CHECKPOINT = 'last.pt'
 @dataclass(frozen=True)
 class TrainOptions:
     """Everything a run needs (the CLI fills it). ``batch_size`` is per process; ``max_steps``
-    stops early (smoke tests) without changing the schedule; ``eval_every`` 0 never evaluates."""
+    stops early (smoke tests) without changing the schedule; ``eval_every`` 0 never evaluates.
+    ``context`` and ``nsweeps`` None take the preset's defaults (:func:`preset_defaults`)."""
 
     dataroot: str
     out: str
@@ -47,7 +52,7 @@ class TrainOptions:
     val_split: str = 'mini_val'
     preset: str = 'paper'
     sectors: int = 1
-    context: str = ContextMode.BIDIRECTIONAL.value
+    context: Optional[str] = None
     epochs: int = 20
     batch_size: int = 4
     lr: float = 0.01
@@ -61,19 +66,51 @@ class TrainOptions:
     max_steps: Optional[int] = None
     amp: bool = False
     sync_bn: bool = False
-    nsweeps: int = 10
+    nsweeps: Optional[int] = None
     augment: bool = True
     class_balanced: bool = False
     cache_dir: Optional[str] = None
 
 
+def preset_defaults(preset: str) -> Dict:
+    """``context`` and ``nsweeps`` of a preset: PolarStream's bidirectional context over 10
+    accumulated sweeps; the Cartesian baselines have no context padding, and STROBE reads one
+    sweep per cloud (it aggregates the past through its memory, paper §5.3)."""
+    if preset not in PRESETS:
+        raise ValueError(f'preset must be one of {PRESETS}, got {preset!r}')
+    context = ContextMode.BIDIRECTIONAL if preset in POLAR_PRESETS else ContextMode.NONE
+    return {'context': context.value, 'nsweeps': 1 if preset.endswith('strobe') else 10}
+
+
+def with_preset_defaults(options: TrainOptions) -> TrainOptions:
+    """``options`` with ``context`` / ``nsweeps`` left at None set to the preset's defaults."""
+    defaults = preset_defaults(options.preset)
+    return dataclasses.replace(options, **{key: value for key, value in defaults.items()
+                                           if getattr(options, key) is None})
+
+
 def model_config(options: TrainOptions) -> ModelConfig:
     """The network of ``options.preset`` with the requested sectors and context."""
+    options = with_preset_defaults(options)
+    context, n = ContextMode(options.context), options.sectors
     if options.preset == 'paper':
-        return paper_config(options.sectors, ContextMode(options.context))
+        return paper_config(n, context)
     if options.preset == 'small':
-        return small_config(options.sectors, ContextMode(options.context))
-    raise ValueError(f'preset must be one of {PRESETS}, got {options.preset!r}')
+        return small_config(n, context)
+    if context != ContextMode.NONE:
+        raise ValueError(f'preset {options.preset!r} (Cartesian pillars) has no context padding: '
+                         f'use --context none, got {context.value!r}')
+    if options.preset == 'cartesian':
+        return cartesian_config(n)
+    if options.preset == 'han':
+        return han_config(n)
+    if options.preset == 'strobe':
+        return strobe_config(n)
+    if options.preset == 'small-cartesian':
+        return small_cartesian_config(n)
+    if options.preset == 'small-han':
+        return small_cartesian_config(n, MemoryMode.SECTOR_LSTM)
+    return small_cartesian_config(n, MemoryMode.SWEEP_MEMORY)
 
 
 def _check(options: TrainOptions, info: ProcessInfo) -> None:
@@ -104,6 +141,7 @@ class Trainer:
     """One process of a run; ``run()`` trains to the end (or ``max_steps``) and returns a summary."""
 
     def __init__(self, options: TrainOptions, info: ProcessInfo):
+        options = with_preset_defaults(options)
         _check(options, info)
         self.options, self.info = options, info
         self.resumed = load_training_state(options.resume) if options.resume else None
@@ -114,7 +152,7 @@ class Trainer:
         torch.manual_seed(options.seed)
         self.dataset = LidarKeyframeDataset(
             options.dataroot, options.version, options.split, nsweeps=options.nsweeps,
-            with_previous=config.context == ContextMode.BIDIRECTIONAL, cache_dir=options.cache_dir)
+            with_previous=config.uses_previous_sweep, cache_dir=options.cache_dir)
         self.train_set = EpochAugmentedSectors(
             self.dataset, config.num_sectors, GlobalAugmentation() if options.augment else None,
             options.seed)
@@ -190,8 +228,8 @@ class Trainer:
             if self.evaluator is None:
                 self.evaluator = SplitEvaluator(self.options.dataroot, self.options.version,
                                                 self.options.val_split, self.options.nsweeps,
-                                                self.model.config.context, self.options.cache_dir,
-                                                self.options.workers)
+                                                self.model.config.uses_previous_sweep,
+                                                self.options.cache_dir, self.options.workers)
             summary = self.evaluator.evaluate(self.model, os.path.join(
                 self.options.out, 'eval', f'epoch_{epoch + 1:03d}'), self.info.device)
             metrics = headline_metrics(summary)

@@ -1,10 +1,11 @@
 """PointPillars RPN (DESIGN.md §2.6): three strided blocks and three deblocks to stride 4."""
 
-from typing import List
+from typing import List, Optional
 
 import torch
 from torch import nn
 
+from polarstream.models.backbone.memory import MemoryState
 from polarstream.models.backbone.padding import Padding
 from polarstream.models.config import BackboneConfig
 
@@ -37,9 +38,13 @@ class RPNBackbone(nn.Module):
 
     Blocks at strides 2, 4, 8; deblocks to stride 4: conv 2x2 s2, conv 1x1, deconv 2x2 s2.
     ``conv_strides[l]`` is the stride (relative to the canvas) of the input of 3x3 conv ``l``.
+    ``fusion`` (a streaming baseline's memory, :mod:`polarstream.models.backbone.memory`) is
+    called as ``fusion(block, x, state)`` on every block's output; what it returns goes on to
+    the next block and to the block's deblock.
     """
 
-    def __init__(self, in_channels: int, config: BackboneConfig):
+    def __init__(self, in_channels: int, config: BackboneConfig,
+                 fusion: Optional[nn.Module] = None):
         super().__init__()
         eps, momentum = config.norm_eps, config.norm_momentum
         up = config.upsample_channels
@@ -59,11 +64,16 @@ class RPNBackbone(nn.Module):
         for block, n in enumerate(config.layers):
             strides += [2 ** block] + [2 ** (block + 1)] * (n - 1)
         self.conv_strides = tuple(strides)
+        self.fusion = fusion
 
-    def forward(self, canvas: torch.Tensor, padding: Padding) -> torch.Tensor:
+    def forward(self, canvas: torch.Tensor, padding: Padding,
+                state: Optional[MemoryState] = None) -> torch.Tensor:
+        """``state``: the memory state ``fusion`` reads and writes (None: an isolated sector)."""
         x, layer, outputs = canvas, 0, []
-        for block in self.blocks:
+        for index, block in enumerate(self.blocks):
             x = block(x, padding, layer)
             layer += len(block.convs)
+            if self.fusion is not None:
+                x = self.fusion(index, x, state)
             outputs.append(x)
         return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)

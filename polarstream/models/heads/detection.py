@@ -51,17 +51,20 @@ def _conv_branch(in_channels: int, hidden: int, out_channels: int) -> nn.Module:
 class DetectionHead(nn.Module):
     """Backbone features ``[B, Cin, h, w]`` -> :class:`DetectionMaps`.
 
-    Shared conv3x3 + range-stratified norm + ReLU; heat map: feature undistortion (polar) then
-    conv + instance norm + ReLU + conv; offset: range-stratified conv + norm + ReLU +
-    range-stratified conv; the others conv + BN + ReLU + conv. ``head_grid`` is the canonical
+    Shared conv3x3 + range-stratified norm (BN without ``stratified_shared_norm``) + ReLU; heat
+    map: feature undistortion (polar) then conv + instance norm + ReLU + conv; offset:
+    range-stratified conv + norm + ReLU + range-stratified conv (conv + BN + ReLU + conv without
+    ``stratified_offset``); the others conv + BN + ReLU + conv. ``head_grid`` is the canonical
     sector's grid at the head stride.
     """
 
     def __init__(self, in_channels: int, head_grid: Grid, config: DetectionHeadConfig):
         super().__init__()
         shared, hidden, strata = config.shared_channels, config.head_channels, config.num_strata
+        shared_norm = ((_stratified_norm(shared, config, relu=True),)
+                       if config.stratified_shared_norm else (nn.BatchNorm2d(shared), nn.ReLU()))
         self.shared = nn.Sequential(nn.Conv2d(in_channels, shared, 3, padding=1, bias=False),
-                                    _stratified_norm(shared, config, relu=True))
+                                    *shared_norm)
         self.undistortion = (FeatureUndistortion(head_grid, shared)
                              if config.feature_undistortion else None)
         self.heatmap = nn.Sequential(nn.Conv2d(shared, hidden, 3, padding=1, bias=False),

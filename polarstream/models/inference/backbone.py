@@ -1,0 +1,62 @@
+"""Inference form of the RPN backbone: every conv carries its folded batch norm, channels_last."""
+
+from typing import Any, Tuple
+
+import torch
+from torch import nn
+
+from polarstream.models.backbone import Padding, RPNBackbone
+from polarstream.models.backbone.rpn import PaddedConvBlock
+from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
+                                                 require_type)
+
+
+class InferenceBackbone(nn.Module):
+    """Canvas ``[B, Cin, H, W]`` -> features ``[B, 3 * up, H / 4, W / 4]`` as
+    :class:`RPNBackbone` (without memory fusion) in eval mode computes it, with the same
+    ``padding(layer, x)`` contract.
+
+    ``blocks[b][i]`` is 3x3 conv i of block b with its batch norm folded and an in-place ReLU;
+    the canvas is cast to the weights' dtype and ``memory_format`` on entry.
+    """
+
+    def __init__(self, backbone: RPNBackbone, memory_format: torch.memory_format):
+        super().__init__()
+        require_type(backbone, RPNBackbone, "backbone")
+        if getattr(backbone, "fusion", None) is not None:
+            raise TypeError(f"backbone has a memory fusion ({type(backbone.fusion).__name__}, a "
+                            "streaming baseline's); the inference form supports the backbone "
+                            "without memory only")
+        require_children(backbone, {"blocks", "deblocks"}, "backbone")
+        blocks = []
+        for b, block in enumerate(backbone.blocks):
+            where = f"backbone.blocks[{b}]"
+            require_type(block, PaddedConvBlock, where)
+            require_children(block, {"convs", "norms"}, where)
+            if len(block.convs) != len(block.norms):
+                raise ValueError(f"{where} has {len(block.convs)} convs and "
+                                 f"{len(block.norms)} norms")
+            blocks.append(nn.ModuleList(
+                fold_chain((conv, norm, nn.ReLU()), f"{where}.convs[{i}]")
+                for i, (conv, norm) in enumerate(zip(block.convs, block.norms))))
+        self.blocks = nn.ModuleList(blocks)
+        self.deblocks = nn.ModuleList(fold_chain(deblock, f"backbone.deblocks[{i}]")
+                                      for i, deblock in enumerate(backbone.deblocks))
+        if len(self.deblocks) != len(self.blocks):
+            raise ValueError(f"backbone has {len(self.blocks)} blocks and {len(self.deblocks)} "
+                             "deblocks")
+        self.out_channels = backbone.out_channels
+        self.conv_strides: Tuple[int, ...] = tuple(backbone.conv_strides)
+        self.memory_format = memory_format
+
+    def forward(self, canvas: torch.Tensor, padding: Padding, state: Any = None) -> torch.Tensor:
+        """``state`` is accepted for :class:`RPNBackbone`'s signature; without a memory fusion
+        there is nothing to read or write."""
+        x = canvas.to(parameter_dtype(self), memory_format=self.memory_format)
+        layer, outputs = 0, []
+        for block in self.blocks:
+            for conv in block:
+                x = conv(padding(layer, x))
+                layer += 1
+            outputs.append(x)
+        return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)

@@ -1,0 +1,118 @@
+"""``inference_model``: a trained :class:`PolarStreamModel` in the form it runs in at inference.
+
+The result computes what the model computes in eval mode, with every batch norm folded into its
+conv or linear, the feature undistortion's g(pe) and q(pe) stored, weights in one dtype (no
+autocast), the conv stack in channels_last, and float32 head outputs for decoding and NMS.
+"""
+
+import copy
+from typing import Any, Optional
+
+import torch
+from torch import nn
+
+from polarstream.models.backbone import Padding, ZeroPadding
+from polarstream.models.config import ModelConfig
+from polarstream.models.inference.backbone import InferenceBackbone
+from polarstream.models.inference.heads import InferenceDetectionHead, InferenceSegmentationHead
+from polarstream.models.inference.layers import require_children, require_type
+from polarstream.models.inference.pillars import InferencePillarNet
+from polarstream.models.pillars import Pillars
+from polarstream.models.polarstream_model import PolarStreamModel, SectorOutput
+
+PRECISIONS = {"fp64": torch.float64, "fp32": torch.float32, "bf16": torch.bfloat16,
+              "fp16": torch.float16}
+
+
+class InferencePolarStream(nn.Module):
+    """The inference form of a :class:`PolarStreamModel`, built by :func:`inference_model`.
+
+    Same interface: ``config``, ``pillarize(points, batch_size, batch)``,
+    ``backbone(canvas, padding)`` (with ``conv_strides``), ``heads(features, canvas)`` and
+    ``forward(points, batch_size, batch, padding) -> SectorOutput`` (a streaming baseline's
+    memory is not supported). Points are read in ``point_dtype``, the network runs in ``dtype``;
+    the canvas and the backbone features are in ``dtype``, the detection maps and segmentation
+    logits in ``output_dtype`` (float32 for bf16 and fp16, else ``dtype``).
+    """
+
+    def __init__(self, config: ModelConfig, pillar_net: InferencePillarNet,
+                 backbone: InferenceBackbone, detection_head: InferenceDetectionHead,
+                 segmentation_head: InferenceSegmentationHead):
+        super().__init__()
+        self.config = config
+        self.pillar_net = pillar_net
+        self.backbone = backbone
+        self.detection_head = detection_head
+        self.segmentation_head = segmentation_head
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.pillar_net.dtype
+
+    @property
+    def point_dtype(self) -> torch.dtype:
+        return self.pillar_net.point_dtype
+
+    @property
+    def output_dtype(self) -> torch.dtype:
+        return self.detection_head.output_dtype
+
+    def pillarize(self, points: torch.Tensor, batch_size: int = 1,
+                  batch: Optional[torch.Tensor] = None) -> Pillars:
+        """Canonical-frame points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas."""
+        return self.pillar_net(points, self.config.sector_grid, batch_size, batch)
+
+    def heads(self, features: torch.Tensor, canvas: torch.Tensor):
+        """(detection maps, segmentation logits) from backbone features and the canvas."""
+        return self.detection_head(features), self.segmentation_head(features, canvas)
+
+    def forward(self, points: torch.Tensor, batch_size: int = 1,
+                batch: Optional[torch.Tensor] = None,
+                padding: Optional[Padding] = None, memory: Any = None) -> SectorOutput:
+        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding.
+        ``memory`` is accepted for :class:`PolarStreamModel`'s signature (no memory here)."""
+        pillars = self.pillarize(points, batch_size, batch)
+        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding,
+                                 memory)
+        detection, segmentation = self.heads(features, pillars.canvas)
+        return SectorOutput(pillars, features, detection, segmentation)
+
+    def train(self, mode: bool = True) -> "InferencePolarStream":
+        if mode:
+            raise RuntimeError("the inference form cannot be trained (its norms are folded); "
+                               "train the PolarStreamModel it was built from")
+        return super().train(False)
+
+
+@torch.no_grad()
+def inference_model(model: PolarStreamModel, dtype: torch.dtype = torch.float32,
+                    channels_last: bool = True) -> InferencePolarStream:
+    """A new :class:`InferencePolarStream` computing ``model.eval()``'s outputs in ``dtype``.
+
+    ``dtype``: float64, float32, bfloat16 or float16. Folding is done in float64 and the result
+    rounded once to ``dtype``. ``channels_last`` lays out the conv weights and activations NHWC.
+    ``model`` is not modified (not even its train / eval mode). Norms with per-sample statistics
+    (the heat-map branch's instance norm, range-stratified group norm) are kept unfolded. A module
+    the inference form does not know raises ``TypeError`` rather than being skipped.
+    """
+    if dtype not in PRECISIONS.values():
+        raise ValueError(f"dtype must be one of {list(PRECISIONS.values())}, got {dtype}")
+    require_type(model, PolarStreamModel, "model")
+    require_children(model, {"pillar_net", "backbone", "detection_head", "segmentation_head"},
+                     "model")
+    device = next(model.parameters()).device
+    source = copy.deepcopy(model).to(torch.float64).eval()
+    memory_format = torch.channels_last if channels_last else torch.contiguous_format
+    output_dtype = torch.promote_types(dtype, torch.float32)
+    result = InferencePolarStream(
+        model.config, InferencePillarNet(source.pillar_net),
+        InferenceBackbone(source.backbone, memory_format),
+        InferenceDetectionHead(source.detection_head, output_dtype, memory_format),
+        InferenceSegmentationHead(source.segmentation_head, output_dtype, memory_format))
+    result = result.to(device=device, dtype=dtype).eval()
+    for tensor in list(result.parameters()) + list(result.buffers()):
+        if tensor.dim() == 4:
+            tensor.data = tensor.data.contiguous(memory_format=memory_format)
+    result.requires_grad_(False)
+    return result
+

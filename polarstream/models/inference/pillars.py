@@ -1,0 +1,61 @@
+"""Inference form of the pillar feature net: folded linears, points kept at full precision."""
+
+from typing import Optional
+
+import torch
+from torch import nn
+
+from polarstream import ops
+from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
+                                                 require_type)
+from polarstream.models.pillars import PillarFeatureNet, Pillars
+from polarstream.models.pillars.pillar_net import NUM_POINT_FEATURES
+from polarstream.ops import Grid, PillarSegments
+
+
+class InferencePillarNet(nn.Module):
+    """Points ``[N, 5]`` -> canvas ``[B, C, H, W]`` in the compute dtype, as
+    :class:`PillarFeatureNet` in eval mode computes it.
+
+    Pillar indices and decorations are computed from the points in ``point_dtype`` (float32, or
+    float64 for a float64 network): a bf16 coordinate at 50 m is off by up to 0.1 m, a polar cell's
+    width. The decorations are then cast to the compute dtype of the two folded Linear + ReLU.
+    """
+
+    def __init__(self, net: PillarFeatureNet):
+        super().__init__()
+        require_type(net, PillarFeatureNet, "pillar_net")
+        require_children(net, {"layer0", "layer1"}, "pillar_net")
+        self.out_channels = net.out_channels
+        self.layer0 = fold_chain(net.layer0, "pillar_net.layer0")
+        self.layer1 = fold_chain(net.layer1, "pillar_net.layer1")
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return parameter_dtype(self)
+
+    @property
+    def point_dtype(self) -> torch.dtype:
+        return torch.promote_types(self.dtype, torch.float32)
+
+    def forward(self, points: torch.Tensor, grid: Grid, batch_size: int = 1,
+                batch: Optional[torch.Tensor] = None) -> Pillars:
+        """``points [N, 5]`` in the grid's frame (any float dtype), ``batch [N]`` sample index
+        (all 0 if None)."""
+        if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
+            raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
+                             f"time_lag), got {tuple(points.shape)}")
+        points = points.to(self.point_dtype)
+        index = ops.pillar_index(points, grid, batch)
+        kept = index.order
+        segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
+        inverse = index.inverse.index_select(0, kept)
+        decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
+        hidden = self.layer0(decorated.to(self.dtype))
+        pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+        hidden = self.layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+        pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max",
+                                                 segments)
+        rows, cols = grid.shape
+        canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
+        return Pillars(canvas, index)
