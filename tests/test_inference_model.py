@@ -264,6 +264,8 @@ def test_low_precision_against_float32(rng, precision):
 def test_low_precision_model_runs_in_the_streaming_runtime(rng):
     model = random_model(small_config(4, ContextMode.BIDIRECTIONAL), torch.float32)
     fast = inference_model(model, torch.bfloat16)
+    # Points are pillarized from float32 coordinates, not from bf16-rounded ones.
+    assert StreamingRuntime(fast).dtype == torch.float32
     clouds = [lidar_points(rng, 2000) for _ in range(2)]
     results = stream(fast, clouds, [pose(0.0, 0.0, 0.0), pose(0.5, 0.2, 0.02)], 4)
     for cloud, sweep in zip(clouds, results):

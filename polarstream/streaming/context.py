@@ -87,7 +87,8 @@ class StreamContext:
         prev = self.previous[layer]
         ego = self.ego if self.ego is not None else prev.new_zeros(prev.shape[0], 3)
         rows = torch.tensor([row], dtype=torch.long, device=prev.device)
-        return ops.warped_rows(prev, rows, ego.to(prev.dtype), self.layer_grids[layer]).to(like.dtype)
+        # ego keeps its precision: the op computes positions in the maps' accumulation type.
+        return ops.warped_rows(prev, rows, ego, self.layer_grids[layer]).to(like.dtype)
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         """Padded input of conv ``layer`` for sector ``self.sector``'s input ``x [B, C, h, W]``."""

@@ -105,7 +105,9 @@ class StreamingRuntime:
         self.model = model.eval()
         self.config = config
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
-        self.dtype = next(model.parameters()).dtype
+        # Points stay in float32 when the network runs in bf16 / fp16 (the inference form's
+        # point_dtype): rounding coordinates to 8 bits of mantissa would move points to other pillars.
+        self.dtype = getattr(model, "point_dtype", next(model.parameters()).dtype)
         self.num_sectors = config.num_sectors
         self.sector_grid = config.sector_grid
         self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
