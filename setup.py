@@ -67,6 +67,7 @@ setup(
     version="0.1.0",
     description="Streaming lidar detection and segmentation on polar pillars (PolarStream)",
     packages=find_packages(include=["polarstream", "polarstream.*"]),
+    package_data={"polarstream": ["weights/*.pt", "weights/*.json"]},
     python_requires=">=3.10",
     install_requires=["torch>=2.4", "numpy"],
     ext_modules=[extension()],

@@ -4,6 +4,8 @@ import sys
 from typing import List, Optional
 
 from polarstream.data.synthetic import cli as synth_cli
+from polarstream.demo import cli as demo_cli
+from polarstream.demo import export_cli
 from polarstream.eval import cli as eval_cli
 from polarstream.streaming import cli as stream_cli
 from polarstream.train import cli as train_cli
@@ -28,6 +30,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    description=train_cli.__doc__)
     train_cli.add_arguments(training)
     training.set_defaults(run=train_cli.main)
+    export = commands.add_parser('export', help='make the shipped float16 weights and their record',
+                                 description=export_cli.__doc__)
+    export_cli.add_arguments(export)
+    export.set_defaults(run=export_cli.main)
+    demo = commands.add_parser('demo', help='stream the synthetic validation split with the shipped '
+                                            'weights: scores, latencies, a GIF and a PNG',
+                               description=demo_cli.__doc__)
+    demo_cli.add_arguments(demo)
+    demo.set_defaults(run=demo_cli.main)
     return parser
 
 

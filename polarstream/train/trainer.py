@@ -122,6 +122,14 @@ def _check(options: TrainOptions, info: ProcessInfo) -> None:
         raise ValueError('SyncBatchNorm needs CUDA devices')
 
 
+def _check_config(config: ModelConfig, options: TrainOptions) -> None:
+    """A network given to :func:`train` must stream like ``options`` says."""
+    if config.num_sectors != options.sectors or config.context != ContextMode(options.context):
+        raise ValueError(f'the config streams {config.num_sectors} sectors with context '
+                         f'{config.context.value!r}, the options {options.sectors} with '
+                         f'{options.context!r}')
+
+
 RESUME_MUST_MATCH = ('preset', 'sectors', 'context', 'batch_size', 'epochs', 'lr', 'weight_decay',
                      'seed', 'augment', 'class_balanced', 'nsweeps', 'dataroot', 'split')
 
@@ -140,15 +148,18 @@ def _check_resumable(state: Dict, options: TrainOptions, info: ProcessInfo) -> N
 class Trainer:
     """One process of a run; ``run()`` trains to the end (or ``max_steps``) and returns a summary."""
 
-    def __init__(self, options: TrainOptions, info: ProcessInfo):
+    def __init__(self, options: TrainOptions, info: ProcessInfo,
+                 config: Optional[ModelConfig] = None):
         options = with_preset_defaults(options)
         _check(options, info)
         self.options, self.info = options, info
         self.resumed = load_training_state(options.resume) if options.resume else None
         if self.resumed:
             _check_resumable(self.resumed, options, info)
+        if config is not None:
+            _check_config(config, options)
         config = (ModelConfig.from_dict(self.resumed['config']) if self.resumed
-                  else model_config(options))
+                  else config or model_config(options))
         torch.manual_seed(options.seed)
         self.dataset = LidarKeyframeDataset(
             options.dataroot, options.version, options.split, nsweeps=options.nsweeps,
@@ -277,11 +288,15 @@ class Trainer:
                 'checkpoint': os.path.join(options.out, LAST_CHECKPOINT)}
 
 
-def train(options: TrainOptions) -> Dict:
-    """Runs training in this process (one of ``torchrun``'s, or alone); returns the summary."""
+def train(options: TrainOptions, config: Optional[ModelConfig] = None) -> Dict:
+    """Runs training in this process (one of ``torchrun``'s, or alone); returns the summary.
+
+    ``config`` trains that network instead of ``options.preset``'s (ablations); its sector count
+    and context must be ``options``'. A resumed run keeps the network of its checkpoint.
+    """
     info = setup_processes(options.device)
     try:
-        summary = Trainer(options, info).run()
+        summary = Trainer(options, info, config).run()
         if info.is_main:
             with open(os.path.join(options.out, 'summary.json'), 'w') as f:
                 json.dump(summary, f, indent=2)

@@ -1,0 +1,144 @@
+"""``polarstream export``: turn a training checkpoint into the shipped float16 weights file and its
+JSON record. The exported weights (restored to float32, as every user loads them) are streamed over
+the validation split and scored with the devkit; the record holds those scores, the training
+command, card and duration, the data recipe and seed, and the training options."""
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+
+import torch
+
+from polarstream.demo.data import dataset_recipe
+from polarstream.demo.record import missing_fields, write_record
+from polarstream.demo.scoring import DEMO_SAMPLES, sample_tokens, spread_samples, stream_and_score
+from polarstream.models import ContextMode
+from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, is_weights_file,
+                                                model_from_contents, plain_metadata, read_model_file,
+                                                weights_contents, write_weights)
+from polarstream.streaming.cli import check_device, format_latency
+from polarstream.train.evaluation import headline_metrics
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--checkpoint', required=True,
+                        help='training (or model) checkpoint, e.g. runs/paper_n4/last.pt')
+    parser.add_argument('--out', default=SHIPPED_WEIGHTS,
+                        help='weights file to write (default: the shipped path, %(default)s)')
+    parser.add_argument('--record', help='record JSON to write (default: --out with .json)')
+    parser.add_argument('--overwrite', action='store_true', help='replace existing --out / --record')
+    parser.add_argument('--command', dest='train_command', metavar='COMMAND',
+                        help='the exact training command, recorded verbatim')
+    parser.add_argument('--card', help='the accelerator the training ran on, e.g. "NVIDIA H100 80GB HBM3"')
+    parser.add_argument('--duration-s', type=float, help='wall time of the training in seconds')
+    parser.add_argument('--dataroot', default='data/synthetic',
+                        help='dataset scored for the record (default: %(default)s)')
+    parser.add_argument('--version', default='v1.0-mini', help='dataset version (default: %(default)s)')
+    parser.add_argument('--split', default='mini_val', help='devkit split scored (default: %(default)s)')
+    parser.add_argument('--nsweeps', type=int,
+                        help="sweeps per cloud (default: the checkpoint's training value, else 10)")
+    parser.add_argument('--max-samples', type=int,
+                        help='score only this many key frames, spread over the scenes (default: '
+                             'the whole split)')
+    parser.add_argument('--demo-samples', type=int, default=DEMO_SAMPLES,
+                        help='also score the key frames `polarstream demo --max-samples N` streams, '
+                             'for it to compare with; 0 = no (default: %(default)s, the demo\'s '
+                             'default)')
+    parser.add_argument('--device', choices=('cuda', 'cpu'),
+                        default='cuda' if torch.cuda.is_available() else 'cpu')
+    parser.add_argument('--results', help='keep the devkit-format results of the split in this '
+                                          'folder (default: a temporary folder)')
+    parser.add_argument('--cache-dir', help='sample index cache folder')
+
+
+def main(args: argparse.Namespace) -> int:
+    from nuscenes import NuScenes
+
+    from polarstream.data.dataset import LidarKeyframeDataset
+    from polarstream.eval.evaluate import format_summary
+
+    check_device(args.device)
+    if args.demo_samples < 0:
+        raise ValueError('--demo-samples must be >= 0')
+    record_path = args.record or os.path.splitext(args.out)[0] + '.json'
+    for path in (args.out, record_path):
+        if os.path.exists(path) and not args.overwrite:
+            raise FileExistsError(f'{path} exists; pass --overwrite to replace it')
+    contents = read_model_file(args.checkpoint)
+    if is_weights_file(contents):
+        raise ValueError(f'{args.checkpoint} is already an exported weights file')
+    weights = weights_contents(model_from_contents(contents, args.checkpoint).model)
+    device = torch.device(args.device)
+    shipped = model_from_contents(weights, args.out).model.to(device)  # what users will load
+    config = shipped.config
+    options = contents.get('options') or {}
+    nsweeps = args.nsweeps or options.get('nsweeps', 10)
+
+    nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+    dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=nsweeps,
+                                   with_previous=config.context == ContextMode.BIDIRECTIONAL,
+                                   cache_dir=args.cache_dir, nusc=nusc)
+
+    def evaluate(indices, out):
+        started = time.perf_counter()
+        scores = stream_and_score(shipped, nusc, dataset, indices, out, device)
+        entry = {'split': args.split, 'samples': len(indices), 'split_samples': len(dataset),
+                 'sample_tokens': sample_tokens(dataset, indices), 'sectors': config.num_sectors,
+                 'context': config.context.value, 'nsweeps': nsweeps, 'device': args.device,
+                 'device_name': device_name(device),
+                 'seconds': round(time.perf_counter() - started, 1),
+                 'scores': headline_metrics(scores.metrics), 'metrics': scores.metrics,
+                 'latency': scores.latency}
+        return entry, scores
+
+    split_indices = spread_samples(dataset, args.max_samples)
+    demo_indices = spread_samples(dataset, args.demo_samples) if args.demo_samples else None
+    with tempfile.TemporaryDirectory() as scratch:
+        evaluation, scores = evaluate(split_indices, args.results or os.path.join(scratch, 'split'))
+        demo = None
+        if demo_indices is not None:
+            demo = (evaluation if demo_indices == split_indices
+                    else evaluate(demo_indices, os.path.join(scratch, 'demo'))[0])
+
+    metadata = plain_metadata({
+        'command': args.train_command, 'card': args.card, 'duration_s': args.duration_s,
+        'data': dataset_recipe(args.dataroot, args.version),
+        'training': {'seed': options.get('seed'), 'checkpoint': args.checkpoint,
+                     'options': options, 'progress': contents.get('progress')},
+        'model': {'sectors': config.num_sectors, 'context': config.context.value,
+                  'parameters': sum(p.numel() for p in shipped.parameters())},
+        'evaluation': evaluation, 'demo_evaluation': demo,
+        'export_command': command_line('export', args)})
+    weights['metadata'] = metadata
+    write_weights(args.out, weights)
+    write_record(record_path, metadata, args.out, weights['float32_keys'])
+
+    print(format_summary(scores.metrics))
+    print(format_latency(scores.latency))
+    print(f'wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB, float16) and {record_path}')
+    missing = missing_fields(metadata)
+    if missing:
+        print(f'note: the record has no {", ".join(missing)}; pass '
+              + ' '.join(f'--{m.replace("_", "-")}' for m in missing), file=sys.stderr)
+    return 0
+
+
+def device_name(device: torch.device) -> str:
+    if device.type == 'cuda':
+        return torch.cuda.get_device_name(device)
+    return f'{platform.processor() or platform.machine()} CPU, {torch.get_num_threads()} threads'
+
+
+def command_line(command: str, args: argparse.Namespace) -> str:
+    """``polarstream <command>`` with the parsed options (what reproduces this run)."""
+    words = ['polarstream', command]
+    for key, value in vars(args).items():
+        if key in ('run', 'command') or value is None or value is False:
+            continue
+        flag = '--' + {'train_command': 'command'}.get(key, key).replace('_', '-')
+        words += [flag] if value is True else [flag, str(value)]
+    return shlex.join(words)
