@@ -299,7 +299,7 @@ def _spawn_construction(sp, rng, side, s_c):
         sp.add('movable_object.barrier', s_c - 6.0 + 2.6 * i, side * (SIDEWALK_OUTER + 0.7),
                yaw_offset=np.pi / 2)
     for i in range(int(rng.integers(4, 7))):
-        sp.add('movable_object.trafficcone', s_c - 7.0 + 2.2 * i, side * (SIDEWALK_OUTER + 1.8))
+        sp.add('movable_object.trafficcone', s_c - 7.0 + 2.2 * i, side * (SIDEWALK_OUTER + 0.2))
     for _ in range(int(rng.integers(1, 3))):
         sp.add('human.pedestrian.construction_worker', s_c + rng.uniform(-4, 4), side * rng.uniform(14.0, 15.5),
                yaw_offset=rng.uniform(-np.pi, np.pi))

@@ -217,20 +217,38 @@ def _annotate(world: World, t, sweep, sample_token, keyframe, instance_tokens, a
     centre, size, yaw = world.boxes(t)
     ahead, _, _ = world.boxes(t + 0.01)
     speed = np.hypot(*(ahead[:, :2] - centre[:, :2]).T) / 0.01
-    global_points = (world.sensor_pose(t) @ np.concatenate(
-        [sweep.points[:, :3].T.astype(np.float64), np.ones((1, len(sweep.points)))]))[:3]
+    rotation = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], 1)
+    wlh = size[:, [1, 0, 2]]
+    num_points = _points_in_boxes(world.sensor_pose(t), sweep.points, centre, wlh, rotation)
     for k, category in enumerate(world.agents.category):
-        rotation = Quaternion(axis=[0, 0, 1], angle=float(yaw[k]))
-        wlh = [float(size[k, 1]), float(size[k, 0]), float(size[k, 2])]
-        box = Box(centre[k].tolist(), wlh, rotation)
-        near = np.flatnonzero(np.hypot(global_points[0] - centre[k, 0], global_points[1] - centre[k, 1])
-                              <= np.hypot(size[k, 0], size[k, 1]) / 2 + 0.1)
-        num_points = int(points_in_box(box, global_points[:, near]).sum()) if len(near) else 0
         detection_name = category_to_detection_name(category)
         attribute = attribute_from_speed(detection_name, float(speed[k])) if detection_name else ''
         annotations[k].append({
             'token': token('annotation', keyframe, k), 'sample_token': sample_token,
-            'instance_token': instance_tokens[k], 'visibility_token': visibility_token(num_points),
+            'instance_token': instance_tokens[k], 'visibility_token': visibility_token(int(num_points[k])),
             'attribute_tokens': [make_token('attribute', attribute)] if attribute else [],
-            'translation': centre[k].tolist(), 'size': wlh, 'rotation': list(rotation.elements),
-            'num_lidar_pts': num_points, 'num_radar_pts': 0})
+            'translation': centre[k].tolist(), 'size': wlh[k].tolist(), 'rotation': rotation[k].tolist(),
+            'num_lidar_pts': int(num_points[k]), 'num_radar_pts': 0})
+
+
+def _points_in_boxes(sensor_pose, points, centre, wlh, rotation):
+    """Lidar points per box (K,): the devkit's points_in_box on the sweep's points in the global frame.
+
+    :param sensor_pose: 4x4 sensor-to-global transform; points (N, 5) sensor-frame sweep points;
+      centre (K, 3), wlh (K, 3), rotation (K, 4) quaternions (w, x, y, z) of the global boxes.
+    Only points in a box's bounding square (found by sorting the points along x) are tested.
+    """
+    xyz = sensor_pose[:3, :3] @ points[:, :3].T.astype(np.float64) + sensor_pose[:3, 3:]
+    order = np.argsort(xyz[0])
+    x_sorted = xyz[0, order]
+    reach = np.hypot(wlh[:, 0], wlh[:, 1]) / 2 + 0.1
+    first = np.searchsorted(x_sorted, centre[:, 0] - reach, 'left')
+    stop = np.searchsorted(x_sorted, centre[:, 0] + reach, 'right')
+    counts = np.zeros(len(centre), np.int64)
+    for k in np.flatnonzero(stop > first):
+        near = order[first[k]:stop[k]]
+        near = near[np.abs(xyz[1, near] - centre[k, 1]) <= reach[k]]
+        if len(near):
+            box = Box(centre[k], wlh[k], Quaternion(rotation[k]))
+            counts[k] = int(points_in_box(box, xyz[:, near]).sum())
+    return counts

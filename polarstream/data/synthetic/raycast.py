@@ -1,5 +1,5 @@
-"""Exact ray casting of one lidar revolution against yaw-oriented boxes, axis-aligned ellipsoids and
-the ground plane.
+"""Exact ray casting of one lidar revolution against yaw-oriented boxes and ellipsoids and the
+ground plane.
 
 A solid is tested only against the rays that can reach it: the rays inside its azimuth span (seen
 from the ray origin) on the beams whose elevations meet its height range (``RayGrid.pairs``). The
@@ -23,7 +23,7 @@ class Primitives:
     """A set of solids of one kind (P solids).
 
     kind: 'box' (size = full extents along the yaw-rotated local x, y, z) or 'ellipsoid'
-      (size = semi-axes along the world x, y, z; yaw unused).
+      (size = semi-axes along the yaw-rotated local x, y, z).
     center (P, 3), size (P, 3), yaw (P,), label (P,) raw lidarseg index, instance (P,) panoptic
     instance id (0 for stuff), reflectance (P,) in [0, 1].
     """
@@ -42,6 +42,15 @@ class Primitives:
         """The solids at ``index`` (integer array or boolean mask)."""
         return Primitives(self.kind, *[getattr(self, f)[index] for f in _FIELDS])
 
+    def in_frame(self, origin_xy, heading: float) -> 'Primitives':
+        """The same solids in the frame with its origin at origin_xy (2,) and its x axis at
+        angle heading about z (heights unchanged)."""
+        c, s = np.cos(heading), np.sin(heading)
+        dx, dy = self.center[:, 0] - origin_xy[0], self.center[:, 1] - origin_xy[1]
+        center = np.stack([c * dx + s * dy, c * dy - s * dx, self.center[:, 2]], 1)
+        return Primitives(self.kind, center, self.size, self.yaw - heading, self.label, self.instance,
+                          self.reflectance)
+
     @staticmethod
     def concatenate(kind: str, parts):
         """Join several Primitives of the same kind."""
@@ -54,8 +63,9 @@ class Primitives:
 
 @dataclass
 class Hits:
-    """Nearest hit per ray (R rays): distance t (inf = none), |cosine| of the incidence angle and
-    the hit solid's label, instance and reflectance (undefined where t is inf)."""
+    """Nearest hit per ray (R rays): distance t (inf = none), |cosine| of the incidence angle
+    (float32) and the hit solid's label (uint8), instance (int32) and reflectance (float32), all
+    0 where t is inf."""
     t: np.ndarray
     cos_incidence: np.ndarray
     label: np.ndarray
@@ -66,8 +76,9 @@ class Hits:
 def cast(origin: np.ndarray, grid: RayGrid, solids: Sequence[Primitives], max_range: float) -> Hits:
     """Nearest solid hit for every ray of the grid.
 
-    :param origin: (3,) ray origin (world frame).
-    :param grid: the revolution's world-frame rays.
+    Origin, rays and solids share one frame with z up and the ground at z = 0.
+    :param origin: (3,) ray origin.
+    :param grid: the revolution's rays.
     :param solids: Primitives of kind 'box' or 'ellipsoid'.
     :param max_range: hits farther than this are ignored (m).
     """
@@ -78,17 +89,17 @@ def cast(origin: np.ndarray, grid: RayGrid, solids: Sequence[Primitives], max_ra
         if not len(view.index):
             continue
         ray, solid = grid.pairs(*view.rows())
-        t = view.distance(grid, ray, solid)
-        hit = t <= max_range
-        ray, solid, t = ray[hit], solid[hit], t[hit]
+        t, cos_incidence = view.intersect(grid, ray, solid)
+        hit = np.flatnonzero(t <= max_range)
+        ray, solid, t, cos_incidence = ray[hit], solid[hit], t[hit].astype(np.float64), cos_incidence[hit]
         np.minimum.at(best, ray, t)
-        found.append((prims, view, ray, solid, t))
-    hits = Hits(best, np.zeros(grid.size), np.zeros(grid.size, np.int64), np.zeros(grid.size, np.int64),
-                np.zeros(grid.size))
-    for prims, view, ray, solid, t in found:
-        win = t == best[ray]
-        ray, solid, t = ray[win], solid[win], t[win]
-        hits.cos_incidence[ray] = view.cos_incidence(grid, ray, solid, t)
+        found.append((prims, view, ray, solid, t, cos_incidence))
+    hits = Hits(best, np.zeros(grid.size, np.float32), np.zeros(grid.size, np.uint8),
+                np.zeros(grid.size, np.int32), np.zeros(grid.size, np.float32))
+    for prims, view, ray, solid, t, cos_incidence in found:
+        win = np.flatnonzero(t == best[ray])
+        ray, solid = ray[win], solid[win]
+        hits.cos_incidence[ray] = cos_incidence[win]
         source = view.index[solid]
         hits.label[ray] = prims.label[source]
         hits.instance[ray] = prims.instance[source]
@@ -132,7 +143,7 @@ class _View:
         lo = self.azimuth + self.az_lo - _MARGIN
         hi = self.azimuth + self.az_hi + _MARGIN
         lo, hi = np.where(self.inside, -np.pi, lo), np.where(self.inside, np.pi, hi)
-        solid = np.arange(len(lo))
+        solid = np.arange(len(lo), dtype=np.int32)
         low, high = lo < -np.pi, hi > np.pi
         owner = np.concatenate([solid, solid[low], solid[high]])
         az_lo = np.concatenate([np.maximum(lo, -np.pi), lo[low] + 2 * np.pi, np.full(high.sum(), -np.pi)])
@@ -141,8 +152,9 @@ class _View:
 
 
 class _BoxView(_View):
-    """Boxes as slabs in their local frames: table (8, S) rows cos yaw, sin yaw and, per local axis,
-    the lower and upper face offsets from the ray origin."""
+    """Boxes as slabs in their local frames: table (8, S) float32 rows cos yaw, sin yaw and, per
+    local axis, the lower and upper face offsets from the ray origin (float32 keeps the many
+    ray/box tests fast; offsets are relative to the origin, so they stay accurate to micrometres)."""
 
     def __init__(self, origin, prims: Primitives, max_range):
         offset = prims.center - origin
@@ -156,7 +168,7 @@ class _BoxView(_View):
         i = self.index
         cos, sin, ox, oy, half, offset, rho_min = cos[i], sin[i], ox[i], oy[i], half[i], offset[i], rho_min[i]
         hx, hy, hz, oz = half[:, 0], half[:, 1], half[:, 2], -offset[:, 2]
-        self.table = np.stack([cos, sin, -hx - ox, hx - ox, -hy - oy, hy - oy, -hz - oz, hz - oz])
+        self.table = np.stack([cos, sin, -hx - ox, hx - ox, -hy - oy, hy - oy, -hz - oz, hz - oz]).astype(np.float32)
         self.azimuth = np.arctan2(offset[:, 1], offset[:, 0])
         u = np.stack([hx, hx, -hx, -hx], 1) - ox[:, None]   # footprint corners relative to the origin
         v = np.stack([hy, -hy, hy, -hy], 1) - oy[:, None]
@@ -167,35 +179,29 @@ class _BoxView(_View):
         self._set_elevation(offset[:, 2] - hz, offset[:, 2] + hz, rho_min,
                             np.hypot(np.abs(ox) + hx, np.abs(oy) + hy))
 
-    def _slabs(self, grid, ray, solid):
-        """Per-axis (near, far) slab distances and local directions for ray/box pairs."""
-        cos, sin, lx, hx, ly, hy, lz, hz = self.table[:, solid]
-        dx, dy, dz = grid.d[:, ray]
-        local_x, local_y = cos * dx + sin * dy, cos * dy - sin * dx
-        slabs = []
+    def intersect(self, grid, ray, solid):
+        """Entry distance (N,) float32 (inf = miss) of each ray/box pair and |cos| (N,) between the
+        ray and the normal of the face it enters."""
+        cos, sin, lx, hx, ly, hy, lz, hz = (np.take(row, solid) for row in self.table)
+        dx, dy, dz = (np.take(row, ray) for row in grid.d32)
+        local = (cos * dx + sin * dy, cos * dy - sin * dx, dz)
+        near, far = [], []
         with np.errstate(divide='ignore', invalid='ignore'):
-            for lo, hi, d in ((lx, hx, local_x), (ly, hy, local_y), (lz, hz, dz)):
+            for lo, hi, d in zip((lx, ly, lz), (hx, hy, hz), local):
                 inv = 1.0 / d
                 a, b = lo * inv, hi * inv
-                slabs.append((np.fmin(a, b), np.fmax(a, b), d))
-        return slabs
-
-    def distance(self, grid, ray, solid):
-        """Entry distance (N,) of each ray/box pair (inf = miss)."""
-        (nx, fx, _), (ny, fy, _), (nz, fz, _) = self._slabs(grid, ray, solid)
-        near = np.maximum(np.maximum(nx, ny), nz)
-        far = np.minimum(np.minimum(fx, fy), fz)
-        return np.where((near <= far) & (near > 0), near, np.inf)
-
-    def cos_incidence(self, grid, ray, solid, t):
-        """|cos| between each ray and the normal of the face it enters."""
-        (nx, _, dx), (ny, _, dy), (nz, _, dz) = self._slabs(grid, ray, solid)
-        return np.abs(np.where((nx >= ny) & (nx >= nz), dx, np.where(ny >= nz, dy, dz)))
+                near.append(np.fmin(a, b))
+                far.append(np.fmax(a, b))
+        t = np.maximum(np.maximum(near[0], near[1]), near[2])
+        t[(t > np.minimum(np.minimum(far[0], far[1]), far[2])) | (t <= 0)] = np.inf
+        face_x, face_y = (near[0] >= near[1]) & (near[0] >= near[2]), near[1] >= near[2]
+        return t, np.abs(np.where(face_x, local[0], np.where(face_y, local[1], local[2])))
 
 
 class _EllipsoidView(_View):
-    """Ellipsoids in unit-sphere coordinates: table (7, S) rows ray origin (x, y, z) in units of
-    the semi-axes, inverse semi-axes (x, y, z) and |origin|^2 - 1."""
+    """Ellipsoids as unit spheres in their scaled local frames: table (9, S) rows cos yaw, sin yaw,
+    the ray origin (x, y, z) in local coordinates in units of the semi-axes, the inverse semi-axes
+    (x, y, z) and |scaled origin|^2 - 1."""
 
     def __init__(self, origin, prims: Primitives, max_range):
         offset = prims.center - origin
@@ -205,9 +211,11 @@ class _EllipsoidView(_View):
         self.index = np.flatnonzero(rho_min <= max_range)
         i = self.index
         offset, radius, distance, rho_min = offset[i], radius[i], distance[i], rho_min[i]
+        cos, sin = np.cos(prims.yaw[i]), np.sin(prims.yaw[i])
         inverse = 1.0 / prims.size[i]
-        scaled = -offset * inverse
-        self.table = np.concatenate([scaled.T, inverse.T, [(scaled * scaled).sum(1) - 1.0]])
+        scaled = np.stack([-(cos * offset[:, 0] + sin * offset[:, 1]), sin * offset[:, 0] - cos * offset[:, 1],
+                           -offset[:, 2]], 1) * inverse
+        self.table = np.concatenate([[cos, sin], scaled.T, inverse.T, [(scaled * scaled).sum(1) - 1.0]])
         self.azimuth = np.arctan2(offset[:, 1], offset[:, 0])
         half = np.arcsin(np.clip(radius / np.maximum(distance, 1e-9), 0.0, 1.0))
         self.az_lo, self.az_hi = -half, half
@@ -215,24 +223,20 @@ class _EllipsoidView(_View):
         self._set_elevation(offset[:, 2] - prims.size[i, 2], offset[:, 2] + prims.size[i, 2], rho_min,
                             distance + radius)
 
-    def _scaled(self, grid, ray, solid):
-        ox, oy, oz, ix, iy, iz, c = self.table[:, solid]
-        dx, dy, dz = grid.d[:, ray]
-        return (ox, oy, oz), (dx * ix, dy * iy, dz * iz), (ix, iy, iz), c
-
-    def distance(self, grid, ray, solid):
-        """Entry distance (N,) of each ray/ellipsoid pair (inf = miss)."""
-        (ox, oy, oz), (dx, dy, dz), _, c = self._scaled(grid, ray, solid)
+    def intersect(self, grid, ray, solid):
+        """Entry distance (N,) (inf = miss) of each ray/ellipsoid pair and |cos| (N,) between the
+        ray and the surface normal where it enters."""
+        cos, sin, ox, oy, oz, ix, iy, iz, c = (np.take(row, solid) for row in self.table)
+        wx, wy, wz = (np.take(row, ray) for row in grid.d)
+        wx, wy = cos * wx + sin * wy, cos * wy - sin * wx   # local direction
+        dx, dy, dz = wx * ix, wy * iy, wz * iz
         a = dx * dx + dy * dy + dz * dz
         b = ox * dx + oy * dy + oz * dz
         disc = b * b - a * c
         with np.errstate(invalid='ignore'):
             t = (-b - np.sqrt(disc)) / a
-        return np.where((disc >= 0) & (t > 0), t, np.inf)
-
-    def cos_incidence(self, grid, ray, solid, t):
-        """|cos| between each ray and the surface normal where it enters."""
-        (ox, oy, oz), (dx, dy, dz), (ix, iy, iz), _ = self._scaled(grid, ray, solid)
-        nx, ny, nz = (ox + t * dx) * ix, (oy + t * dy) * iy, (oz + t * dz) * iz   # gradient direction
-        wx, wy, wz = grid.d[:, ray]
-        return np.abs(nx * wx + ny * wy + nz * wz) / np.maximum(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-12)
+        t = np.where((disc >= 0) & (t > 0), t, np.inf)
+        step = np.where(np.isfinite(t), t, 0.0)
+        nx, ny, nz = (ox + step * dx) * ix, (oy + step * dy) * iy, (oz + step * dz) * iz   # gradient
+        norm = np.maximum(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-12)
+        return t, (np.abs(nx * wx + ny * wy + nz * wz) / norm).astype(np.float32)

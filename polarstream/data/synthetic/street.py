@@ -41,11 +41,24 @@ class RoadFrame:
         c, si = np.cos(self.heading), np.sin(self.heading)
         return (self.origin[0] + c * lx - si * ly, self.origin[1] + si * lx + c * ly, lh + self.heading)
 
-    def to_road(self, x, y):
-        """World (x, y) arrays -> (s, d)."""
+    def _local(self, x, y):
+        """World (x, y) arrays -> coordinates in the frame of the centre line's start pose."""
         c, si = np.cos(self.heading), np.sin(self.heading)
         dx, dy = np.asarray(x, float) - self.origin[0], np.asarray(y, float) - self.origin[1]
-        lx, ly = c * dx + si * dy, -si * dx + c * dy
+        return c * dx + si * dy, -si * dx + c * dy
+
+    def lateral(self, x, y):
+        """World (x, y) arrays -> d alone (as to_road, without the cost of s)."""
+        lx, ly = self._local(x, y)
+        k = self.curvature
+        if k == 0:
+            return ly
+        r = 1.0 / k
+        return r - np.sign(r) * np.hypot(lx, ly - r)
+
+    def to_road(self, x, y):
+        """World (x, y) arrays -> (s, d)."""
+        lx, ly = self._local(x, y)
         k = self.curvature
         if k == 0:
             return lx, ly
@@ -78,14 +91,18 @@ class StreetLayout:
     ellipsoids: Primitives = field(default=None)
 
     def ground_label(self, x, y):
-        """Raw lidarseg label (N,) of the ground at world points (x, y)."""
-        s, d = self.main.to_road(x, y)
-        _, v = self.cross.to_road(x, y)
+        """Raw lidarseg label (N,) uint8 of the ground at world points x, y (N,)."""
+        d, v = self.main.lateral(x, y), self.cross.lateral(x, y)
         ad, av = np.abs(d), np.abs(v)
-        label = np.full(np.shape(x), RAW['flat.terrain'], dtype=np.int64)
-        for lot in self.lots:
-            inside = (s >= lot.s0) & (s <= lot.s1) & (np.sign(d) == lot.side) & (ad >= lot.d0) & (ad <= lot.d1)
-            label[inside] = RAW['flat.other']
+        label = np.full(np.shape(x), RAW['flat.terrain'], dtype=np.uint8)
+        near = np.flatnonzero((ad >= min((l.d0 for l in self.lots), default=np.inf))
+                              & (ad <= max((l.d1 for l in self.lots), default=-np.inf)))
+        if len(near):   # stations s only where a lot may be
+            s, side, distance = self.main.to_road(x[near], y[near])[0], np.sign(d[near]), ad[near]
+            for lot in (l for l in self.lots if l.s0 <= s.max() and l.s1 >= s.min()):
+                inside = ((s >= lot.s0) & (s <= lot.s1) & (side == lot.side) & (distance >= lot.d0)
+                          & (distance <= lot.d1))
+                label[near[inside]] = RAW['flat.other']
         label[(ad < SIDEWALK_OUTER) | (av < CROSS_SIDEWALK_OUTER)] = RAW['flat.sidewalk']
         label[(ad < ROAD_HALF_WIDTH) | (av < CROSS_ROAD_HALF_WIDTH)] = RAW['flat.driveable_surface']
         return label
