@@ -1,0 +1,65 @@
+"""Canvas size and memory per sector: polar pillars against Cartesian pillars (the paper's
+supplementary memory table).
+
+For n = 1..32 the canvas of one sector is ``[1, C, rows, cols]`` on the sector's grid: a band of
+512 / n azimuth rows of the polar grid, or the minimal rectangle of 0.2 m cells around the
+sector's wedge for Cartesian pillars (``polarstream.models.cartesian_sectors``). The bytes are
+those of the canvas tensor that the pillar net really allocates (``scatter_to_canvas`` on a
+lidar-like sector), in the canvas dtype (float32 unless --dtype). The paper's numbers are printed
+beside ours; they count another canvas width, so compare the ratios.
+
+Usage: python benchmarks/bench_canvas_memory.py [--dtype float32|bfloat16|float16]
+"""
+
+import argparse
+
+import torch
+
+from common import lidar_like_cloud, print_table, write_json
+from polarstream import ops
+from polarstream.data.sectors import SECTOR_COUNTS, slice_points
+from polarstream.models import cartesian_config, paper_config
+
+PAPER_MB = {"cartesian": (33.6, 16.8, 8.4, 8.4, 4.2, 2.1), "polar": (33.6, 16.8, 8.4, 4.2, 2.1, 1.3)}
+
+
+def canvas_bytes(config, points: torch.Tensor, dtype: torch.dtype) -> int:
+    """Bytes of the canvas of sector 0 of ``points [N, 5]`` (canonical frame) for ``config``."""
+    grid = config.sector_grid
+    index = ops.pillar_index(points, grid)
+    channels = config.pillars.channels[-1]
+    feats = torch.zeros(index.num_pillars, channels, dtype=dtype)
+    canvas = ops.scatter_to_canvas(feats, index.coords, 1, *grid.shape)
+    return canvas.numel() * canvas.element_size()
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
+    args = parser.parse_args()
+    dtype = getattr(torch, args.dtype)
+    cloud = lidar_like_cloud(250_000).numpy()
+    rows = []
+    for k, n in enumerate(SECTOR_COUNTS):
+        sector0 = next(part for part in slice_points(cloud, n) if part.sector == 0)
+        points = torch.from_numpy(cloud[sector0.indices]).float()
+        polar, cartesian = paper_config(n), cartesian_config(n)
+        polar_mb = canvas_bytes(polar, points, dtype) / 1e6
+        cart_mb = canvas_bytes(cartesian, points, dtype) / 1e6
+        rows.append({
+            "sectors": n,
+            "polar rows x cols": "x".join(map(str, polar.sector_grid.shape)),
+            "cartesian rows x cols": "x".join(map(str, cartesian.sector_grid.shape)),
+            "polar MB": round(polar_mb, 2), "cartesian MB": round(cart_mb, 2),
+            "cartesian / polar": round(cart_mb / polar_mb, 2),
+            "paper polar MB": PAPER_MB["polar"][k], "paper cartesian MB": PAPER_MB["cartesian"][k],
+            "paper cartesian / polar": round(PAPER_MB["cartesian"][k] / PAPER_MB["polar"][k], 2),
+        })
+    print(f"canvas per sector, {args.dtype}, {paper_config().pillars.channels[-1]} channels "
+          "(paper: nuScenes setting of the authors, for orientation)")
+    print_table(rows, list(rows[0]))
+    write_json("bench_canvas_memory", torch.device("cpu"), rows, {"dtype": args.dtype})
+
+
+if __name__ == "__main__":
+    main()

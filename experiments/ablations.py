@@ -1,0 +1,185 @@
+"""The paper's ablations, each trained with one shared schedule and scored by the devkit:
+
+- ``head`` (Tab. 4, full sweep): range-stratified conv + norm and feature undistortion on / off on
+  polar pillars, and Cartesian pillars with the plain head;
+- ``strata`` (supplementary): the number of strata S of the stratified conv and norm;
+- ``fusion`` (supplementary): global against stateful panoptic fusion for n = 2..32, one CPx2
+  model trained with ``--train-sectors`` (fusion is post-processing: no retraining). Stateful NMS
+  is always on here; the paper's rows without it have no counterpart in the runtime.
+
+Writes ``<out>/ablations.json`` and ``<out>/ablations.md`` (ours beside the paper's nuScenes
+numbers, which are for orientation only).
+
+Usage: python experiments/ablations.py --dataroot data/synthetic --out runs/ablations
+       [--studies head strata fusion] [--epochs 4] [--device cuda] [--small --max-steps N]
+"""
+
+import argparse
+import json
+import os
+from dataclasses import replace
+from typing import Dict, List, Tuple
+
+from nuscenes import NuScenes
+
+from methods import METHOD_BY_NAME, Schedule, load_trained, stream_and_score, train_method
+from paper_reference import FUSION_SECTORS, FUSION_TABLE, HEAD_ABLATION, STRATA, STRATA_MAP
+from polarstream.models import ModelConfig, PolarStreamModel
+from polarstream.models.config import PanopticFusion
+from polarstream.train.trainer import TrainOptions, model_config, preset_defaults
+
+STUDIES = ("head", "strata", "fusion")
+# Tab. 4 variants: (name, stratified conv + norm, feature undistortion).
+HEAD_VARIANTS = (("plain", False, False), ("stratified", True, False),
+                 ("undistortion", False, True), ("both", True, True))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataroot", required=True)
+    parser.add_argument("--version", default="v1.0-mini")
+    parser.add_argument("--train-split", default="mini_train")
+    parser.add_argument("--val-split", default="mini_val")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--studies", nargs="+", default=list(STUDIES), choices=STUDIES)
+    parser.add_argument("--strata", type=int, nargs="+", default=list(STRATA))
+    parser.add_argument("--fusion-sectors", type=int, nargs="+", default=list(FUSION_SECTORS))
+    parser.add_argument("--train-sectors", type=int, default=4,
+                        help="sectors of the CPx2 model of the fusion study (default: %(default)s)")
+    parser.add_argument("--epochs", type=int, default=4)
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--lr", type=float, default=0.004)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--device", default=Schedule("").device, choices=("cuda", "cpu"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int)
+    parser.add_argument("--small", action="store_true")
+    parser.add_argument("--cache-dir")
+    return parser.parse_args(argv)
+
+
+def base_config(method_name: str, sectors: int, schedule: Schedule) -> ModelConfig:
+    method = METHOD_BY_NAME[method_name]
+    preset = method.small_preset if schedule.small else method.preset
+    return model_config(TrainOptions(dataroot="", out="", preset=preset, sectors=sectors,
+                                     context=method.context.value))
+
+
+def with_head(config: ModelConfig, stratified: bool, undistortion: bool,
+              strata: int = None) -> ModelConfig:
+    detection = replace(config.detection, stratified_offset=stratified,
+                        stratified_shared_norm=stratified, feature_undistortion=undistortion,
+                        num_strata=strata or config.detection.num_strata)
+    return replace(config, detection=detection)
+
+
+class Runner:
+    """Trains and scores the variants of one run folder with one schedule."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.schedule = Schedule(
+            dataroot=args.dataroot, version=args.version, train_split=args.train_split,
+            val_split=args.val_split, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+            workers=args.workers, device=args.device, seed=args.seed, max_steps=args.max_steps,
+            small=args.small, cache_dir=args.cache_dir)
+        self.nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+
+    def trained(self, name: str, method_name: str, sectors: int, config: ModelConfig) -> PolarStreamModel:
+        run_dir = os.path.join(self.args.out, "runs", name)
+        return load_trained(train_method(METHOD_BY_NAME[method_name], sectors, self.schedule,
+                                         run_dir, config))
+
+    def score(self, model: PolarStreamModel, name: str, sectors: int) -> Dict[str, float]:
+        method = METHOD_BY_NAME["cpx2" if model.config.uses_previous_sweep else "polar"]
+        preset = method.small_preset if self.schedule.small else method.preset
+        return stream_and_score(model, sectors, model.config.context, self.schedule,
+                                os.path.join(self.args.out, "streams", f"{name}_n{sectors}"),
+                                self.nusc, preset_defaults(preset)["nsweeps"])
+
+
+def head_study(runner: Runner) -> List[Dict]:
+    rows = []
+    variants: List[Tuple[str, str, bool, bool]] = [("polar", *v) for v in HEAD_VARIANTS]
+    variants.append(("cartesian", "plain", False, False))
+    for grid, name, stratified, undistortion in variants:
+        config = base_config(grid, 1, runner.schedule)
+        if grid == "polar":
+            config = with_head(config, stratified, undistortion)
+        label = f"head_{grid}_{name}"
+        scores = runner.score(runner.trained(label, grid, 1, config), label, 1)
+        # The paper trained these variants without the segmentation head except "both".
+        paper = (HEAD_ABLATION.get((grid, True, True, stratified, undistortion))
+                 or HEAD_ABLATION.get((grid, False, True, stratified, undistortion)))
+        rows.append({"study": "head", "variant": f"{grid} {name}", **scores,
+                     "paper_mAP": None if paper is None else paper[1],
+                     "paper_mIoU": None if paper is None else paper[2]})
+    return rows
+
+
+def strata_study(runner: Runner) -> List[Dict]:
+    rows = []
+    for strata in runner.args.strata:
+        config = with_head(base_config("polar", 1, runner.schedule), True, True, strata)
+        label = f"strata_{strata}"
+        scores = runner.score(runner.trained(label, "polar", 1, config), label, 1)
+        paper = STRATA_MAP[STRATA.index(strata)] if strata in STRATA else None
+        rows.append({"study": "strata", "variant": f"S={strata}", **scores, "paper_mAP": paper})
+    return rows
+
+
+def fusion_study(runner: Runner) -> List[Dict]:
+    n = runner.args.train_sectors
+    model = runner.trained(f"fusion_cpx2_n{n}", "cpx2", n, base_config("cpx2", n, runner.schedule))
+    rows = []
+    for fusion in (PanopticFusion.GLOBAL, PanopticFusion.STATEFUL):
+        config = replace(model.config, postprocess=replace(model.config.postprocess,
+                                                           panoptic_fusion=fusion))
+        variant = PolarStreamModel(config)
+        variant.load_state_dict(model.state_dict())
+        for sectors in runner.args.fusion_sectors:
+            scores = runner.score(variant, f"fusion_{fusion.value}", sectors)
+            paper = FUSION_TABLE[(fusion.value, True)]
+            rows.append({"study": "fusion", "variant": f"{fusion.value} fusion", "sectors": sectors,
+                         **scores, "paper_PQ": paper[FUSION_SECTORS.index(sectors)]
+                         if sectors in FUSION_SECTORS else None})
+    return rows
+
+
+def markdown(rows: List[Dict], args: argparse.Namespace) -> str:
+    fmt = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    paper = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+    lines = [f"Data: `{args.dataroot}`; device: {args.device}; schedule: {args.epochs} epochs, "
+             f"batch {args.batch_size}, lr {args.lr}" + (f", at most {args.max_steps} steps"
+                                                          if args.max_steps else "")
+             + ". Paper: the authors' nuScenes numbers, for orientation only.", "",
+             "| study | variant | n | mAP | NDS | mIoU | PQ | paper |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        reference = r.get("paper_PQ", r.get("paper_mAP"))
+        lines.append(f"| {r['study']} | {r['variant']} | {r.get('sectors', 1)} | {fmt(r['mAP'])} | "
+                     f"{fmt(r['NDS'])} | {fmt(r['mIoU'])} | {fmt(r['PQ'])} | {paper(reference)} |")
+    lines.append("")
+    lines.append("paper column: det mAP (head, strata) or PQ (fusion). The paper's head variants "
+                 "other than polar 'both' and Cartesian 'plain' were trained without the "
+                 "segmentation head; ours all train detection and segmentation.")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    runner = Runner(args)
+    studies = {"head": head_study, "strata": strata_study, "fusion": fusion_study}
+    rows = [row for study in args.studies for row in studies[study](runner)]
+    with open(os.path.join(args.out, "ablations.json"), "w") as f:
+        json.dump({"device": args.device, "dataroot": args.dataroot, "small": args.small,
+                   "epochs": args.epochs, "max_steps": args.max_steps, "rows": rows}, f, indent=2)
+    table = markdown(rows, args)
+    with open(os.path.join(args.out, "ablations.md"), "w") as f:
+        f.write(table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

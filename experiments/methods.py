@@ -1,0 +1,105 @@
+"""The methods of the paper's comparisons, and the train -> stream -> score steps every experiment
+script shares.
+
+A method is a training preset with a context mode. Each is trained once with one schedule (the
+same for every method of a run) and its weights are then streamed with every sector count asked
+for; scores come from the devkit on the evaluation split, latencies from the runtime's per-sector
+timings of the same stream.
+"""
+
+import os
+import sys
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from polarstream.data.dataset import LidarKeyframeDataset  # noqa: E402
+from polarstream.eval.evaluate import evaluate_all  # noqa: E402
+from polarstream.models import ContextMode, ModelConfig, PolarStreamModel  # noqa: E402
+from polarstream.models.checkpoint import load_model  # noqa: E402
+from polarstream.streaming.cli import latency_summary, stream_samples, with_streaming  # noqa: E402
+from polarstream.streaming.runtime import StreamingRuntime  # noqa: E402
+from polarstream.train.evaluation import headline_metrics  # noqa: E402
+from polarstream.train.trainer import TrainOptions, train  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Method:
+    """``preset`` (``small_preset`` for smoke runs) trained and streamed with ``context``."""
+
+    name: str
+    label: str
+    preset: str
+    small_preset: str
+    context: ContextMode
+
+
+METHODS = (
+    Method("cartesian", "Cartesian pillars", "cartesian", "small-cartesian", ContextMode.NONE),
+    Method("han", "Han et al.", "han", "small-han", ContextMode.NONE),
+    Method("strobe", "STROBE", "strobe", "small-strobe", ContextMode.NONE),
+    Method("polar", "Polar pillars", "paper", "small", ContextMode.NONE),
+    Method("cpx1", "PolarStream CPx1", "paper", "small", ContextMode.TRAILING),
+    Method("cpx2", "PolarStream CPx2", "paper", "small", ContextMode.BIDIRECTIONAL),
+)
+METHOD_BY_NAME = {m.name: m for m in METHODS}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """One training schedule, shared by every run of an experiment."""
+
+    dataroot: str
+    version: str = "v1.0-mini"
+    train_split: str = "mini_train"
+    val_split: str = "mini_val"
+    epochs: int = 4
+    batch_size: int = 4
+    lr: float = 0.004
+    workers: int = 2
+    device: str = "cuda" if torch.cuda.is_available() else "cpu"
+    seed: int = 0
+    max_steps: Optional[int] = None
+    small: bool = False  # the narrow presets on a coarse grid (smoke tests)
+    cache_dir: Optional[str] = None
+
+
+def train_method(method: Method, sectors: int, schedule: Schedule, out: str,
+                 config: Optional[ModelConfig] = None) -> str:
+    """Trains ``method`` sector-wise with ``sectors`` sectors (``config`` overrides the preset's
+    network, for ablations); returns the final checkpoint. A finished run in ``out`` is reused."""
+    checkpoint = os.path.join(out, "last.pt")
+    if os.path.exists(os.path.join(out, "summary.json")) and os.path.exists(checkpoint):
+        return checkpoint
+    options = TrainOptions(
+        dataroot=schedule.dataroot, out=out, version=schedule.version, split=schedule.train_split,
+        val_split=schedule.val_split, preset=method.small_preset if schedule.small else method.preset,
+        sectors=sectors, context=method.context.value, epochs=schedule.epochs,
+        batch_size=schedule.batch_size, lr=schedule.lr, workers=schedule.workers,
+        device=schedule.device, eval_every=0, seed=schedule.seed, max_steps=schedule.max_steps,
+        amp=schedule.device == "cuda", cache_dir=schedule.cache_dir)
+    return train(options, config)["checkpoint"]
+
+
+def stream_and_score(model: PolarStreamModel, sectors: int, context: ContextMode,
+                     schedule: Schedule, out: str, nusc, nsweeps: int) -> Dict[str, float]:
+    """Streams the evaluation split through ``model`` run with ``sectors`` sectors and ``context``;
+    returns mAP, NDS, mIoU, PQ (devkit) and the mean per-sector runtime (ms) of that stream."""
+    streamed = with_streaming(model, sectors, context).to(schedule.device).eval()
+    dataset = LidarKeyframeDataset(schedule.dataroot, schedule.version, schedule.val_split,
+                                   nsweeps=nsweeps, with_previous=streamed.config.uses_previous_sweep,
+                                   cache_dir=schedule.cache_dir, nusc=nusc)
+    runtime = StreamingRuntime(streamed, torch.device(schedule.device))
+    records = stream_samples(runtime, dataset, range(len(dataset)), out)
+    scores = headline_metrics(evaluate_all(nusc, out, schedule.val_split))
+    latency = latency_summary(records, sectors)
+    return {**scores, "sector_runtime_ms": latency["sector_runtime_ms"],
+            "end_to_end_ms": latency["sector_end_to_end_ms"]}
+
+
+def load_trained(checkpoint: str) -> PolarStreamModel:
+    """The trained network of a checkpoint written by :func:`train_method`."""
+    return load_model(checkpoint, default=None)
