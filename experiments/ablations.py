@@ -15,14 +15,14 @@ Usage: python experiments/ablations.py --dataroot data/synthetic --out runs/abla
 """
 
 import argparse
-import json
 import os
 from dataclasses import replace
 from typing import Dict, List, Tuple
 
 from nuscenes import NuScenes
 
-from methods import METHOD_BY_NAME, Schedule, load_trained, stream_and_score, train_method
+from methods import (METHOD_BY_NAME, Schedule, add_schedule_arguments, load_trained,
+                     schedule_from_args, stream_and_score, train_method, write_results)
 from paper_reference import FUSION_SECTORS, FUSION_TABLE, HEAD_ABLATION, STRATA, STRATA_MAP
 from polarstream.models import ModelConfig, PolarStreamModel
 from polarstream.models.config import PanopticFusion
@@ -36,25 +36,12 @@ HEAD_VARIANTS = (("plain", False, False), ("stratified", True, False),
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataroot", required=True)
-    parser.add_argument("--version", default="v1.0-mini")
-    parser.add_argument("--train-split", default="mini_train")
-    parser.add_argument("--val-split", default="mini_val")
-    parser.add_argument("--out", required=True)
+    add_schedule_arguments(parser)
     parser.add_argument("--studies", nargs="+", default=list(STUDIES), choices=STUDIES)
     parser.add_argument("--strata", type=int, nargs="+", default=list(STRATA))
     parser.add_argument("--fusion-sectors", type=int, nargs="+", default=list(FUSION_SECTORS))
     parser.add_argument("--train-sectors", type=int, default=4,
                         help="sectors of the CPx2 model of the fusion study (default: %(default)s)")
-    parser.add_argument("--epochs", type=int, default=4)
-    parser.add_argument("--batch-size", type=int, default=4)
-    parser.add_argument("--lr", type=float, default=0.004)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--device", default=Schedule("").device, choices=("cuda", "cpu"))
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-steps", type=int)
-    parser.add_argument("--small", action="store_true")
-    parser.add_argument("--cache-dir")
     return parser.parse_args(argv)
 
 
@@ -78,11 +65,7 @@ class Runner:
 
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        self.schedule = Schedule(
-            dataroot=args.dataroot, version=args.version, train_split=args.train_split,
-            val_split=args.val_split, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-            workers=args.workers, device=args.device, seed=args.seed, max_steps=args.max_steps,
-            small=args.small, cache_dir=args.cache_dir)
+        self.schedule = schedule_from_args(args)
         self.nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
 
     def trained(self, name: str, method_name: str, sectors: int, config: ModelConfig) -> PolarStreamModel:
@@ -171,13 +154,7 @@ def main(argv=None) -> int:
     runner = Runner(args)
     studies = {"head": head_study, "strata": strata_study, "fusion": fusion_study}
     rows = [row for study in args.studies for row in studies[study](runner)]
-    with open(os.path.join(args.out, "ablations.json"), "w") as f:
-        json.dump({"device": args.device, "dataroot": args.dataroot, "small": args.small,
-                   "epochs": args.epochs, "max_steps": args.max_steps, "rows": rows}, f, indent=2)
-    table = markdown(rows, args)
-    with open(os.path.join(args.out, "ablations.md"), "w") as f:
-        f.write(table)
-    print(table)
+    write_results(args, "ablations", rows, markdown(rows, args))
     return 0
 
 

@@ -7,10 +7,12 @@ for; scores come from the devkit on the evaluation split, latencies from the run
 timings of the same stream.
 """
 
+import argparse
+import json
 import os
 import sys
 from dataclasses import dataclass
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 import torch
 
@@ -65,6 +67,42 @@ class Schedule:
     max_steps: Optional[int] = None
     small: bool = False  # the narrow presets on a coarse grid (smoke tests)
     cache_dir: Optional[str] = None
+
+
+def add_schedule_arguments(parser: argparse.ArgumentParser) -> None:
+    """The data, schedule and device options every experiment script takes."""
+    parser.add_argument("--dataroot", required=True, help="nuScenes dataroot (synthetic or real)")
+    parser.add_argument("--version", default="v1.0-mini")
+    parser.add_argument("--train-split", default="mini_train")
+    parser.add_argument("--val-split", default="mini_val")
+    parser.add_argument("--out", required=True, help="folder of the runs, streams and results")
+    parser.add_argument("--epochs", type=int, default=Schedule.epochs)
+    parser.add_argument("--batch-size", type=int, default=Schedule.batch_size)
+    parser.add_argument("--lr", type=float, default=Schedule.lr)
+    parser.add_argument("--workers", type=int, default=Schedule.workers)
+    parser.add_argument("--device", default=Schedule("").device, choices=("cuda", "cpu"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, help="stop each training run early (smoke tests)")
+    parser.add_argument("--small", action="store_true",
+                        help="the narrow presets on a coarse grid (smoke tests, not the paper's network)")
+    parser.add_argument("--cache-dir", help="sample index cache folder")
+
+
+def schedule_from_args(args: argparse.Namespace) -> Schedule:
+    return Schedule(dataroot=args.dataroot, version=args.version, train_split=args.train_split,
+                    val_split=args.val_split, epochs=args.epochs, batch_size=args.batch_size,
+                    lr=args.lr, workers=args.workers, device=args.device, seed=args.seed,
+                    max_steps=args.max_steps, small=args.small, cache_dir=args.cache_dir)
+
+
+def write_results(args: argparse.Namespace, name: str, rows: List[Dict], table: str) -> None:
+    """``<out>/<name>.json`` (rows and the run's settings) and ``<out>/<name>.md``; prints the table."""
+    with open(os.path.join(args.out, f"{name}.json"), "w") as f:
+        json.dump({"device": args.device, "dataroot": args.dataroot, "small": args.small,
+                   "epochs": args.epochs, "max_steps": args.max_steps, "rows": rows}, f, indent=2)
+    with open(os.path.join(args.out, f"{name}.md"), "w") as f:
+        f.write(table)
+    print(table)
 
 
 def train_method(method: Method, sectors: int, schedule: Schedule, out: str,

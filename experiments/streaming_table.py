@@ -14,13 +14,13 @@ Usage: python experiments/streaming_table.py --dataroot data/synthetic --out run
 """
 
 import argparse
-import json
 import os
 from typing import Dict, List
 
 from nuscenes import NuScenes
 
-from methods import METHOD_BY_NAME, METHODS, Schedule, load_trained, stream_and_score, train_method
+from methods import (METHOD_BY_NAME, METHODS, add_schedule_arguments, load_trained,
+                     schedule_from_args, stream_and_score, train_method, write_results)
 from paper_reference import SECTORS, STREAMING_TABLE
 from polarstream.train.trainer import preset_defaults
 
@@ -29,11 +29,7 @@ METRICS = ("PQ", "mIoU", "mAP", "NDS")
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataroot", required=True, help="nuScenes dataroot (synthetic or real)")
-    parser.add_argument("--version", default="v1.0-mini")
-    parser.add_argument("--train-split", default="mini_train")
-    parser.add_argument("--val-split", default="mini_val")
-    parser.add_argument("--out", required=True, help="folder of the runs, results and table")
+    add_schedule_arguments(parser)
     parser.add_argument("--methods", nargs="+", default=[m.name for m in METHODS],
                         choices=[m.name for m in METHODS])
     parser.add_argument("--sectors", type=int, nargs="+", default=list(SECTORS), choices=SECTORS)
@@ -41,25 +37,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="sectors of the one training run per method (default: %(default)s)")
     parser.add_argument("--train-per-n", action="store_true",
                         help="train one model per method and n instead")
-    parser.add_argument("--epochs", type=int, default=4)
-    parser.add_argument("--batch-size", type=int, default=4)
-    parser.add_argument("--lr", type=float, default=0.004)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--device", default=Schedule("").device, choices=("cuda", "cpu"))
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-steps", type=int, help="stop each training run early (smoke tests)")
-    parser.add_argument("--small", action="store_true",
-                        help="the narrow presets on a coarse grid (smoke tests, not the paper's network)")
-    parser.add_argument("--cache-dir", help="sample index cache folder")
     return parser.parse_args(argv)
 
 
 def run(args: argparse.Namespace) -> List[Dict]:
     """Trains and streams every (method, n); returns one row per pair."""
-    schedule = Schedule(dataroot=args.dataroot, version=args.version, train_split=args.train_split,
-                        val_split=args.val_split, epochs=args.epochs, batch_size=args.batch_size,
-                        lr=args.lr, workers=args.workers, device=args.device, seed=args.seed,
-                        max_steps=args.max_steps, small=args.small, cache_dir=args.cache_dir)
+    schedule = schedule_from_args(args)
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     rows = []
     for name in args.methods:
@@ -105,13 +88,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     rows = run(args)
-    with open(os.path.join(args.out, "table.json"), "w") as f:
-        json.dump({"device": args.device, "dataroot": args.dataroot, "small": args.small,
-                   "epochs": args.epochs, "max_steps": args.max_steps, "rows": rows}, f, indent=2)
-    table = markdown(rows, args.sectors, args.device, args.dataroot)
-    with open(os.path.join(args.out, "table.md"), "w") as f:
-        f.write(table)
-    print(table)
+    write_results(args, "table", rows, markdown(rows, args.sectors, args.device, args.dataroot))
     return 0
 
 
