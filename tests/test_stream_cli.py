@@ -49,3 +49,20 @@ def test_stream_rejects_a_file_that_is_not_a_checkpoint(tiny_dataroot, tmp_path,
                  str(tmp_path / "o"), "--device", "cpu"])
     assert code == 2
     assert "not a polarstream checkpoint" in capsys.readouterr().err
+
+
+def test_stream_defaults_to_the_checkpoints_streaming_and_runs_the_inference_form(
+        tiny_dataroot, cache_dir, tmp_path, seed, capsys):
+    checkpoint = str(tmp_path / "small_n2.pt")
+    save_checkpoint(checkpoint, PolarStreamModel(small_config(2, "trailing")))
+    out = tmp_path / "results"
+    code = main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
+                 checkpoint, "--precision", "bf16", "--out", str(out), "--device", "cpu",
+                 "--cache-dir", cache_dir])
+    assert code == 0
+    latency = json.load(open(out / "latency.json"))
+    assert (latency["sectors"], latency["context"]) == (2, "trailing")
+    lidarseg = out / "lidarseg" / "mini_val"
+    for name in (f for f in os.listdir(lidarseg) if f.endswith(".bin")):
+        labels = np.fromfile(lidarseg / name, dtype=np.uint8)
+        assert labels.min() >= 1 and labels.max() <= 16

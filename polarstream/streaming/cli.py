@@ -14,6 +14,7 @@ from tqdm import tqdm
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
 from polarstream.models.checkpoint import load_model
+from polarstream.models.inference import PRECISIONS, inference_model
 from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepResult
 from polarstream.streaming.timing import STAGES
 
@@ -30,11 +31,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="mini_val", help="devkit split (default: %(default)s)")
     parser.add_argument("--checkpoint", help="model checkpoint; a randomly initialised paper "
                                              "network when omitted")
-    parser.add_argument("--sectors", type=int, default=1, choices=SECTOR_COUNTS,
-                        help="sectors per sweep (default: %(default)s)")
-    parser.add_argument("--context", default=ContextMode.BIDIRECTIONAL.value,
-                        choices=[m.value for m in ContextMode],
-                        help="context padding (default: %(default)s)")
+    parser.add_argument("--sectors", type=int, choices=SECTOR_COUNTS,
+                        help="sectors per sweep (default: the checkpoint's own; 1 without one)")
+    parser.add_argument("--context", choices=[m.value for m in ContextMode],
+                        help="context padding (default: the checkpoint's own; bidirectional "
+                             "without one)")
+    parser.add_argument("--precision", choices=sorted(PRECISIONS),
+                        help="run the inference form (folded norms, stored undistortion, "
+                             "channels_last on CUDA) in this precision; default: the network as "
+                             "trained, float32")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--device", choices=("cuda", "cpu"),
                         default="cuda" if torch.cuda.is_available() else "cpu")
@@ -145,17 +150,22 @@ def main(args: argparse.Namespace) -> int:
     from polarstream.eval.evaluate import evaluate_all, format_summary
 
     check_device(args.device)
-    context = ContextMode(args.context)
     torch.manual_seed(args.seed)
-    model = load_model(args.checkpoint, paper_config(args.sectors, context))
-    model = with_streaming(model, args.sectors, context).to(args.device).eval()
+    model = load_model(args.checkpoint,
+                       paper_config(args.sectors or 1, args.context or ContextMode.BIDIRECTIONAL))
+    sectors = args.sectors or model.config.num_sectors
+    context = ContextMode(args.context or model.config.context)
+    model = with_streaming(model, sectors, context).to(args.device).eval()
+    if args.precision is not None:
+        model = inference_model(model, PRECISIONS[args.precision],
+                                channels_last=args.device == "cuda")
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=args.nsweeps,
                                    with_previous=model.config.uses_previous_sweep,
                                    cache_dir=args.cache_dir, nusc=nusc)
     runtime = StreamingRuntime(model, torch.device(args.device))
     latencies = stream_samples(runtime, dataset, range(len(dataset)), args.out)
-    summary = write_latency(args.out, latencies, args.device, args.sectors, context)
+    summary = write_latency(args.out, latencies, args.device, sectors, context)
     print(format_summary(evaluate_all(nusc, args.out, args.split)))
     print(format_latency(summary))
     return 0
