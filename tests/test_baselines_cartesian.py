@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_fixtures import lidar_points
+from model_fixtures import assert_sector_output_shapes, canonical_sector, lidar_points
 from polarstream.data.sectors import THETA_MIN, sector_width, slice_points
 from polarstream.models import (ContextMode, MemoryMode, ModelConfig, PolarStreamModel,
                                 cartesian_config, han_config, paper_config,
@@ -133,16 +133,10 @@ def test_sector_output_shapes(rng, memory, num_sectors):
     config = small_cartesian_config(num_sectors, memory)
     model = PolarStreamModel(config).eval()
     sector = int(rng.integers(num_sectors))
-    part = slice_points(lidar_points(rng, 3000), num_sectors)[sector]
-    points = torch.from_numpy(part.features[:, [3, 4, 2, 5, 6]].copy())
+    points = canonical_sector(lidar_points(rng, 3000), num_sectors, sector)
     with torch.no_grad():
         out = model(points)
-    rows, cols = config.sector_grid.shape
-    assert out.pillars.canvas.shape == (1, 16, rows, cols)
-    assert out.features.shape == (1, 24, rows // 4, cols // 4)
-    assert out.detection.heatmap.shape == (1, 10, rows // 4, cols // 4)
-    assert out.detection.regression().shape == (1, 10, rows // 4, cols // 4)
-    assert out.segmentation.shape == (1, 16, rows, cols)
+    assert_sector_output_shapes(out, config)
     assert (out.pillars.index.inverse >= 0).float().mean() > 0.9
 
 
@@ -203,7 +197,7 @@ def test_checkpoint_round_trip(rng, tmp_path, memory):
     save_checkpoint(path, model)
     loaded = load_model(path, paper_config())
     assert loaded.config == config
-    points = torch.from_numpy(slice_points(lidar_points(rng, 2000), 4)[1].features[:, [3, 4, 2, 5, 6]].copy())
+    points = canonical_sector(lidar_points(rng, 2000), 4, 1)
     with torch.no_grad():
         a, b = model.eval()(points), loaded.eval()(points)
     for x, y in zip(a.detection, b.detection):

@@ -16,11 +16,10 @@ from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
 from polarstream.train.cli import options_from_args
 from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
-from polarstream.train.sweep_loss import SweepLoss
 from polarstream.train.trainer import (Trainer, TrainOptions, model_config,
                                        with_preset_defaults)
 from tests.data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
-from tests.model_fixtures import one_thread  # noqa: F401  (fixture)
+from tests.model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 CPU = ProcessInfo(rank=0, local_rank=0, world_size=1, device=torch.device("cpu"))
@@ -37,16 +36,8 @@ def test_a_few_steps_reduce_the_loss(tiny_dataroot, cache_dir, seed, preset, sec
     items = EpochAugmentedSectors(dataset, sectors, None, seed)
     batch = TrainingCollate(config)([items[1], items[2]])
     assert ("prev_sectors" in batch) == (preset == "small-strobe")
-    model = PolarStreamModel(config).train()
-    loss = SweepLoss(model)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=0.01)
-    history = []
-    for _ in range(8):
-        optimizer.zero_grad()
-        losses = loss(batch)
-        losses["total"].backward()
-        optimizer.step()
-        history.append({k: float(v.detach()) for k, v in losses.items()})
+    model = PolarStreamModel(config)
+    history = train_steps(model, batch, 8)
     print(history[0], history[-1])
     assert history[-1]["total"] < 0.75 * history[0]["total"]
     assert history[-1]["heatmap"] < history[0]["heatmap"]

@@ -4,7 +4,6 @@ float64: equal to 1e-9 (full sweep, streamed sectors with context padding, decod
 labels); float32: 1e-4; bf16 / fp16 against float32 within a bound from the rounding unit.
 """
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from model_fixtures import lidar_points, one_thread  # noqa: F401  (fixture)
+from model_fixtures import (StageRecorder, lidar_points, one_thread,  # noqa: F401  (fixture)
+                            pose, random_eval_model)
 from polarstream.data.sectors import slice_points
 from polarstream.models import ContextMode, NormMode, PolarStreamModel, small_config
 from polarstream.models.config import MemoryMode, small_cartesian_config
@@ -37,24 +37,6 @@ def group_norm_config(num_sectors=1, context=ContextMode.BIDIRECTIONAL):
     return replace(config, detection=replace(config.detection, stratified_norm=NormMode.GROUP))
 
 
-def random_model(config, dtype=torch.float64):
-    """A model with random weights, random running statistics and random affine parameters of
-    every norm; box sizes of about 2 m keep the decoded boxes' overlaps local."""
-    model = PolarStreamModel(config).to(dtype)
-    with torch.no_grad():
-        for module in model.modules():
-            if getattr(module, "running_mean", None) is not None:
-                module.running_mean.normal_(0.0, 0.3)
-                module.running_var.uniform_(0.5, 2.0)
-            if getattr(module, "weight", None) is not None and "Norm" in type(module).__name__:
-                module.weight.uniform_(0.5, 1.5)
-                module.bias.normal_(0.0, 0.2)
-        size = model.detection_head.size[-1]
-        size.weight.mul_(0.1)
-        size.bias.fill_(0.7)
-    return model.eval()
-
-
 def outputs_of(out):
     """Name -> tensor of every output of a forward: canvas, features, head maps, seg logits."""
     named = {"canvas": out.pillars.canvas, "features": out.features,
@@ -74,35 +56,6 @@ def assert_outputs_close(actual, expected, rtol, scaled_atol):
                                    msg=lambda m: f"{name}: {m}")
 
 
-def pose(dx, dy, yaw):
-    out = np.eye(4)
-    out[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
-    out[:2, 3] = dx, dy
-    return out
-
-
-class StageRecorder:
-    """The outputs of a model's four stages for the latest call (forward hooks)."""
-
-    def __init__(self, model):
-        self.outputs = {}
-        for name in ("pillar_net", "backbone", "detection_head", "segmentation_head"):
-            getattr(model, name).register_forward_hook(self._hook(name))
-
-    def _hook(self, name):
-        def hook(module, inputs, output):
-            self.outputs[name] = output
-        return hook
-
-    def named(self):
-        named = {"canvas": self.outputs["pillar_net"].canvas,
-                 "features": self.outputs["backbone"],
-                 "segmentation": self.outputs["segmentation_head"]}
-        maps = self.outputs["detection_head"]
-        named.update(zip(maps._fields, maps))
-        return named
-
-
 def stream(model, clouds, poses, num_sectors, after_sector=None):
     """Runs the clouds as consecutive sweeps through a StreamingRuntime; returns sweep results."""
     runtime = StreamingRuntime(model)
@@ -119,7 +72,7 @@ def stream(model, clouds, poses, num_sectors, after_sector=None):
 
 @pytest.mark.parametrize("make_config", [small_config, group_norm_config, small_cartesian_config])
 def test_float64_full_sweep_equals_eval_model(rng, make_config):
-    model = random_model(make_config())
+    model = random_eval_model(make_config())
     fast = inference_model(model, torch.float64)
     points = torch.from_numpy(lidar_points(rng, 5000)).double()
     with torch.no_grad():
@@ -130,7 +83,7 @@ def test_float64_full_sweep_equals_eval_model(rng, make_config):
 
 @pytest.mark.parametrize("make_config", [small_config, small_cartesian_config])
 def test_every_batch_norm_is_folded_and_undistortion_is_stored(make_config):
-    model = random_model(make_config())
+    model = random_eval_model(make_config())
     fast = inference_model(model, torch.float64)
     kinds = {type(m) for m in fast.modules()}
     assert not kinds & {nn.BatchNorm1d, nn.BatchNorm2d}
@@ -148,7 +101,7 @@ def test_every_batch_norm_is_folded_and_undistortion_is_stored(make_config):
 
 
 def test_group_norm_config_keeps_its_norms_unfolded(rng):
-    model = random_model(group_norm_config())
+    model = random_eval_model(group_norm_config())
     fast = inference_model(model, torch.float32)
     kept = [m for m in fast.modules() if isinstance(m, RangeStratifiedGroupNorm)]
     assert len(kept) == 2  # shared layer and offset branch
@@ -173,7 +126,7 @@ def test_float64_stream_of_sectors_equals_eval_model(rng, name):
     """n = 4 with context padding over three moving sweeps (the 2nd and 3rd read the previous
     sweep in bidirectional mode): every sector's outputs, and the sweeps' boxes and labels."""
     num_sectors = 4
-    model = random_model(STREAMED_CONFIGS[name](num_sectors))
+    model = random_eval_model(STREAMED_CONFIGS[name](num_sectors))
     fast = inference_model(model, torch.float64)
     clouds = [lidar_points(rng, 3000) for _ in range(3)]
     poses = [pose(0.0, 0.0, 0.0), pose(*rng.uniform(-1.5, 1.5, 2), rng.uniform(-0.1, 0.1)),
@@ -201,7 +154,7 @@ def test_float64_stream_of_sectors_equals_eval_model(rng, name):
 
 @pytest.mark.parametrize("make_config", [small_config, small_cartesian_config])
 def test_float32_equals_eval_model(rng, make_config):
-    model = random_model(make_config(), torch.float32)
+    model = random_eval_model(make_config(), torch.float32)
     fast = inference_model(model, torch.float32)
     points = torch.from_numpy(lidar_points(rng, 5000))
     with torch.no_grad():
@@ -221,7 +174,7 @@ def test_low_precision_against_float32(rng, precision):
     (~24 layers, sqrt: ~5u)."""
     dtype = PRECISIONS[precision]
     unit = torch.finfo(dtype).eps / 2
-    model = random_model(small_config(), torch.float32)
+    model = random_eval_model(small_config(), torch.float32)
     reference, fast = inference_model(model, torch.float32), inference_model(model, dtype)
     points = torch.from_numpy(lidar_points(rng, 5000))
     with torch.no_grad():
@@ -262,7 +215,7 @@ def test_low_precision_against_float32(rng, precision):
 
 
 def test_low_precision_model_runs_in_the_streaming_runtime(rng):
-    model = random_model(small_config(4, ContextMode.BIDIRECTIONAL), torch.float32)
+    model = random_eval_model(small_config(4, ContextMode.BIDIRECTIONAL), torch.float32)
     fast = inference_model(model, torch.bfloat16)
     # Points are pillarized from float32 coordinates, not from bf16-rounded ones.
     assert StreamingRuntime(fast).dtype == torch.float32
@@ -276,7 +229,7 @@ def test_low_precision_model_runs_in_the_streaming_runtime(rng):
 
 
 def test_channels_last_layout_and_contiguous_option(rng):
-    model = random_model(small_config())
+    model = random_eval_model(small_config())
     points = torch.from_numpy(lidar_points(rng, 3000)).double()
     outputs = {}
     for channels_last in (True, False):
@@ -294,7 +247,7 @@ def test_channels_last_layout_and_contiguous_option(rng):
 
 
 def test_input_model_is_unchanged(rng):
-    model = random_model(small_config()).train()
+    model = random_eval_model(small_config()).train()
     state = {k: v.clone() for k, v in model.state_dict().items()}
     fast = inference_model(model, torch.float32)
     assert model.training and all(m.training for m in model.modules())
@@ -318,7 +271,7 @@ def test_input_model_is_unchanged(rng):
 
 
 def test_inference_form_refuses_training_and_needs_no_grad():
-    fast = inference_model(random_model(small_config()), torch.float32)
+    fast = inference_model(random_eval_model(small_config()), torch.float32)
     assert isinstance(fast, InferencePolarStream) and not fast.training
     assert not any(p.requires_grad for p in fast.parameters())
     with pytest.raises(RuntimeError, match="cannot be trained"):

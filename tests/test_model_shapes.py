@@ -1,21 +1,14 @@
 """Shapes and dtypes through the whole model, config round trips and presets."""
 
-import numpy as np
 import pytest
 import torch
 
-from model_fixtures import lidar_points
-from polarstream.data.sectors import slice_points
+from model_fixtures import assert_sector_output_shapes, canonical_sector, lidar_points
 from polarstream.models import (ContextMode, ModelConfig, PolarStreamModel, cartesian_config,
                                 paper_config, small_config)
 from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def canonical_sector(points, num_sectors, sector):
-    part = slice_points(points, num_sectors)[sector]
-    return torch.from_numpy(part.features[:, [3, 4, 2, 5, 6]].copy())
 
 
 @pytest.mark.parametrize("num_sectors", [1, 2, 4, 8, 16, 32])
@@ -25,14 +18,7 @@ def test_sector_output_shapes(rng, num_sectors):
     points = canonical_sector(lidar_points(rng, 4000), num_sectors, int(rng.integers(num_sectors)))
     with torch.no_grad():
         out = model(points)
-    rows, cols = config.sector_grid.shape
-    assert out.pillars.canvas.shape == (1, 16, rows, cols)
-    assert out.features.shape == (1, 24, rows // 4, cols // 4)
-    assert out.detection.heatmap.shape == (1, 10, rows // 4, cols // 4)
-    for name, channels in (("offset", 2), ("height", 1), ("size", 3), ("rotation", 2),
-                           ("velocity", 2)):
-        assert getattr(out.detection, name).shape == (1, channels, rows // 4, cols // 4)
-    assert out.segmentation.shape == (1, 16, rows, cols)
+    assert_sector_output_shapes(out, config)
     assert out.pillars.index.inverse.shape == (points.shape[0],)
     assert all(t.dtype == torch.float32 for t in out.detection)
 

@@ -5,7 +5,6 @@ and the boxes kept by the stateful NMS must agree within fp32 tolerance, so that
 ``benchmarks/bench_model.py`` compares like with like.
 """
 
-import math
 import os
 import sys
 from dataclasses import replace
@@ -17,55 +16,18 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "benchmarks"))
 
-from model_fixtures import lidar_points, one_thread  # noqa: E402,F401
+from model_fixtures import (StageRecorder, lidar_points, one_thread,  # noqa: E402,F401
+                            pose, random_eval_model)
 from plain_pytorch import PlainPolarStream  # noqa: E402
 from plain_pytorch.nms import greedy_nms  # noqa: E402
 from plain_pytorch.padding import plain_warped_row  # noqa: E402
 from polarstream import ops  # noqa: E402
 from polarstream.data.sectors import slice_points  # noqa: E402
-from polarstream.models import ContextMode, PolarStreamModel  # noqa: E402
+from polarstream.models import ContextMode  # noqa: E402
 from polarstream.models.config import NMSMode, small_config  # noqa: E402
 from polarstream.streaming import StreamingRuntime  # noqa: E402
 
 TOL = dict(rtol=1e-4, atol=1e-4)
-
-
-def random_eval_model(config):
-    """A model in eval mode with random weights and random running statistics; box sizes of
-    about 2 m (log sizes near 0.7) keep the overlaps as local as a trained model's."""
-    model = PolarStreamModel(config)
-    with torch.no_grad():
-        for module in model.modules():
-            if getattr(module, "running_mean", None) is not None:
-                module.running_mean.normal_(0.0, 0.3)
-                module.running_var.uniform_(0.5, 2.0)
-                module.weight.uniform_(0.5, 1.5)
-                module.bias.normal_(0.0, 0.1)
-        size = model.detection_head.size[-1]
-        size.weight.mul_(0.1)
-        size.bias.fill_(0.7)
-    return model.eval()
-
-
-def pose(dx, dy, yaw):
-    out = np.eye(4)
-    out[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
-    out[:2, 3] = dx, dy
-    return out
-
-
-class Recorder:
-    """Outputs of the runtime's model calls for the latest sector (forward hooks)."""
-
-    def __init__(self, model):
-        self.outputs = {}
-        for name in ("pillar_net", "backbone", "detection_head", "segmentation_head"):
-            getattr(model, name).register_forward_hook(self._hook(name))
-
-    def _hook(self, name):
-        def hook(module, inputs, output):
-            self.outputs[name] = output
-        return hook
 
 
 def assert_detections_close(actual, expected):
@@ -85,9 +47,9 @@ def assert_detections_close(actual, expected):
 def assert_streams_agree(config, rng):
     """Streams two sweeps (the second moved) through the runtime and the plain network."""
     num_sectors = config.num_sectors
-    model = random_eval_model(config)
+    model = random_eval_model(config, torch.float32)
     runtime, plain = StreamingRuntime(model), PlainPolarStream(model)
-    recorder = Recorder(model)
+    recorder = StageRecorder(model)
     boxes_seen = 0
     for sweep_pose in (pose(0.0, 0.0, 0.0), pose(*rng.uniform(-1.5, 1.5, 2), rng.uniform(-0.1, 0.1))):
         cloud = lidar_points(rng, 3000)

@@ -13,10 +13,9 @@ from polarstream.models.checkpoint import load_model
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
 from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
-from polarstream.train.sweep_loss import SweepLoss
 from polarstream.train.trainer import Trainer, TrainOptions
 from tests.data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
-from tests.model_fixtures import one_thread  # noqa: F401  (fixture)
+from tests.model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 CPU = ProcessInfo(rank=0, local_rank=0, world_size=1, device=torch.device("cpu"))
@@ -28,16 +27,8 @@ def test_a_small_model_overfits_two_sweeps(tiny_dataroot, cache_dir, seed):
     items = EpochAugmentedSectors(dataset, config.num_sectors, None, seed)
     batch = TrainingCollate(config)([items[1], items[2]])
     assert "prev_sectors" in batch and int(batch["targets"].mask.sum()) > 0
-    model = PolarStreamModel(config).train()
-    loss = SweepLoss(model)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=0.01)
-    history = []
-    for _ in range(40):
-        optimizer.zero_grad()
-        losses = loss(batch)
-        losses["total"].backward()
-        optimizer.step()
-        history.append({k: float(v.detach()) for k, v in losses.items()})
+    model = PolarStreamModel(config)
+    history = train_steps(model, batch, 40)
     first, last = history[0], history[-1]
     print(first, last)
     assert last["total"] < first["total"] / 4

@@ -27,7 +27,40 @@ class SectorOutput(NamedTuple):
     segmentation: torch.Tensor
 
 
-class PolarStreamModel(nn.Module):
+class SectorNetwork(nn.Module):
+    """The sector interface shared by :class:`PolarStreamModel` and its inference form.
+
+    A subclass builds ``config`` (a :class:`ModelConfig`) and the four stages ``pillar_net``
+    (points -> :class:`Pillars`), ``backbone(canvas, padding, memory)``, ``detection_head`` and
+    ``segmentation_head``; this class runs them in order.
+    """
+
+    config: ModelConfig
+
+    def pillarize(self, points: torch.Tensor, batch_size: int = 1,
+                  batch: Optional[torch.Tensor] = None) -> Pillars:
+        """Canonical-frame points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas."""
+        return self.pillar_net(points, self.config.sector_grid, batch_size, batch)
+
+    def heads(self, features: torch.Tensor, canvas: torch.Tensor):
+        """(detection maps, segmentation logits) from backbone features and the canvas."""
+        return self.detection_head(features), self.segmentation_head(features, canvas)
+
+    def forward(self, points: torch.Tensor, batch_size: int = 1,
+                batch: Optional[torch.Tensor] = None,
+                padding: Optional[Padding] = None,
+                memory: Optional[MemoryState] = None) -> SectorOutput:
+        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding and
+        ``memory`` to none (a sector alone: zero LSTM state, zero sweep memory; a network without
+        a memory fusion ignores it)."""
+        pillars = self.pillarize(points, batch_size, batch)
+        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding,
+                                 memory)
+        detection, segmentation = self.heads(features, pillars.canvas)
+        return SectorOutput(pillars, features, detection, segmentation)
+
+
+class PolarStreamModel(SectorNetwork):
     """The whole network for ``config.sector_grid`` inputs (the full grid when n = 1).
 
     The weights do not depend on ``num_sectors`` or ``context``; only the undistortion's position
@@ -49,24 +82,3 @@ class PolarStreamModel(nn.Module):
         self.segmentation_head = SegmentationHead(self.backbone.out_channels,
                                                   self.pillar_net.out_channels,
                                                   config.head_stride, config.segmentation)
-
-    def pillarize(self, points: torch.Tensor, batch_size: int = 1,
-                  batch: Optional[torch.Tensor] = None) -> Pillars:
-        """Canonical-frame points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas."""
-        return self.pillar_net(points, self.config.sector_grid, batch_size, batch)
-
-    def heads(self, features: torch.Tensor, canvas: torch.Tensor):
-        """(detection maps, segmentation logits) from backbone features and the canvas."""
-        return self.detection_head(features), self.segmentation_head(features, canvas)
-
-    def forward(self, points: torch.Tensor, batch_size: int = 1,
-                batch: Optional[torch.Tensor] = None,
-                padding: Optional[Padding] = None,
-                memory: Optional[MemoryState] = None) -> SectorOutput:
-        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding and
-        ``memory`` to none (a sector alone: zero LSTM state, zero sweep memory)."""
-        pillars = self.pillarize(points, batch_size, batch)
-        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding,
-                                 memory)
-        detection, segmentation = self.heads(features, pillars.canvas)
-        return SectorOutput(pillars, features, detection, segmentation)

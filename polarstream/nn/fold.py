@@ -2,7 +2,7 @@
 inference."""
 
 import copy
-from typing import Union
+from typing import Optional, Tuple, Union
 
 import torch
 from torch import nn
@@ -10,6 +10,26 @@ from torch import nn
 from polarstream.nn.band_affine_conv import BandAffineConv2d
 from polarstream.nn.range_stratified_conv import RangeStratifiedConv2d
 from polarstream.nn.range_stratified_norm import RangeStratifiedBatchNorm2d
+
+
+def _scale_and_shift(norm: nn.Module,
+                     layer_bias: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``(scale, shift)`` of an eval-mode norm with running statistics (shape ``[C]``, or
+    ``[S, C]`` for a range-stratified norm), folding the bias of the layer before it.
+
+    ``scale = weight / sqrt(running_var + eps)`` and ``shift = bias - running_mean * scale +
+    layer_bias * scale``; a missing weight counts as 1, a missing bias as 0. ``layer_bias``
+    (``[C]`` or ``[S, C]``) broadcasts over the strata.
+    """
+    scale = torch.rsqrt(norm.running_var + norm.eps)
+    if norm.weight is not None:
+        scale = scale * norm.weight
+    shift = -norm.running_mean * scale
+    if norm.bias is not None:
+        shift = shift + norm.bias
+    if layer_bias is not None:
+        shift = shift + layer_bias * scale
+    return scale, shift
 
 
 @torch.no_grad()
@@ -38,14 +58,7 @@ def fold_into_conv(conv: Union[nn.Conv2d, RangeStratifiedConv2d],
     out_channels = conv.weight.shape[1] if isinstance(conv, RangeStratifiedConv2d) else conv.out_channels
     if out_channels != norm.num_features:
         raise ValueError(f"conv has {out_channels} output channels, norm has {norm.num_features}")
-    scale = torch.rsqrt(norm.running_var + norm.eps)
-    if norm.weight is not None:
-        scale = scale * norm.weight
-    shift = -norm.running_mean * scale
-    if norm.bias is not None:
-        shift = shift + norm.bias
-    if conv.bias is not None:
-        shift = shift + conv.bias * scale  # [S, C] or [C] (shared conv) broadcast over strata
+    scale, shift = _scale_and_shift(norm, conv.bias)
     dtype = conv.weight.dtype
     if isinstance(conv, nn.Conv2d):
         shared = copy.deepcopy(conv)
@@ -89,14 +102,7 @@ def fold_batch_norm(layer: Union[nn.Linear, nn.Conv2d, nn.ConvTranspose2d],
     out_channels = layer.weight.shape[channel_dim]
     if out_channels != norm.num_features:
         raise ValueError(f"layer has {out_channels} output channels, norm has {norm.num_features}")
-    scale = torch.rsqrt(norm.running_var + norm.eps)
-    if norm.weight is not None:
-        scale = scale * norm.weight
-    shift = -norm.running_mean * scale
-    if norm.bias is not None:
-        shift = shift + norm.bias
-    if layer.bias is not None:
-        shift = shift + layer.bias * scale
+    scale, shift = _scale_and_shift(norm, layer.bias)
     shape = [1] * layer.weight.dim()
     shape[channel_dim] = out_channels
     folded = copy.deepcopy(layer)

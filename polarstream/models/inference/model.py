@@ -6,31 +6,28 @@ autocast), the conv stack in channels_last, and float32 head outputs for decodin
 """
 
 import copy
-from typing import Any, Optional
 
 import torch
-from torch import nn
 
-from polarstream.models.backbone import Padding, ZeroPadding
 from polarstream.models.config import ModelConfig
 from polarstream.models.inference.backbone import InferenceBackbone
 from polarstream.models.inference.heads import InferenceDetectionHead, InferenceSegmentationHead
 from polarstream.models.inference.layers import require_children, require_type
 from polarstream.models.inference.pillars import InferencePillarNet
-from polarstream.models.pillars import Pillars
-from polarstream.models.polarstream_model import PolarStreamModel, SectorOutput
+from polarstream.models.polarstream_model import PolarStreamModel, SectorNetwork
 
 PRECISIONS = {"fp64": torch.float64, "fp32": torch.float32, "bf16": torch.bfloat16,
               "fp16": torch.float16}
 
 
-class InferencePolarStream(nn.Module):
+class InferencePolarStream(SectorNetwork):
     """The inference form of a :class:`PolarStreamModel`, built by :func:`inference_model`.
 
-    Same interface: ``config``, ``pillarize(points, batch_size, batch)``,
-    ``backbone(canvas, padding)`` (with ``conv_strides``), ``heads(features, canvas)`` and
-    ``forward(points, batch_size, batch, padding) -> SectorOutput`` (a streaming baseline's
-    memory is not supported). Points are read in ``point_dtype``, the network runs in ``dtype``;
+    Same interface (:class:`~polarstream.models.polarstream_model.SectorNetwork`): ``config``,
+    ``pillarize(points, batch_size, batch)``, ``backbone(canvas, padding)`` (with
+    ``conv_strides``), ``heads(features, canvas)`` and ``forward(points, batch_size, batch,
+    padding) -> SectorOutput`` (a streaming baseline's memory is not supported: ``memory`` is
+    accepted and ignored). Points are read in ``point_dtype``, the network runs in ``dtype``;
     the canvas and the backbone features are in ``dtype``, the detection maps and segmentation
     logits in ``output_dtype`` (float32 for bf16 and fp16, else ``dtype``).
     """
@@ -56,26 +53,6 @@ class InferencePolarStream(nn.Module):
     @property
     def output_dtype(self) -> torch.dtype:
         return self.detection_head.output_dtype
-
-    def pillarize(self, points: torch.Tensor, batch_size: int = 1,
-                  batch: Optional[torch.Tensor] = None) -> Pillars:
-        """Canonical-frame points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas."""
-        return self.pillar_net(points, self.config.sector_grid, batch_size, batch)
-
-    def heads(self, features: torch.Tensor, canvas: torch.Tensor):
-        """(detection maps, segmentation logits) from backbone features and the canvas."""
-        return self.detection_head(features), self.segmentation_head(features, canvas)
-
-    def forward(self, points: torch.Tensor, batch_size: int = 1,
-                batch: Optional[torch.Tensor] = None,
-                padding: Optional[Padding] = None, memory: Any = None) -> SectorOutput:
-        """One sector (or a full sweep) of points; ``padding`` defaults to zero padding.
-        ``memory`` is accepted for :class:`PolarStreamModel`'s signature (no memory here)."""
-        pillars = self.pillarize(points, batch_size, batch)
-        features = self.backbone(pillars.canvas, ZeroPadding() if padding is None else padding,
-                                 memory)
-        detection, segmentation = self.heads(features, pillars.canvas)
-        return SectorOutput(pillars, features, detection, segmentation)
 
     def train(self, mode: bool = True) -> "InferencePolarStream":
         if mode:

@@ -5,12 +5,11 @@ from typing import Optional
 import torch
 from torch import nn
 
-from polarstream import ops
 from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
                                                  require_type)
 from polarstream.models.pillars import PillarFeatureNet, Pillars
-from polarstream.models.pillars.pillar_net import NUM_POINT_FEATURES
-from polarstream.ops import Grid, PillarSegments
+from polarstream.models.pillars.pillar_net import pillar_canvas
+from polarstream.ops import Grid
 
 
 class InferencePillarNet(nn.Module):
@@ -42,20 +41,5 @@ class InferencePillarNet(nn.Module):
                 batch: Optional[torch.Tensor] = None) -> Pillars:
         """``points [N, 5]`` in the grid's frame (any float dtype), ``batch [N]`` sample index
         (all 0 if None)."""
-        if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
-            raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
-                             f"time_lag), got {tuple(points.shape)}")
-        points = points.to(self.point_dtype)
-        index = ops.pillar_index(points, grid, batch)
-        kept = index.order
-        segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
-        inverse = index.inverse.index_select(0, kept)
-        decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
-        hidden = self.layer0(decorated.to(self.dtype))
-        pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
-        hidden = self.layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-        pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max",
-                                                 segments)
-        rows, cols = grid.shape
-        canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
-        return Pillars(canvas, index)
+        return pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch,
+                             point_dtype=self.point_dtype, dtype=self.dtype)

@@ -45,19 +45,36 @@ class PillarFeatureNet(nn.Module):
     def forward(self, points: torch.Tensor, grid: Grid, batch_size: int = 1,
                 batch: Optional[torch.Tensor] = None) -> Pillars:
         """``points [N, 5]`` in the grid's frame, ``batch [N]`` sample index (all 0 if None)."""
-        if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
-            raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
-                             f"time_lag), got {tuple(points.shape)}")
-        index = ops.pillar_index(points, grid, batch)
-        kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
-        segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
-        inverse = index.inverse.index_select(0, kept)
-        decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
-        hidden = self.layer0(decorated)
-        pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
-        hidden = self.layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-        pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max",
-                                                 segments)
-        rows, cols = grid.shape
-        canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
-        return Pillars(canvas, index)
+        return pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch)
+
+
+def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
+                  batch_size: int = 1, batch: Optional[torch.Tensor] = None,
+                  point_dtype: Optional[torch.dtype] = None,
+                  dtype: Optional[torch.dtype] = None) -> Pillars:
+    """The two-layer pillar net on ``points [N, 5]`` (``batch [N]`` sample index, all 0 if None).
+
+    Pillar index -> decorations ``[K, 16]`` of the K kept points -> ``layer0`` (16 -> c0) ->
+    pillar max -> concat (2 * c0) -> ``layer1`` (2 * c0 -> c1) -> pillar max -> canvas
+    ``[B, c1, H, W]``. ``point_dtype``: the points are cast to it before indexing; ``dtype``: the
+    decorations are cast to it before ``layer0`` (None: no cast).
+    """
+    if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
+        raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
+                         f"time_lag), got {tuple(points.shape)}")
+    if point_dtype is not None:
+        points = points.to(point_dtype)
+    index = ops.pillar_index(points, grid, batch)
+    kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
+    segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
+    inverse = index.inverse.index_select(0, kept)
+    decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
+    if dtype is not None:
+        decorated = decorated.to(dtype)
+    hidden = layer0(decorated)
+    pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+    pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+    rows, cols = grid.shape
+    canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
+    return Pillars(canvas, index)
