@@ -66,3 +66,23 @@ def test_stream_defaults_to_the_checkpoints_streaming_and_runs_the_inference_for
     for name in (f for f in os.listdir(lidarseg) if f.endswith(".bin")):
         labels = np.fromfile(lidarseg / name, dtype=np.uint8)
         assert labels.min() >= 1 and labels.max() <= 16
+
+
+def test_stream_samples_with_loader_workers_matches_inline_loading(tiny_dataroot, cache_dir,
+                                                                   tmp_path):
+    from polarstream.data.dataset import LidarKeyframeDataset
+    from polarstream.streaming import StreamingRuntime
+    from polarstream.streaming.cli import stream_samples
+
+    dataset = LidarKeyframeDataset(tiny_dataroot, "v1.0-mini", "mini_val", nsweeps=2,
+                                   with_previous=True, cache_dir=cache_dir)
+    runtime = StreamingRuntime(PolarStreamModel(small_config(2, "bidirectional")).eval())
+    indices = [3, 0, 4]
+    results = []
+    for workers in (0, 2):
+        out = tmp_path / f"workers{workers}"
+        records = stream_samples(runtime, dataset, indices, str(out), workers=workers)
+        assert [r["sample_token"] for r in records[::2]] == [dataset.samples[i]["sample_token"]
+                                                           for i in indices]
+        results.append(json.load(open(out / "detection_results.json"))["results"])
+    assert results[0] == results[1]

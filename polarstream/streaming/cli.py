@@ -9,6 +9,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
@@ -80,13 +81,28 @@ def stream_item(runtime: StreamingRuntime, item: Dict,
     return sweep
 
 
+def _only_item(items):
+    """Collate of a batch of one: the dataset item itself, arrays untouched."""
+    return items[0]
+
+
+def _items(dataset, indices: Sequence[int], workers: int):
+    """(index, item) of ``indices`` in order, loaded ahead by ``workers`` processes (0: inline)."""
+    if workers == 0:
+        return ((i, dataset[i]) for i in indices)
+    loader = DataLoader(Subset(dataset, list(indices)), batch_size=1, num_workers=workers,
+                        collate_fn=_only_item)
+    return zip(indices, loader)
+
+
 def stream_samples(runtime: StreamingRuntime, dataset, indices: Sequence[int], out: str,
-                   on_item: Optional[ItemCallback] = None) -> List[Dict]:
+                   on_item: Optional[ItemCallback] = None, workers: int = 0) -> List[Dict]:
     """Streams the dataset items ``indices`` and writes their results into ``out``.
 
     Writes ``detection_results.json`` (exactly these samples' tokens), ``lidarseg/<split>`` and
     ``panoptic/<split>``; returns one latency record per sector (sample token, sector, stages).
     ``on_item(index, item)`` may return an ``on_sector`` callback for that item's sweep.
+    ``workers`` processes load the items ahead of the streaming.
     """
     from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
     from polarstream.eval.evaluate import DETECTION_RESULTS_NAME
@@ -95,8 +111,8 @@ def stream_samples(runtime: StreamingRuntime, dataset, indices: Sequence[int], o
     os.makedirs(out, exist_ok=True)
     detections, latencies, tokens = {}, [], []
     context = runtime.config.context.value
-    for i in tqdm(indices, desc=f"stream n={runtime.num_sectors} {context}", unit="sample"):
-        item = dataset[i]
+    for i, item in tqdm(_items(dataset, indices, workers), total=len(indices),
+                        desc=f"stream n={runtime.num_sectors} {context}", unit="sample"):
         token = item["sample_token"]
         sweep = stream_item(runtime, item, on_item(i, item) if on_item is not None else None)
         found = sweep.detections
