@@ -4,9 +4,9 @@ supplementary memory table).
 For n = 1..32 the canvas of one sector is ``[1, C, rows, cols]`` on the sector's grid: a band of
 512 / n azimuth rows of the polar grid, or the minimal rectangle of 0.2 m cells around the
 sector's wedge for Cartesian pillars (``polarstream.models.cartesian_sectors``). The bytes are
-those of the canvas tensor that the pillar net really allocates (``scatter_to_canvas`` on a
-lidar-like sector), in the canvas dtype (float32 unless --dtype). The paper's numbers are printed
-beside ours; they count another canvas width, so compare the ratios.
+those of the canvas that the paper network's pillar net returns for sector 0 of a lidar-like
+cloud, in the network's dtype (float32 unless --dtype). The paper's numbers are printed beside
+ours; they count another canvas width, so compare the ratios.
 
 Usage: python benchmarks/bench_canvas_memory.py [--dtype float32|bfloat16|float16]
 """
@@ -16,25 +16,22 @@ import argparse
 import torch
 
 from common import lidar_like_cloud, print_table, write_json
-from polarstream import ops
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
-from polarstream.models import cartesian_config, paper_config
+from polarstream.models import PolarStreamModel, cartesian_config, paper_config
 
 PAPER_MB = {"cartesian": (33.6, 16.8, 8.4, 8.4, 4.2, 2.1), "polar": (33.6, 16.8, 8.4, 4.2, 2.1, 1.3)}
 
 
+@torch.no_grad()
 def canvas_bytes(config, points: torch.Tensor, dtype: torch.dtype) -> int:
-    """Bytes of the canvas of sector 0 of ``points [N, 5]`` (canonical frame) for ``config``."""
-    grid = config.sector_grid
-    index = ops.pillar_index(points, grid)
-    channels = config.pillars.channels[-1]
-    feats = torch.zeros(index.num_pillars, channels, dtype=dtype)
-    canvas = ops.scatter_to_canvas(feats, index.coords, 1, *grid.shape)
+    """Bytes of the canvas the pillar net of ``config`` returns for sector 0's ``points [N, 5]``."""
+    model = PolarStreamModel(config).to(dtype).eval()
+    canvas = model.pillarize(points.to(dtype)).canvas
     return canvas.numel() * canvas.element_size()
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
     args = parser.parse_args()
     dtype = getattr(torch, args.dtype)

@@ -17,7 +17,7 @@ Usage: python experiments/ablations.py --dataroot data/synthetic --out runs/abla
 import argparse
 import os
 from dataclasses import replace
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 from nuscenes import NuScenes
 
@@ -35,7 +35,7 @@ HEAD_VARIANTS = (("plain", False, False), ("stratified", True, False),
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_schedule_arguments(parser)
     parser.add_argument("--studies", nargs="+", default=list(STUDIES), choices=STUDIES)
     parser.add_argument("--strata", type=int, nargs="+", default=list(STRATA))
@@ -53,11 +53,24 @@ def base_config(method_name: str, sectors: int, schedule: Schedule) -> ModelConf
 
 
 def with_head(config: ModelConfig, stratified: bool, undistortion: bool,
-              strata: int = None) -> ModelConfig:
+              strata: Optional[int] = None) -> ModelConfig:
     detection = replace(config.detection, stratified_offset=stratified,
                         stratified_shared_norm=stratified, feature_undistortion=undistortion,
                         num_strata=strata or config.detection.num_strata)
     return replace(config, detection=detection)
+
+
+def strata_configs(strata: List[int], schedule: Schedule) -> Dict[int, ModelConfig]:
+    """The polar full-sweep network with each stratum count; raises before any training when a
+    count does not divide the head's range columns."""
+    base = base_config("polar", 1, schedule)
+    configs = {}
+    for count in strata:
+        try:
+            configs[count] = with_head(base, True, True, count)
+        except ValueError as error:
+            raise ValueError(f"--strata {count}: {error}") from error
+    return configs
 
 
 class Runner:
@@ -73,8 +86,9 @@ class Runner:
         return load_trained(train_method(METHOD_BY_NAME[method_name], sectors, self.schedule,
                                          run_dir, config))
 
-    def score(self, model: PolarStreamModel, name: str, sectors: int) -> Dict[str, float]:
-        method = METHOD_BY_NAME["cpx2" if model.config.uses_previous_sweep else "polar"]
+    def score(self, model: PolarStreamModel, method_name: str, name: str,
+              sectors: int) -> Dict[str, float]:
+        method = METHOD_BY_NAME[method_name]
         preset = method.small_preset if self.schedule.small else method.preset
         return stream_and_score(model, sectors, model.config.context, self.schedule,
                                 os.path.join(self.args.out, "streams", f"{name}_n{sectors}"),
@@ -90,7 +104,7 @@ def head_study(runner: Runner) -> List[Dict]:
         if grid == "polar":
             config = with_head(config, stratified, undistortion)
         label = f"head_{grid}_{name}"
-        scores = runner.score(runner.trained(label, grid, 1, config), label, 1)
+        scores = runner.score(runner.trained(label, grid, 1, config), grid, label, 1)
         # The paper trained these variants without the segmentation head except "both".
         paper = (HEAD_ABLATION.get((grid, True, True, stratified, undistortion))
                  or HEAD_ABLATION.get((grid, False, True, stratified, undistortion)))
@@ -102,10 +116,9 @@ def head_study(runner: Runner) -> List[Dict]:
 
 def strata_study(runner: Runner) -> List[Dict]:
     rows = []
-    for strata in runner.args.strata:
-        config = with_head(base_config("polar", 1, runner.schedule), True, True, strata)
+    for strata, config in strata_configs(runner.args.strata, runner.schedule).items():
         label = f"strata_{strata}"
-        scores = runner.score(runner.trained(label, "polar", 1, config), label, 1)
+        scores = runner.score(runner.trained(label, "polar", 1, config), "polar", label, 1)
         paper = STRATA_MAP[STRATA.index(strata)] if strata in STRATA else None
         rows.append({"study": "strata", "variant": f"S={strata}", **scores, "paper_mAP": paper})
     return rows
@@ -121,7 +134,7 @@ def fusion_study(runner: Runner) -> List[Dict]:
         variant = PolarStreamModel(config)
         variant.load_state_dict(model.state_dict())
         for sectors in runner.args.fusion_sectors:
-            scores = runner.score(variant, f"fusion_{fusion.value}", sectors)
+            scores = runner.score(variant, "cpx2", f"fusion_{fusion.value}", sectors)
             paper = FUSION_TABLE[(fusion.value, True)]
             rows.append({"study": "fusion", "variant": f"{fusion.value} fusion", "sectors": sectors,
                          **scores, "paper_PQ": paper[FUSION_SECTORS.index(sectors)]
@@ -151,6 +164,8 @@ def markdown(rows: List[Dict], args: argparse.Namespace) -> str:
 def main(argv=None) -> int:
     args = parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
+    if "strata" in args.studies:
+        strata_configs(args.strata, schedule_from_args(args))  # fail before the first training
     runner = Runner(args)
     studies = {"head": head_study, "strata": strata_study, "fusion": fusion_study}
     rows = [row for study in args.studies for row in studies[study](runner)]

@@ -49,7 +49,7 @@ def plot(table: Dict, path: str) -> None:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("table", help="table.json written by streaming_table.py")
     parser.add_argument("--out", required=True, help="PNG to write")
     args = parser.parse_args(argv)

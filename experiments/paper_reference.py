@@ -5,7 +5,7 @@ They are printed beside this project's results for orientation only: ours come f
 other hardware, so the two columns are never the same measurement. ``None``: not reported.
 """
 
-SECTORS = (1, 2, 4, 8, 16, 32)
+from polarstream.data.sectors import SECTOR_COUNTS as SECTORS  # n = 1, 2, 4, 8, 16, 32
 
 # Tab. 1 (streaming methods), per method and metric: values for n = 1, 2, 4, 8, 16, 32 (percent).
 STREAMING_TABLE = {
@@ -62,7 +62,3 @@ HEAD_ABLATION = {
 # Supplementary, number of strata (det mAP, detection only, n = 1).
 STRATA = (1, 2, 4, 8, 16)
 STRATA_MAP = (48.2, 48.1, 48.8, 49.1, 49.2)
-
-# Supplementary, canvas memory per sector (MB) and feature map size (rows x cols).
-CANVAS_MB = {"cartesian": (33.6, 16.8, 8.4, 8.4, 4.2, 2.1),
-             "polar": (33.6, 16.8, 8.4, 4.2, 2.1, 1.3)}

@@ -28,7 +28,7 @@ METRICS = ("PQ", "mIoU", "mAP", "NDS")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_schedule_arguments(parser)
     parser.add_argument("--methods", nargs="+", default=[m.name for m in METHODS],
                         choices=[m.name for m in METHODS])

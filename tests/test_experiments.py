@@ -44,6 +44,14 @@ def test_streaming_table_and_latency_figure(tiny_dataroot, cache_dir, tmp_path, 
     assert Image.open(png).size[0] > 100
     latencies = latency_figure.curves(table["rows"])["cpx2"]
     assert [n for n, _, _ in latencies] == [2, 1]  # sorted by latency: 25 ms + runtime first
+    # A finished run is reused with the same schedule and refused with another one.
+    args = ["--dataroot", tiny_dataroot, "--out", str(out), "--methods", "han", "--sectors", "2",
+            "--train-sectors", "2", "--cache-dir", cache_dir, *SMOKE]
+    before = os.path.getmtime(out / "runs" / "han_n2" / "last.pt")
+    assert streaming_table.main(args) == 0
+    assert os.path.getmtime(out / "runs" / "han_n2" / "last.pt") == before
+    with pytest.raises(ValueError, match="holds a finished run with other lr"):
+        streaming_table.main(args + ["--lr", "0.001"])
 
 
 def test_fusion_ablation_reuses_one_model(tiny_dataroot, cache_dir, tmp_path, one_thread):
@@ -65,3 +73,22 @@ def test_train_rejects_a_config_that_streams_differently(tmp_path):
                            sectors=2, context="trailing")
     with pytest.raises(ValueError, match="the config streams 4 sectors"):
         train(options, small_config(4, ContextMode.TRAILING))
+
+
+def test_head_and_strata_ablations(tiny_dataroot, cache_dir, tmp_path, one_thread):
+    out = tmp_path / "ablations"
+    assert ablations.main(["--dataroot", tiny_dataroot, "--out", str(out), "--studies", "head",
+                           "strata", "--strata", "1", "2", "--cache-dir", cache_dir, *SMOKE]) == 0
+    rows = json.loads((out / "ablations.json").read_text())["rows"]
+    assert [r["variant"] for r in rows] == ["polar plain", "polar stratified", "polar undistortion",
+                                            "polar both", "cartesian plain", "S=1", "S=2"]
+    assert all(0.0 <= r[k] <= 1.0 for r in rows for k in METRICS)
+    assert rows[3]["paper_mAP"] == 51.2 and rows[5]["paper_mAP"] == 48.2
+
+
+def test_strata_that_do_not_divide_the_head_fail_before_training(tiny_dataroot, tmp_path):
+    out = tmp_path / "ablations"
+    with pytest.raises(ValueError, match="--strata 16"):
+        ablations.main(["--dataroot", tiny_dataroot, "--out", str(out), "--studies", "strata",
+                        "--strata", "2", "16", *SMOKE])
+    assert not (out / "runs").exists()

@@ -5,6 +5,7 @@ import torch
 from torch import nn
 
 from polarstream.ops._library import ops
+from polarstream.ops.range_stratified_norm import stats_dtype
 
 
 class BandAffineConv2d(nn.Module):
@@ -34,7 +35,7 @@ class BandAffineConv2d(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.conv(x)
-        stats = torch.float64 if y.dtype == torch.float64 else torch.float32
+        stats = stats_dtype(y)
         return ops.range_stratified_norm_apply(
             y, self.zero_mean.to(stats), self.unit_invstd.to(stats), self.scale.to(stats),
             self.shift.to(stats), self.num_strata, self.relu)

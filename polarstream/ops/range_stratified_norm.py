@@ -66,9 +66,9 @@ def range_stratified_norm(x: torch.Tensor, weight: Optional[torch.Tensor],
             if count > 1:
                 _update_running(running_mean, running_var, mean[0], var[0], count, momentum)
         return out
-    stats_dtype = torch.float64 if x.dtype == torch.float64 else torch.float32
-    mean = running_mean.detach().to(stats_dtype).unsqueeze(0)
-    invstd = torch.rsqrt(running_var.detach().to(stats_dtype) + eps).unsqueeze(0)
+    stats = stats_dtype(x)
+    mean = running_mean.detach().to(stats).unsqueeze(0)
+    invstd = torch.rsqrt(running_var.detach().to(stats) + eps).unsqueeze(0)
     return ops.range_stratified_norm_apply(x, mean, invstd, weight, bias, num_strata, relu)
 
 
@@ -82,13 +82,14 @@ def _stats_shape(x, num_strata, num_groups, per_sample):
     return (x.shape[0] if per_sample else 1, num_strata, num_groups)
 
 
-def _stats_dtype(x):
+def stats_dtype(x: torch.Tensor) -> torch.dtype:
+    """dtype of the statistics (and affine parameters) the kernels use for ``x``."""
     return torch.float64 if x.dtype == torch.float64 else torch.float32
 
 
 @torch.library.register_fake("polarstream::range_stratified_norm_train")
 def _(x, weight, bias, num_strata, num_groups, per_sample, eps, relu):
-    stats = x.new_empty(_stats_shape(x, num_strata, num_groups, per_sample), dtype=_stats_dtype(x))
+    stats = x.new_empty(_stats_shape(x, num_strata, num_groups, per_sample), dtype=stats_dtype(x))
     out = torch.empty_like(x, memory_format=suggest_memory_format(x))
     return out, stats, torch.empty_like(stats), torch.empty_like(stats)
 
