@@ -8,6 +8,7 @@ timings of the same stream.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -18,14 +19,13 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from polarstream.data.dataset import LidarKeyframeDataset  # noqa: E402
-from polarstream.eval.evaluate import evaluate_all  # noqa: E402
 from polarstream.models import ContextMode, ModelConfig, PolarStreamModel  # noqa: E402
 from polarstream.models.checkpoint import load_model  # noqa: E402
-from polarstream.streaming.cli import latency_summary, stream_samples, with_streaming  # noqa: E402
-from polarstream.streaming.runtime import StreamingRuntime  # noqa: E402
+from polarstream.streaming import cli as streaming  # noqa: E402
 from polarstream.train.evaluation import headline_metrics  # noqa: E402
-from polarstream.train.trainer import TrainOptions, train  # noqa: E402
+from polarstream.train.state import load_training_state  # noqa: E402
+from polarstream.train.trainer import (RESUME_MUST_MATCH, TrainOptions, train,  # noqa: E402
+                                       with_preset_defaults)
 
 
 @dataclass(frozen=True)
@@ -110,8 +110,6 @@ def train_method(method: Method, sectors: int, schedule: Schedule, out: str,
     """Trains ``method`` sector-wise with ``sectors`` sectors (``config`` overrides the preset's
     network, for ablations); returns the final checkpoint. A finished run in ``out`` is reused."""
     checkpoint = os.path.join(out, "last.pt")
-    if os.path.exists(os.path.join(out, "summary.json")) and os.path.exists(checkpoint):
-        return checkpoint
     options = TrainOptions(
         dataroot=schedule.dataroot, out=out, version=schedule.version, split=schedule.train_split,
         val_split=schedule.val_split, preset=method.small_preset if schedule.small else method.preset,
@@ -119,23 +117,39 @@ def train_method(method: Method, sectors: int, schedule: Schedule, out: str,
         batch_size=schedule.batch_size, lr=schedule.lr, workers=schedule.workers,
         device=schedule.device, eval_every=0, seed=schedule.seed, max_steps=schedule.max_steps,
         amp=schedule.device == "cuda", cache_dir=schedule.cache_dir)
+    if os.path.exists(os.path.join(out, "summary.json")) and os.path.exists(checkpoint):
+        _check_same_run(checkpoint, options, config)
+        return checkpoint
     return train(options, config)["checkpoint"]
+
+
+def _check_same_run(checkpoint: str, options: TrainOptions, config: Optional[ModelConfig]) -> None:
+    """A finished run is reused only if it was trained with these options and this network."""
+    state = load_training_state(checkpoint)
+    wanted = dataclasses.asdict(with_preset_defaults(options))
+    changed = [key for key in RESUME_MUST_MATCH + ("max_steps", "version")
+               if state["options"].get(key) != wanted[key]]
+    if config is not None and state["config"] != config.to_dict():
+        changed.append("network")
+    if changed:
+        raise ValueError(f"{os.path.dirname(checkpoint)} holds a finished run with other "
+                         f"{', '.join(changed)}: choose another --out or delete it")
 
 
 def stream_and_score(model: PolarStreamModel, sectors: int, context: ContextMode,
                      schedule: Schedule, out: str, nusc, nsweeps: int) -> Dict[str, float]:
-    """Streams the evaluation split through ``model`` run with ``sectors`` sectors and ``context``;
-    returns mAP, NDS, mIoU, PQ (devkit) and the mean per-sector runtime (ms) of that stream."""
-    streamed = with_streaming(model, sectors, context).to(schedule.device).eval()
-    dataset = LidarKeyframeDataset(schedule.dataroot, schedule.version, schedule.val_split,
-                                   nsweeps=nsweeps, with_previous=streamed.config.uses_previous_sweep,
-                                   cache_dir=schedule.cache_dir, nusc=nusc)
-    runtime = StreamingRuntime(streamed, torch.device(schedule.device))
-    records = stream_samples(runtime, dataset, range(len(dataset)), out)
-    scores = headline_metrics(evaluate_all(nusc, out, schedule.val_split))
-    latency = latency_summary(records, sectors)
-    return {**scores, "sector_runtime_ms": latency["sector_runtime_ms"],
-            "end_to_end_ms": latency["sector_end_to_end_ms"]}
+    """Streams the evaluation split through ``model`` run with ``sectors`` sectors and ``context``
+    (:func:`polarstream.streaming.cli.stream_and_score`, results and ``latency.json`` in ``out``);
+    returns mAP, NDS, mIoU, PQ (devkit) and the mean per-sector runtime and end-to-end latency
+    (ms) of that stream."""
+    streamed = streaming.with_streaming(model, sectors, context).to(schedule.device).eval()
+    dataset = streaming.streaming_dataset(schedule.dataroot, schedule.version, schedule.val_split,
+                                          streamed.config, nsweeps, schedule.cache_dir, nusc)
+    scores = streaming.stream_and_score(streamed, nusc, dataset, range(len(dataset)), out,
+                                        torch.device(schedule.device))
+    return {**headline_metrics(scores.metrics),
+            "sector_runtime_ms": scores.latency["sector_runtime_ms"],
+            "end_to_end_ms": scores.latency["sector_end_to_end_ms"]}
 
 
 def load_trained(checkpoint: str) -> PolarStreamModel:

@@ -1,5 +1,5 @@
-"""Shared fixtures: a fresh random seed per test (printed, so a failure can be replayed with
-POLARSTREAM_SEED=<seed>) and the devices to run on."""
+"""Shared fixtures: a fresh random seed per test, or per module for module-scoped fixtures
+(printed, so a failure can be replayed with POLARSTREAM_SEED=<seed>), and the devices to run on."""
 
 import os
 import random
@@ -11,12 +11,22 @@ import torch
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
-@pytest.fixture
-def seed():
+def _fresh_seed() -> int:
     value = int(os.environ.get("POLARSTREAM_SEED", random.SystemRandom().randrange(2**31)))
     print(f"seed={value} (replay with POLARSTREAM_SEED={value})")
     torch.manual_seed(value)
     return value
+
+
+@pytest.fixture
+def seed():
+    return _fresh_seed()
+
+
+@pytest.fixture(scope="module")
+def module_seed():
+    """The ``seed`` of module-scoped fixtures (one per test module, replayed the same way)."""
+    return _fresh_seed()
 
 
 @pytest.fixture

@@ -17,17 +17,19 @@ from model_fixtures import one_thread  # noqa: F401  (fixture)
 from polarstream.cli import build_parser, main
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.demo import cli as demo_cli
-from polarstream.demo.animation import SweepRecorder, box_outline
+from polarstream.demo.animation import SweepRecorder, box_outline, grid_reach
 from polarstream.demo.eval_subset import SampleSubsetView
 from polarstream.demo.record import file_sha256
 from polarstream.demo.scoring import spread_samples
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
 from polarstream.eval.ground_truth_predictions import write_ground_truth_predictions
-from polarstream.models import PolarStreamModel, small_config
+from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config, small_config
 from polarstream.models.checkpoint import save_checkpoint
 from polarstream.models.shipped_weights import (FLOAT16_MAX, load_any_model, load_weights,
-                                                save_weights)
-from polarstream.streaming.cli import stream_item
+                                                read_model_file, save_weights, training_options)
+from polarstream.ops.grids import CartesianGrid, PolarGrid
+from polarstream.streaming import cli as streaming_cli
+from polarstream.streaming.cli import LATENCY_NAME, stream_item
 from polarstream.streaming.runtime import StreamingRuntime
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -48,18 +50,15 @@ def _random_model(seed_value: int) -> PolarStreamModel:
     return model
 
 
-@pytest.fixture(scope="module")
-def exported(tiny_dataroot, cache_dir, tmp_path_factory):
-    """A small model's training-style checkpoint exported with its record (scored on 1 key frame)."""
-    folder = tmp_path_factory.mktemp("export")
+def _export(model, options, folder, tiny_dataroot, cache_dir):
+    """Exports ``model``'s training-style checkpoint (``options``) with its record, scored on 1
+    key frame."""
     checkpoint = str(folder / "last.pt")
-    torch.manual_seed(int.from_bytes(os.urandom(3), "little"))
-    save_checkpoint(checkpoint, PolarStreamModel(small_config(SECTORS)),
-                    options={"seed": 11, "nsweeps": 10, "preset": "small"}, progress={"step": 3})
+    save_checkpoint(checkpoint, model, options=options, progress={"step": 3})
     weights = str(folder / "weights.pt")
     argv = ["export", "--checkpoint", checkpoint, "--out", weights, "--dataroot", tiny_dataroot,
             "--max-samples", "1", "--demo-samples", "1", "--device", "cpu", "--cache-dir", cache_dir,
-            "--command", "polarstream train --preset small", "--card", "test card",
+            "--command", f"polarstream train --preset {options['preset']}", "--card", "test card",
             "--duration-s", "12.5"]
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -68,6 +67,65 @@ def exported(tiny_dataroot, cache_dir, tmp_path_factory):
     assert code == 0
     return {"checkpoint": checkpoint, "weights": weights, "record": str(folder / "weights.json"),
             "argv": argv}
+
+
+@pytest.fixture(scope="module")
+def exported(tiny_dataroot, cache_dir, tmp_path_factory, module_seed):
+    """A small PolarStream network exported with its record (scored on 1 key frame)."""
+    torch.manual_seed(module_seed)
+    return _export(PolarStreamModel(small_config(SECTORS)),
+                   {"seed": 11, "nsweeps": 10, "preset": "small"},
+                   tmp_path_factory.mktemp("export"), tiny_dataroot, cache_dir)
+
+
+class PreviousSweepProbe:
+    """Stands in for ``stream_item``: notes, for each streamed key frame, its token, how many
+    points its cloud has, whether the item held the previous cloud and whether, at every sector
+    of the key frame's sweep, the runtime's sweep memory held all maps of a previous sweep."""
+
+    def __init__(self):
+        self.stream_item = streaming_cli.stream_item
+        self.items = []
+
+    def __call__(self, runtime, item, on_sector=None):
+        full_memory = []
+
+        def probe(indices, result):
+            previous = runtime.memory.previous
+            full_memory.append(all(m is not None for maps in previous.values() for m in maps))
+            if on_sector is not None:
+                on_sector(indices, result)
+
+        sweep = self.stream_item(runtime, item, probe)
+        self.items.append({"token": item["sample_token"], "points": len(item["points"]),
+                           "prev_points": "prev_points" in item,
+                           "memory_read_previous": bool(full_memory) and all(full_memory)})
+        return sweep
+
+
+STROBE_NSWEEPS = 2  # the training value recorded in the STROBE checkpoint (not a default)
+
+
+@pytest.fixture(scope="module")
+def exported_strobe(tiny_dataroot, cache_dir, tmp_path_factory, module_seed):
+    """A small STROBE network (Cartesian sectors, sweep memory) exported like ``exported``; the
+    key frames the exporter streamed are in ``streamed``."""
+    torch.manual_seed(module_seed + 1)
+    probe = PreviousSweepProbe()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(streaming_cli, "stream_item", probe)
+        result = _export(PolarStreamModel(small_cartesian_config(SECTORS, MemoryMode.SWEEP_MEMORY)),
+                         {"seed": 5, "nsweeps": STROBE_NSWEEPS, "preset": "small-strobe"},
+                         tmp_path_factory.mktemp("export_strobe"), tiny_dataroot, cache_dir)
+    return {**result, "streamed": probe.items}
+
+
+def _cloud_size(tiny_dataroot, cache_dir, token, nsweeps):
+    """Points of key frame ``token``'s cloud of ``nsweeps`` sweeps (loaded independently)."""
+    dataset = LidarKeyframeDataset(tiny_dataroot, split="mini_val", nsweeps=nsweeps,
+                                   with_previous=False, cache_dir=cache_dir)
+    index = [s["sample_token"] for s in dataset.samples].index(token)
+    return len(dataset[index]["points"])
 
 
 def _demo(args, capsys):
@@ -132,6 +190,17 @@ def test_load_any_model_reads_checkpoints_and_weights(exported):
                                   atol=HALF_SUBNORMAL)
 
 
+def test_training_options_of_checkpoints_and_weights(exported, tmp_path):
+    recorded = {"seed": 11, "nsweeps": 10, "preset": "small"}
+    assert training_options(read_model_file(exported["checkpoint"])) == recorded
+    assert training_options(read_model_file(exported["weights"])) == recorded
+    bare = str(tmp_path / "model.pt")
+    save_checkpoint(bare, PolarStreamModel(small_config(1)))
+    assert training_options(read_model_file(bare)) == {}
+    save_weights(bare, PolarStreamModel(small_config(1)), {"card": "x"})
+    assert training_options(read_model_file(bare)) == {}
+
+
 # --- the record -----------------------------------------------------------------------------
 
 def test_record_holds_command_data_seed_card_duration_and_scores(exported, tiny_dataroot):
@@ -190,6 +259,43 @@ def test_demo_prints_scores_and_latency_and_draws_every_sector(exported, tiny_da
     assert summary["samples"] == 1 and summary["sectors"] == SECTORS
     results = json.load(open(out / demo_cli.RESULTS_DIR / DETECTION_RESULTS_NAME))["results"]
     assert list(results) == [summary["animated_sample"]]
+
+
+def test_strobe_export_streams_the_previous_sweep_with_the_trained_sweeps(exported_strobe,
+                                                                         tiny_dataroot, cache_dir):
+    evaluation = json.load(open(exported_strobe["record"]))["evaluation"]
+    assert (evaluation["context"], evaluation["nsweeps"]) == ("none", STROBE_NSWEEPS)
+    streamed = exported_strobe["streamed"]
+    assert [s["token"] for s in streamed] == evaluation["sample_tokens"]  # demo key frames reused
+    for sample in streamed:
+        assert sample["prev_points"] and sample["memory_read_previous"]
+        assert sample["points"] == _cloud_size(tiny_dataroot, cache_dir, sample["token"],
+                                               STROBE_NSWEEPS)
+        assert sample["points"] > _cloud_size(tiny_dataroot, cache_dir, sample["token"], 1)
+
+
+def test_demo_streams_a_strobe_checkpoint_with_its_memory_and_draws_it(
+        exported_strobe, tiny_dataroot, cache_dir, tmp_path, monkeypatch, capsys):
+    probe = PreviousSweepProbe()
+    monkeypatch.setattr(streaming_cli, "stream_item", probe)
+    out = tmp_path / "demo"
+    code, printed, _ = _demo(["--checkpoint", exported_strobe["weights"], "--dataroot",
+                              tiny_dataroot, "--out", str(out), "--cache-dir", cache_dir], capsys)
+    assert code == 0
+    assert Image.open(out / demo_cli.GIF_NAME).n_frames == SECTORS
+    assert Image.open(out / demo_cli.PNG_NAME).size[0] > 300
+    summary = json.load(open(out / demo_cli.SUMMARY_NAME))
+    assert (summary["context"], summary["nsweeps"]) == ("none", STROBE_NSWEEPS)
+    latency = json.load(open(out / demo_cli.RESULTS_DIR / LATENCY_NAME))
+    assert (latency["context"], latency["nsweeps"]) == ("none", STROBE_NSWEEPS)
+    [sample] = probe.items
+    assert sample["token"] == summary["animated_sample"]
+    assert sample["prev_points"] and sample["memory_read_previous"]
+    assert sample["points"] == _cloud_size(tiny_dataroot, cache_dir, sample["token"], STROBE_NSWEEPS)
+    # streamed as the exporter streamed it: the recorded scores come back
+    assert "recorded, same key frames" in printed
+    recorded = json.load(open(exported_strobe["record"]))["evaluation"]["scores"]
+    assert summary["scores"] == pytest.approx(recorded, rel=1e-9, abs=1e-12)
 
 
 def test_demo_generates_the_recorded_validation_scenes_when_absent(exported, tiny_dataroot,
@@ -265,6 +371,16 @@ def test_recorder_rebuilds_the_sweep_result(tiny_dataroot, cache_dir, seed):
     np.testing.assert_array_equal(rebuilt.box_ids, sweep.box_ids[order].numpy())
     np.testing.assert_array_equal(rebuilt.boxes, sweep.detections.boxes[order].double().numpy())
     np.testing.assert_array_equal(rebuilt.box_labels, sweep.detections.labels[order].numpy())
+
+
+def test_grid_reach_is_the_drawn_extent_of_either_grid(rng):
+    outer = float(rng.uniform(10, 100))
+    assert grid_reach(PolarGrid(range_bounds=(0.3, outer))) == outer
+    x_low, y_low = -rng.uniform(10, 100, 2)
+    x_high, y_high = rng.uniform(10, 100, 2)
+    grid = CartesianGrid(x_bounds=(x_low, x_high), y_bounds=(y_low, y_high))
+    assert grid_reach(grid) == max(-x_low, x_high, -y_low, y_high)
+    assert grid_reach(small_cartesian_config(SECTORS).grid) == pytest.approx(51.2)
 
 
 def test_box_outline_corners_and_heading(rng):

@@ -130,6 +130,15 @@ def _draw_box(ax, box, color) -> list:
     return [footprint, tick]
 
 
+def grid_reach(grid) -> float:
+    """Metres from the sensor that a pillar grid reaches along x and y (the drawings' extent):
+    the outer range of a ``PolarGrid``, the largest ``|x|`` or ``|y|`` bound of a
+    ``CartesianGrid``."""
+    if grid.polar:
+        return float(grid.range_bounds[1])
+    return float(max(abs(bound) for bound in grid.x_bounds + grid.y_bounds))
+
+
 def _bev_axes(ax, extent: float) -> None:
     ax.set_facecolor(BACKGROUND)
     ax.set_xlim(-extent, extent)

@@ -11,17 +11,21 @@ import json
 import os
 import statistics
 import time
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import torch
 
 from polarstream.data.sectors import SECTOR_COUNTS
-from polarstream.demo.animation import SweepRecorder, SweepTruth, write_sweep_gif, write_sweep_png
+from polarstream.demo.animation import (SweepRecorder, SweepTruth, grid_reach, write_sweep_gif,
+                                        write_sweep_png)
 from polarstream.demo.data import generate_validation_scenes, has_dataset, mismatch, validation_settings
-from polarstream.demo.scoring import DEMO_SAMPLES, sample_tokens, spread_samples, stream_and_score
+from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
-from polarstream.models.shipped_weights import SHIPPED_WEIGHTS, load_any_model
-from polarstream.streaming.cli import check_device, with_streaming
+from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, model_from_contents, read_model_file,
+                                                training_options)
+from polarstream.streaming.cli import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS, check_device,
+                                       sample_tokens, stream_and_score, stream_nsweeps,
+                                       streaming_dataset, with_streaming)
 from polarstream.streaming.timing import STAGES
 
 VERSION, SPLIT = 'v1.0-mini', 'mini_val'
@@ -58,7 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--min-score', type=float, default=0.3,
                         help='draw predicted boxes with at least this score (default: %(default)s)')
     parser.add_argument('--nsweeps', type=int,
-                        help='sweeps per cloud (default: the recorded evaluation value, else 10)')
+                        help="sweeps per cloud (default: the weights' training value; "
+                             f"without one, {SWEEP_MEMORY_NSWEEPS} for STROBE's sweep memory and "
+                             f"{DEFAULT_NSWEEPS} otherwise)")
     parser.add_argument('--seed', type=int, default=0, help='seed of the --random-init weights')
     parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
                         help='processes generating the scenes (default: all cores)')
@@ -77,22 +83,34 @@ def missing_weights_message(path: str) -> str:
             '--random-init for an untrained network (meaningless scores).')
 
 
-def load_demo_model(args: argparse.Namespace) -> Tuple[PolarStreamModel, Dict, str]:
-    """(float32 model with the requested sectors / context, its metadata, what it is)."""
+class DemoModel(NamedTuple):
+    """model: float32, with the requested sectors / context; metadata: the weights' record
+    (``{}`` for a checkpoint); options: the training options recorded (``{}`` if none);
+    source: what it is."""
+
+    model: PolarStreamModel
+    metadata: Dict
+    options: Dict
+    source: str
+
+
+def load_demo_model(args: argparse.Namespace) -> DemoModel:
     if args.random_init:
         if args.checkpoint:
             raise ValueError('--random-init and --checkpoint exclude each other')
         torch.manual_seed(args.seed)
         model = PolarStreamModel(paper_config(args.sectors or RANDOM_INIT_SECTORS,
                                               ContextMode(args.context or ContextMode.BIDIRECTIONAL)))
-        return model, {}, f'untrained paper network (seed {args.seed})'
+        return DemoModel(model, {}, {}, f'untrained paper network (seed {args.seed})')
     path = args.checkpoint or SHIPPED_WEIGHTS
     if not os.path.isfile(path):
         raise FileNotFoundError(missing_weights_message(path))
-    model, metadata = load_any_model(path)
+    contents = read_model_file(path)
+    model, metadata = model_from_contents(contents, path)
     sectors = args.sectors or model.config.num_sectors
     context = ContextMode(args.context or model.config.context)
-    return with_streaming(model, sectors, context), metadata, path
+    return DemoModel(with_streaming(model, sectors, context), metadata, training_options(contents),
+                     path)
 
 
 def ensure_dataset(dataroot: str, recipe: Optional[Dict], workers: int) -> None:
@@ -154,7 +172,6 @@ def format_scores(label: str, scores: Dict[str, float]) -> str:
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
-    from polarstream.data.dataset import LidarKeyframeDataset
     from polarstream.eval.evaluate import format_summary
     from polarstream.train.evaluation import headline_metrics
 
@@ -162,23 +179,23 @@ def main(args: argparse.Namespace) -> int:
     check_device(args.device)
     if args.random_init:
         print(RANDOM_INIT_WARNING)
-    model, metadata, source = load_demo_model(args)
+    model, metadata, options, source = load_demo_model(args)
     config = model.config
     device = torch.device(args.device)
     if args.max_samples < 0:
         raise ValueError('--max-samples must be >= 0 (0 = the whole split)')
+    nsweeps = stream_nsweeps(args.nsweeps, config, options)
     ensure_dataset(args.dataroot, metadata.get('data'), args.workers)
-    nsweeps = args.nsweeps or (metadata.get('evaluation') or {}).get('nsweeps', 10)
     nusc = NuScenes(version=VERSION, dataroot=args.dataroot, verbose=False)
-    dataset = LidarKeyframeDataset(args.dataroot, VERSION, SPLIT, nsweeps=nsweeps,
-                                   with_previous=config.context == ContextMode.BIDIRECTIONAL,
-                                   cache_dir=args.cache_dir, nusc=nusc)
+    dataset = streaming_dataset(args.dataroot, VERSION, SPLIT, config, nsweeps, args.cache_dir,
+                                nusc)
     indices = spread_samples(dataset, args.max_samples or None)
     if not 0 <= args.sweep_index < len(indices):
         raise ValueError(f'--sweep-index {args.sweep_index} is outside the {len(indices)} streamed '
                          'key frames')
     print(f'model: {source}; {config.num_sectors} sectors, {config.context.value} context, '
-          f'{args.device}; {len(indices)} of {len(dataset)} {SPLIT} key frames', flush=True)
+          f'{nsweeps} sweeps per cloud, {args.device}; {len(indices)} of {len(dataset)} {SPLIT} '
+          'key frames', flush=True)
 
     animated, seen = indices[args.sweep_index], {}
 
@@ -225,7 +242,7 @@ def main(args: argparse.Namespace) -> int:
 def write_pictures(args: argparse.Namespace, config, name: str, item: Dict,
                    recorder: SweepRecorder) -> Tuple[str, str]:
     """The GIF of the animated sweep's sectors and the PNG of its result."""
-    radius = config.grid.range_bounds[1]
+    radius = grid_reach(config.grid)
     tag = '  [UNTRAINED]' if args.random_init else ''
     gif = write_sweep_gif(recorder.frames, config.num_sectors, radius,
                           os.path.join(args.out, GIF_NAME),

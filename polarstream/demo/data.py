@@ -12,7 +12,8 @@ SYNTHETIC_RECORD = 'synthetic.json'  # written by the generator into its dataroo
 # What fixes the validation scenes' content (their names come from the devkit's mini_val split).
 VALIDATION_KEYS = ('seed', 'keyframes', 'azimuth_steps')
 # Without a record of the training data: the validation scenes of ``polarstream synth --size train``.
-DEFAULT_VALIDATION = {'seed': 0, 'keyframes': SIZES['train'][2], 'azimuth_steps': 1084}
+DEFAULT_VALIDATION = {'seed': SynthConfig.seed, 'keyframes': SIZES['train'][2],
+                      'azimuth_steps': SynthConfig.azimuth_steps}
 
 
 def dataset_recipe(dataroot: str, version: str) -> Dict:

@@ -15,12 +15,13 @@ import torch
 
 from polarstream.demo.data import dataset_recipe
 from polarstream.demo.record import missing_fields, write_record
-from polarstream.demo.scoring import DEMO_SAMPLES, sample_tokens, spread_samples, stream_and_score
-from polarstream.models import ContextMode
+from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, is_weights_file,
                                                 model_from_contents, plain_metadata, read_model_file,
-                                                weights_contents, write_weights)
-from polarstream.streaming.cli import check_device, format_latency
+                                                training_options, weights_contents, write_weights)
+from polarstream.streaming.cli import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS, check_device,
+                                       format_latency, sample_tokens, stream_and_score,
+                                       stream_nsweeps, streaming_dataset)
 from polarstream.train.evaluation import headline_metrics
 
 
@@ -40,7 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--version', default='v1.0-mini', help='dataset version (default: %(default)s)')
     parser.add_argument('--split', default='mini_val', help='devkit split scored (default: %(default)s)')
     parser.add_argument('--nsweeps', type=int,
-                        help="sweeps per cloud (default: the checkpoint's training value, else 10)")
+                        help="sweeps per cloud (default: the checkpoint's training value; "
+                             f"without one, {SWEEP_MEMORY_NSWEEPS} for STROBE's sweep memory and "
+                             f"{DEFAULT_NSWEEPS} otherwise)")
     parser.add_argument('--max-samples', type=int,
                         help='score only this many key frames, spread over the scenes (default: '
                              'the whole split)')
@@ -58,7 +61,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
-    from polarstream.data.dataset import LidarKeyframeDataset
     from polarstream.eval.evaluate import format_summary
 
     check_device(args.device)
@@ -75,13 +77,12 @@ def main(args: argparse.Namespace) -> int:
     device = torch.device(args.device)
     shipped = model_from_contents(weights, args.out).model.to(device)  # what users will load
     config = shipped.config
-    options = contents.get('options') or {}
-    nsweeps = args.nsweeps or options.get('nsweeps', 10)
+    options = training_options(contents)
+    nsweeps = stream_nsweeps(args.nsweeps, config, options)
 
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
-    dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=nsweeps,
-                                   with_previous=config.context == ContextMode.BIDIRECTIONAL,
-                                   cache_dir=args.cache_dir, nusc=nusc)
+    dataset = streaming_dataset(args.dataroot, args.version, args.split, config, nsweeps,
+                                args.cache_dir, nusc)
 
     def evaluate(indices, out):
         started = time.perf_counter()

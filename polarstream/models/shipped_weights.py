@@ -10,7 +10,8 @@ The file (``torch.save``; it loads with ``weights_only=True``)::
 
 :func:`load_weights` restores float32 tensors, so the model computes exactly what a float32 model
 whose weights were rounded to float16 once computes. :func:`load_any_model` reads either this
-format or a training / model checkpoint (:mod:`polarstream.models.checkpoint`).
+format or a training / model checkpoint (:mod:`polarstream.models.checkpoint`);
+:func:`training_options` gives the training options either records.
 """
 
 import json
@@ -111,6 +112,16 @@ def model_from_contents(contents, path: str) -> ShippedWeights:
     model.load_state_dict({name: t.float() if t.is_floating_point() else t
                            for name, t in contents["model"].items()})
     return ShippedWeights(model.eval(), metadata)
+
+
+def training_options(contents: Dict) -> Dict:
+    """The training options loaded file contents record: a training checkpoint's ``options``,
+    or the ``training.options`` of shipped weights' metadata (what ``polarstream export``
+    records); ``{}`` when there are none (a model checkpoint)."""
+    if is_weights_file(contents):
+        training = (contents.get("metadata") or {}).get("training") or {}
+        return dict(training.get("options") or {})
+    return dict(contents.get("options") or {})
 
 
 def read_model_file(path: str) -> Dict:

@@ -5,21 +5,26 @@ import argparse
 import json
 import os
 import statistics
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
+from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
-from polarstream.models import ContextMode, PolarStreamModel, paper_config
-from polarstream.models.checkpoint import load_model
+from polarstream.demo.eval_subset import SampleSubsetView
+from polarstream.models import ContextMode, MemoryMode, ModelConfig, PolarStreamModel, paper_config
 from polarstream.models.inference import PRECISIONS, inference_model
+from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
 from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepResult
 from polarstream.streaming.timing import STAGES
 
 LATENCY_NAME = "latency.json"
+# Sweeps per cloud without a recorded training value: PolarStream's 10; STROBE reads one sweep
+# per cloud (its memory aggregates the past, paper §5.3).
+DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
 # on_sector(indices [Ni] rows of the sector's points in the cloud, result) after each sector.
 SectorCallback = Callable[[np.ndarray, SectorResult], None]
 # on_item(dataset index, item) -> the on_sector callback of that item's sweep, or None.
@@ -30,8 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataroot", required=True, help="nuScenes dataroot")
     parser.add_argument("--version", default="v1.0-mini", help="dataset version (default: %(default)s)")
     parser.add_argument("--split", default="mini_val", help="devkit split (default: %(default)s)")
-    parser.add_argument("--checkpoint", help="model checkpoint; a randomly initialised paper "
-                                             "network when omitted")
+    parser.add_argument("--checkpoint", help="training or model checkpoint, or exported weights; "
+                                             "a randomly initialised paper network when omitted")
     parser.add_argument("--sectors", type=int, choices=SECTOR_COUNTS,
                         help="sectors per sweep (default: the checkpoint's own; 1 without one)")
     parser.add_argument("--context", choices=[m.value for m in ContextMode],
@@ -40,11 +45,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=sorted(PRECISIONS),
                         help="run the inference form (folded norms, stored undistortion, "
                              "channels_last on CUDA) in this precision; default: the network as "
-                             "trained, float32")
+                             "trained, float32. Not for the baselines with a memory (han, strobe): "
+                             "the inference form does not cover it")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--device", choices=("cuda", "cpu"),
                         default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--nsweeps", type=int, default=10, help="sweeps per cloud (default: %(default)s)")
+    parser.add_argument("--nsweeps", type=int,
+                        help="sweeps per cloud (default: the checkpoint's training value; "
+                             f"without one, {SWEEP_MEMORY_NSWEEPS} for STROBE's sweep memory and "
+                             f"{DEFAULT_NSWEEPS} otherwise)")
     parser.add_argument("--seed", type=int, default=0, help="seed of a randomly initialised model")
     parser.add_argument("--cache-dir", help="sample index cache folder")
 
@@ -128,6 +137,64 @@ def stream_samples(runtime: StreamingRuntime, dataset, indices: Sequence[int], o
     return latencies
 
 
+def stream_nsweeps(requested: Optional[int], config: ModelConfig, options: Dict) -> int:
+    """Sweeps per cloud to stream ``config``'s network with: ``requested`` (``--nsweeps``), else
+    the ``nsweeps`` of its training ``options``
+    (:func:`polarstream.models.shipped_weights.training_options`), else 1 for STROBE's sweep
+    memory and 10 for every other network."""
+    if requested is not None:
+        if requested < 1:
+            raise ValueError(f"--nsweeps must be >= 1, got {requested}")
+        return requested
+    if options.get("nsweeps") is not None:
+        return int(options["nsweeps"])
+    return SWEEP_MEMORY_NSWEEPS if config.memory == MemoryMode.SWEEP_MEMORY else DEFAULT_NSWEEPS
+
+
+def streaming_dataset(dataroot: str, version: str, split: str, config: ModelConfig, nsweeps: int,
+                      cache_dir: Optional[str] = None, nusc=None) -> LidarKeyframeDataset:
+    """The key frames of a split as ``config``'s network streams them: ``nsweeps`` sweeps per
+    cloud, and the cloud one sweep earlier when it reads the previous sweep (bidirectional
+    context, STROBE's memory)."""
+    return LidarKeyframeDataset(dataroot, version, split, nsweeps=nsweeps,
+                                with_previous=config.uses_previous_sweep, cache_dir=cache_dir,
+                                nusc=nusc)
+
+
+class StreamScores(NamedTuple):
+    """metrics: the ``evaluate_all`` summary; latency: the ``latency_summary``; records: one
+    latency record per sector; samples: the dataset indices streamed."""
+
+    metrics: Dict
+    latency: Dict[str, float]
+    records: List[Dict]
+    samples: List[int]
+
+
+def stream_and_score(model: PolarStreamModel, nusc, dataset, indices: Sequence[int], out: str,
+                     device: torch.device, on_item: Optional[ItemCallback] = None) -> StreamScores:
+    """Streams ``dataset[i]`` for ``i`` in ``indices`` (n sectors and context of
+    ``model.config``), writes the results folder ``out`` (with ``latency.json``) and scores
+    exactly those key frames with the devkit (the whole split through ``nusc`` itself)."""
+    from polarstream.eval.evaluate import evaluate_all
+
+    indices = list(indices)
+    if not indices:
+        raise ValueError("no sample to stream")
+    runtime = StreamingRuntime(model, device)
+    records = stream_samples(runtime, dataset, indices, out, on_item)
+    latency = write_latency(out, records, device.type, model.config.num_sectors,
+                            model.config.context, dataset.nsweeps)
+    scored = nusc
+    if len(indices) < len(dataset):
+        scored = SampleSubsetView(nusc, sample_tokens(dataset, indices))
+    return StreamScores(evaluate_all(scored, out, dataset.split), latency, records, indices)
+
+
+def sample_tokens(dataset, indices: Sequence[int]) -> List[str]:
+    return [dataset.samples[i]["sample_token"] for i in indices]
+
+
 def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
     """Mean per-sector milliseconds of each stage, runtime and end-to-end; per-sweep runtime."""
     keys = STAGES + ("runtime", "capture", "end_to_end")
@@ -137,12 +204,13 @@ def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
 
 
 def write_latency(out: str, records: List[Dict], device: str, num_sectors: int,
-                  context: ContextMode) -> Dict[str, float]:
-    """Writes ``latency.json`` (summary + per-sector records) into ``out``; returns the summary."""
+                  context: ContextMode, nsweeps: int) -> Dict[str, float]:
+    """Writes ``latency.json`` (device, sectors, context, sweeps per cloud, summary + per-sector
+    records) into ``out``; returns the summary."""
     summary = latency_summary(records, num_sectors)
     with open(os.path.join(out, LATENCY_NAME), "w") as f:
         json.dump({"device": device, "sectors": num_sectors, "context": ContextMode(context).value,
-                   "summary": summary, "per_sector": records}, f, indent=1)
+                   "nsweeps": nsweeps, "summary": summary, "per_sector": records}, f, indent=1)
     return summary
 
 
@@ -162,28 +230,35 @@ def check_device(device: str) -> None:
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
-    from polarstream.data.dataset import LidarKeyframeDataset
-    from polarstream.eval.evaluate import evaluate_all, format_summary
+    from polarstream.eval.evaluate import format_summary
 
     check_device(args.device)
     torch.manual_seed(args.seed)
-    model = load_model(args.checkpoint,
-                       paper_config(args.sectors or 1, args.context or ContextMode.BIDIRECTIONAL))
+    if args.checkpoint is None:
+        model, options = PolarStreamModel(paper_config(
+            args.sectors or 1, args.context or ContextMode.BIDIRECTIONAL)), {}
+    else:
+        contents = read_model_file(args.checkpoint)
+        model = model_from_contents(contents, args.checkpoint).model
+        options = training_options(contents)
+    if args.precision is not None and model.config.memory != MemoryMode.NONE:
+        raise ValueError("--precision: the inference form does not cover the "
+                         f"{model.config.memory.value} memory of this network (a han / strobe "
+                         "baseline); stream it without --precision")
     sectors = args.sectors or model.config.num_sectors
     context = ContextMode(args.context or model.config.context)
     model = with_streaming(model, sectors, context).to(args.device).eval()
     if args.precision is not None:
         model = inference_model(model, PRECISIONS[args.precision],
                                 channels_last=args.device == "cuda")
+    nsweeps = stream_nsweeps(args.nsweeps, model.config, options)
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
-    dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=args.nsweeps,
-                                   with_previous=model.config.uses_previous_sweep,
-                                   cache_dir=args.cache_dir, nusc=nusc)
-    runtime = StreamingRuntime(model, torch.device(args.device))
-    latencies = stream_samples(runtime, dataset, range(len(dataset)), args.out)
-    summary = write_latency(args.out, latencies, args.device, sectors, context)
-    print(format_summary(evaluate_all(nusc, args.out, args.split)))
-    print(format_latency(summary))
+    dataset = streaming_dataset(args.dataroot, args.version, args.split, model.config, nsweeps,
+                                args.cache_dir, nusc)
+    scores = stream_and_score(model, nusc, dataset, range(len(dataset)), args.out,
+                              torch.device(args.device))
+    print(format_summary(scores.metrics))
+    print(format_latency(scores.latency))
     return 0
 
 
