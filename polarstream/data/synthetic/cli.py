@@ -17,10 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser):
     parser.add_argument('--train-scenes', type=int, help='override the preset: train scenes (0..8)')
     parser.add_argument('--val-scenes', type=int, help='override the preset: val scenes (0 or 2)')
     parser.add_argument('--keyframes', type=int, help='override the preset: key frames per scene (>= 2)')
-    parser.add_argument('--seed', type=int, default=0, help='world seed (default: %(default)s)')
+    parser.add_argument('--seed', type=int, default=SynthConfig.seed, help='world seed (default: %(default)s)')
     parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
                         help='parallel scene processes (default: all cores)')
-    parser.add_argument('--azimuth-steps', type=int, default=1084,
+    parser.add_argument('--azimuth-steps', type=int, default=SynthConfig.azimuth_steps,
                         help='lidar firings per revolution (default: %(default)s, nuScenes-like)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing dataset in --dataroot')
     parser.add_argument('--preview', nargs='?', const='', metavar='PNG',
