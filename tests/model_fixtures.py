@@ -34,11 +34,16 @@ def one_thread():
     torch.set_num_threads(previous)
 
 
+def canonical_sectors(points, num_sectors):
+    """Per sector of ``points``, its [N, 5] float32 x, y, z, intensity, time_lag in the
+    sector's canonical frame (the model's input)."""
+    return [torch.from_numpy(part.features[:, [3, 4, 2, 5, 6]].copy())
+            for part in slice_points(points, num_sectors)]
+
+
 def canonical_sector(points, num_sectors, sector):
-    """[N, 5] float32 x, y, z, intensity, time_lag of ``points``' sector ``sector`` in its
-    canonical frame (the model's input)."""
-    part = slice_points(points, num_sectors)[sector]
-    return torch.from_numpy(part.features[:, [3, 4, 2, 5, 6]].copy())
+    """Sector ``sector`` of :func:`canonical_sectors`."""
+    return canonical_sectors(points, num_sectors)[sector]
 
 
 def pose(dx, dy, yaw):

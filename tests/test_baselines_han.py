@@ -1,25 +1,22 @@
 """Han et al.'s sector LSTM: the state really carries from sector to sector within a sweep (in the
-outputs and in the gradients), resets at every sweep, and behaves on missing sectors."""
+outputs and in the gradients), resets at every sweep, is left as it is by a missing sector and
+stepped by an empty one."""
 
 import numpy as np
 import pytest
 import torch
 
-from model_fixtures import lidar_points
+from model_fixtures import canonical_sectors, lidar_points
 from polarstream.data.sectors import slice_points
 from polarstream.models import (ContextMode, MemoryMode, PolarStreamModel, small_cartesian_config,
                                 small_config)
 from polarstream.models.backbone import SectorLSTMState, ZeroPadding, memory_state
+from polarstream.models.geometry import rotate_xy, sector_angle
 from polarstream.streaming import StreamingRuntime
 from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 NUM_SECTORS = 8
-
-
-def canonical_sectors(points, num_sectors):
-    return [torch.from_numpy(p.features[:, [3, 4, 2, 5, 6]].copy())
-            for p in slice_points(points, num_sectors)]
 
 
 def sector_outputs(model, sectors):
@@ -75,15 +72,14 @@ def test_gradients_run_through_the_recurrence(seed):
     assert model.backbone.fusion.cell.weight_hh.grad.abs().sum() > 0
 
 
-def test_the_state_resets_every_sweep_and_skips_missing_sectors(rng):
+def test_the_state_resets_every_sweep(rng):
     model = PolarStreamModel(small_cartesian_config(NUM_SECTORS, MemoryMode.SECTOR_LSTM)).eval()
     points = [lidar_points(rng, 3000) for _ in range(2)]
 
-    def sweep(runtime, cloud, skip=()):
+    def sweep(runtime, cloud):
         for part in slice_points(cloud, NUM_SECTORS):
-            if part.sector not in skip:
-                runtime.process_sector(cloud[part.indices], part.sector, np.eye(4),
-                                       indices=part.indices)
+            runtime.process_sector(cloud[part.indices], part.sector, np.eye(4),
+                                   indices=part.indices)
         assert runtime.memory.hidden is not None
         result = runtime.end_sweep()
         assert runtime.memory.hidden is None and runtime.memory.nbytes() == 0
@@ -96,10 +92,49 @@ def test_the_state_resets_every_sweep_and_skips_missing_sectors(rng):
     for a, b in zip(after_other.detections, fresh.detections):
         assert torch.equal(a, b)
     assert torch.equal(after_other.labels, fresh.labels)
-    # a missing sector leaves the state as the last sector left it (the runtime results with
-    # missing sectors equal the model's own forward: test_baselines_streaming.py)
-    skipped = sweep(runtime, points[1], skip=(2, 3))
-    assert skipped.sectors == [0, 1, 4, 5, 6, 7]
+
+
+def lstm_states(model, sectors):
+    """The LSTM state ``(h, c)`` after each of ``sectors`` (sector -> points in its canonical
+    frame, in order), stepping the model by hand from a fresh state."""
+    state, states = SectorLSTMState(), {}
+    with torch.no_grad():
+        for sector, points in sectors.items():
+            state.begin_sector(sector, None)
+            model(points, memory=state)
+            states[sector] = tuple(t.clone() for t in state.hidden)
+    return states
+
+
+def test_a_missing_sector_leaves_the_state_and_an_empty_one_steps_it(rng):
+    model = PolarStreamModel(small_cartesian_config(NUM_SECTORS, MemoryMode.SECTOR_LSTM)).eval()
+    cloud = lidar_points(rng, 4000)
+    sectors = {}  # canonicalised as the runtime does, so that the states compare bit for bit
+    for part in slice_points(cloud, NUM_SECTORS):
+        xyz = torch.from_numpy(cloud[part.indices])
+        angle = sector_angle(part.sector, NUM_SECTORS)
+        sectors[part.sector] = torch.cat((rotate_xy(xyz[:, :2], -angle), xyz[:, 2:]), 1)
+    missing = (2, 3)
+    runtime, streamed = StreamingRuntime(model), {}
+    for part in slice_points(cloud, NUM_SECTORS):
+        if part.sector in missing:
+            continue
+        runtime.process_sector(cloud[part.indices], part.sector, np.eye(4), indices=part.indices)
+        streamed[part.sector] = tuple(t.clone() for t in runtime.memory.hidden)
+    assert runtime.end_sweep().sectors == [0, 1, 4, 5, 6, 7]
+    # the runtime's states are those of stepping the model over exactly the sectors that came
+    kept = lstm_states(model, {s: p for s, p in sectors.items() if s not in missing})
+    assert streamed.keys() == kept.keys()
+    for sector in streamed:
+        for got, expected in zip(streamed[sector], kept[sector]):
+            assert torch.equal(got, expected)
+    # ... and not those of stepping empty sectors in their place
+    empty = torch.zeros(0, 5)
+    stepped = lstm_states(model, {s: empty if s in missing else p for s, p in sectors.items()})
+    assert torch.equal(stepped[1][0], kept[1][0])
+    assert not torch.equal(stepped[3][0], stepped[1][0])  # an empty sector steps the state
+    for sector in (4, NUM_SECTORS - 1):
+        assert (stepped[sector][0] - streamed[sector][0]).abs().max() > 1e-4
 
 
 def test_batch_size_must_match_the_state(rng):

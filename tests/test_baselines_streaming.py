@@ -2,13 +2,11 @@
 own sector-by-sector forward with the same memory state, over sweeps with ego motion, with
 missing and empty sectors; reset and bounded state."""
 
-import math
-
 import numpy as np
 import pytest
 import torch
 
-from model_fixtures import lidar_points
+from model_fixtures import lidar_points, pose
 from polarstream.data.sectors import slice_points
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config
 from polarstream.models.backbone import memory_state
@@ -20,13 +18,6 @@ from polarstream.streaming.runtime import ego_motion
 from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def pose_at(x, y, yaw):
-    pose = np.eye(4)
-    pose[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
-    pose[:2, 3] = (x, y)
-    return pose
 
 
 def model_sweep(model, points, state, ego, skip=()):
@@ -55,8 +46,8 @@ def model_sweep(model, points, state, ego, skip=()):
     return results
 
 
-def runtime_sweep(runtime, points, pose, skip=()):
-    results = [runtime.process_sector(points[p.indices], p.sector, pose, indices=p.indices)
+def runtime_sweep(runtime, points, ego_pose, skip=()):
+    results = [runtime.process_sector(points[p.indices], p.sector, ego_pose, indices=p.indices)
                for p in slice_points(points, runtime.num_sectors) if p.sector not in skip]
     return results, runtime.end_sweep()
 
@@ -67,14 +58,14 @@ def test_runtime_equals_the_models_sector_by_sector_forward(rng, memory, num_sec
     model = PolarStreamModel(small_cartesian_config(num_sectors, memory)).eval()
     runtime = StreamingRuntime(model)
     state = memory_state(model.config)
-    poses = [pose_at(0, 0, 0), pose_at(1.5, -0.7, 0.04), pose_at(3.1, -1.2, 0.09)]
+    poses = [pose(0, 0, 0), pose(1.5, -0.7, 0.04), pose(3.1, -1.2, 0.09)]
     skips = [(), (1,) if num_sectors > 2 else (), ()]
     clouds = [lidar_points(rng, 4000) for _ in poses]
     clouds[2] = clouds[1]
-    for k, (pose, points, skip) in enumerate(zip(poses, clouds, skips)):
-        ego = None if k == 0 else ego_motion(poses[k - 1], pose)
+    for k, (ego_pose, points, skip) in enumerate(zip(poses, clouds, skips)):
+        ego = None if k == 0 else ego_motion(poses[k - 1], ego_pose)
         expected = model_sweep(model, points, state, ego, skip)
-        got, _ = runtime_sweep(runtime, points, pose, skip)
+        got, _ = runtime_sweep(runtime, points, ego_pose, skip)
         assert len(got) == len(expected)
         assert sum(len(r.added_ids) for r in got) > 0
         for result, (update, labels) in zip(got, expected):
@@ -99,7 +90,7 @@ def test_empty_sectors_reset_and_bounded_state(rng, memory):
     _, first = runtime_sweep(runtime, points, np.eye(4))
     sizes = []
     for k in range(6):
-        runtime_sweep(runtime, points, pose_at(0.5 * k, 0, 0.01 * k))
+        runtime_sweep(runtime, points, pose(0.5 * k, 0, 0.01 * k))
         sizes.append(runtime.state_nbytes())
     assert len(set(sizes)) == 1
     runtime.reset()

@@ -18,8 +18,8 @@ from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
 from polarstream.train.trainer import (Trainer, TrainOptions, model_config,
                                        with_preset_defaults)
-from tests.data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
-from tests.model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
+from data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
+from model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 CPU = ProcessInfo(rank=0, local_rank=0, world_size=1, device=torch.device("cpu"))
@@ -38,7 +38,6 @@ def test_a_few_steps_reduce_the_loss(tiny_dataroot, cache_dir, seed, preset, sec
     assert ("prev_sectors" in batch) == (preset == "small-strobe")
     model = PolarStreamModel(config)
     history = train_steps(model, batch, 8)
-    print(history[0], history[-1])
     assert history[-1]["total"] < 0.75 * history[0]["total"]
     assert history[-1]["heatmap"] < history[0]["heatmap"]
     if config.memory != MemoryMode.NONE:

@@ -18,7 +18,8 @@ class SectorLSTMState:
     """The LSTM state ``(h, c)``, each ``[B, hidden]``, of the sweep being processed.
 
     Gradients flow through it while training (the sectors of a sweep form one recurrence);
-    ``end_sweep`` and ``reset`` drop it. A missing or empty sector leaves it as it is.
+    ``end_sweep`` and ``reset`` drop it. A missing sector (never run) leaves it as it is; an
+    empty sector runs the network and steps it like any other.
     """
 
     def __init__(self):

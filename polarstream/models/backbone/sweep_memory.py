@@ -1,8 +1,8 @@
 """STROBE's multi-scale memory (paper §5.2) on Cartesian sector rectangles.
 
 The memory holds, for each fused block b and each sector j, the fused output of block b for the
-last time sector j was processed: ``current[b][j]`` for the sectors of this sweep, ``previous[b][j]``
-for those of the previous sweep (both in the canonical frame of their sector). Before block b's
+last time sector j was processed: ``current[b][j]`` for the sectors of this sweep,
+``previous[b][j]`` for those of the previous sweep (both in the canonical frame of their sector). Before block b's
 output of sector i moves on, the memory is read at every cell of sector i's rectangle, fused
 (concat + 1x1 conv + BN + ReLU) and the result written to ``current[b][i]``.
 
@@ -47,38 +47,42 @@ def _snapped(u: torch.Tensor) -> torch.Tensor:
 
 def bilinear_from_slots(slots: Sequence[Optional[torch.Tensor]], slot: torch.Tensor,
                         u: torch.Tensor, v: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """``[B, C, K]`` samples of maps ``slots[s] [B, C, h, w]`` (None reads zeros).
+    """``[B, C, K]`` samples of maps ``slots[s] [B, C, h, w]`` (S >= 1 slots, None reads zeros).
 
     slot, u, v ``[B, K]``: for sample (b, k) the map ``slots[slot[b, k]]`` is read at column
     ``u`` and row ``v`` (cell-centre units: cell (r, c) is at u = c, v = r), bilinearly, taps
     outside the map reading zero. ``like [B, C, h, w]`` gives the shape, dtype and device.
+
+    The maps are stacked to ``[C, B * S * h * w]`` and each of the four taps is one
+    ``index_select`` at ``(b * S + slot) * h * w + row * w + col``: no host synchronisation,
+    gradients reach every map, and autograd keeps only the indices, not the stack.
     """
     batch, channels, rows, cols = like.shape
+    for source in slots:
+        if source is not None and tuple(source.shape) != tuple(like.shape):
+            raise ValueError(f"memory map {tuple(source.shape)} does not match the sector's "
+                             f"{tuple(like.shape)}")
+    dtype = next((m.dtype for m in slots if m is not None), like.dtype)
+    zeros = like.new_zeros(like.shape, dtype=dtype)
+    stacked = torch.stack([(zeros if m is None else m).transpose(0, 1) for m in slots], dim=2)
+    flat = stacked.reshape(channels, batch * len(slots) * rows * cols)
     u, v = _snapped(u), _snapped(v)
     u0, v0 = torch.floor(u), torch.floor(v)
     au, av = u - u0, v - v0
     u0, v0 = u0.long(), v0.long()
+    sample = torch.arange(batch, device=slot.device).unsqueeze(1)
+    base = (sample * len(slots) + slot) * (rows * cols)
     taps = ((0, 0, (1 - au) * (1 - av)), (0, 1, au * (1 - av)), (1, 0, (1 - au) * av),
             (1, 1, au * av))
-    out = like.new_zeros(batch, channels, slot.shape[1])
-    for s in torch.unique(slot).tolist():
-        source = slots[s]
-        if source is None:
-            continue
-        if tuple(source.shape) != tuple(like.shape):
-            raise ValueError(f"memory map {tuple(source.shape)} does not match the sector's "
-                             f"{tuple(like.shape)}")
-        b, k = (slot == s).nonzero(as_tuple=True)
-        flat = source.reshape(batch, channels, rows * cols)
-        total = None
-        for dv, du, weight in taps:
-            col, row = u0[b, k] + du, v0[b, k] + dv
-            inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-            index = row.clamp(0, rows - 1) * cols + col.clamp(0, cols - 1)
-            term = flat[b, :, index] * (weight[b, k] * inside).to(source.dtype).unsqueeze(1)
-            total = term if total is None else total + term
-        out[b, :, k] = total.to(out.dtype)
-    return out
+    total = None
+    for dv, du, weight in taps:
+        col, row = u0 + du, v0 + dv
+        inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+        index = base + row.clamp(0, rows - 1) * cols + col.clamp(0, cols - 1)
+        values = flat.index_select(1, index.reshape(-1)).view(channels, batch, -1)
+        term = values * (weight * inside).to(flat.dtype)
+        total = term if total is None else total + term
+    return total.permute(1, 0, 2).to(like.dtype)
 
 
 class SweepMemoryState:
@@ -171,8 +175,9 @@ class SweepMemoryState:
         dx, dy = grid.cell_size
         u = (x - grid.x_bounds[0]) / dx - 0.5
         v = (y - grid.y_bounds[0]) / dy - 0.5
-        slot = torch.where(this_sweep, source_sector, source_sector + n)
-        slots = self.current[block] + self.previous[block]
+        # slots: this sweep's sectors before this one, then the previous sweep's n sectors
+        slot = torch.where(this_sweep, source_sector, source_sector + self.sector)
+        slots = self.current[block][:self.sector] + self.previous[block]
         return bilinear_from_slots(slots, slot, u, v, like).reshape(like.shape)
 
     def write(self, block: int, fused: torch.Tensor) -> None:
