@@ -11,7 +11,7 @@ from polarstream.data.collate import SectorDataset, make_dataloader
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.data.sampling import ClassBalancedSampler, class_balanced_indices, visible_box_classes
 from polarstream.data.sectors import unslice
-from tests.data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
+from data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ from polarstream.data.classes import DETECTION_CLASSES
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.data.frames import rigid_inverse
 from polarstream.data.sweeps import load_lidar_file
-from tests.data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
+from data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
 
 
 @pytest.fixture(scope='module')

@@ -14,7 +14,7 @@ from polarstream.eval.detection_results import lidar_detections_to_results, writ
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
 from polarstream.eval.ground_truth_predictions import write_ground_truth_predictions
 from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
-from tests.data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
+from data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from nuscenes.utils.splits import mini_train, mini_val
 from polarstream.cli import main as cli_main
 from polarstream.data.synthetic.coverage import split_coverage
 from polarstream.data.synthetic.generate import LEAD_IN_SWEEPS, SynthConfig, generate_dataset
-from tests.data_fixtures import tiny_dataroot, tiny_nusc  # noqa: F401
+from data_fixtures import tiny_dataroot, tiny_nusc  # noqa: F401
 
 
 def test_devkit_loads_all_tables(tiny_nusc):

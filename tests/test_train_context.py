@@ -7,7 +7,7 @@ import torch
 from polarstream.models import ContextMode, PolarStreamModel, small_config
 from polarstream.streaming.context import StreamContext
 from polarstream.train.sweep_padding import SweepPadding
-from tests.model_fixtures import one_thread  # noqa: F401  (fixture)
+from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

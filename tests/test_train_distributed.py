@@ -9,7 +9,7 @@ import sys
 from polarstream.models import ContextMode, small_config
 from polarstream.models.checkpoint import load_model
 from polarstream.train.csv_log import read_csv
-from tests.data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
+from data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
 
 
 def test_two_process_cpu_training_with_evaluation(tiny_dataroot, cache_dir, tmp_path, seed):

@@ -14,8 +14,8 @@ from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
 from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
 from polarstream.train.trainer import Trainer, TrainOptions
-from tests.data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
-from tests.model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
+from data_fixtures import cache_dir, tiny_dataroot  # noqa: F401  (fixtures)
+from model_fixtures import one_thread, train_steps  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 CPU = ProcessInfo(rank=0, local_rank=0, world_size=1, device=torch.device("cpu"))
