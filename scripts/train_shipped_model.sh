@@ -2,7 +2,8 @@
 # Makes the shipped weights: generates the synthetic training set, trains the paper network
 # (4 sectors, bidirectional context, det + seg) and exports it to float16 with its record (the
 # exact training command, the data seed, the card, the training's wall time and the devkit
-# scores on the synthetic validation split).
+# scores on the synthetic validation split, also with the same weights streamed as n = 1..32
+# sectors).
 #
 #   bash scripts/train_shipped_model.sh            # on a GPU machine: the shipped model
 #
@@ -44,4 +45,4 @@ else
 fi
 "$python" -m polarstream export --checkpoint "$RUN/last.pt" --out "$WEIGHTS" --overwrite \
   --command "${train[*]}" --card "$card" --duration-s "$duration" --dataroot "$DATA" \
-  --device "$DEVICE"
+  --sector-counts ${SECTOR_COUNTS:-1 2 4 8 16 32} --device "$DEVICE"

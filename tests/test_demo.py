@@ -50,14 +50,15 @@ def _random_model(seed_value: int) -> PolarStreamModel:
     return model
 
 
-def _export(model, options, folder, tiny_dataroot, cache_dir):
+def _export(model, options, folder, tiny_dataroot, cache_dir, extra=()):
     """Exports ``model``'s training-style checkpoint (``options``) with its record, scored on 1
     key frame."""
     checkpoint = str(folder / "last.pt")
     save_checkpoint(checkpoint, model, options=options, progress={"step": 3})
     weights = str(folder / "weights.pt")
     argv = ["export", "--checkpoint", checkpoint, "--out", weights, "--dataroot", tiny_dataroot,
-            "--max-samples", "1", "--demo-samples", "1", "--device", "cpu", "--cache-dir", cache_dir,
+            "--max-samples", "1", "--demo-samples", "1", *extra, "--device", "cpu",
+            "--cache-dir", cache_dir,
             "--command", f"polarstream train --preset {options['preset']}", "--card", "test card",
             "--duration-s", "12.5"]
     previous = torch.get_num_threads()
@@ -75,7 +76,8 @@ def exported(tiny_dataroot, cache_dir, tmp_path_factory, module_seed):
     torch.manual_seed(module_seed)
     return _export(PolarStreamModel(small_config(SECTORS)),
                    {"seed": 11, "nsweeps": 10, "preset": "small"},
-                   tmp_path_factory.mktemp("export"), tiny_dataroot, cache_dir)
+                   tmp_path_factory.mktemp("export"), tiny_dataroot, cache_dir,
+                   extra=["--sector-counts", "1", "4"])
 
 
 class PreviousSweepProbe:
@@ -221,6 +223,10 @@ def test_record_holds_command_data_seed_card_duration_and_scores(exported, tiny_
     expected = {k: v for k, v in record.items() if k not in ("format", "version", "weights")}
     assert json.dumps(metadata, sort_keys=True) == json.dumps(expected, sort_keys=True)  # NaN-safe
     assert record["demo_evaluation"]["sample_tokens"] == evaluation["sample_tokens"]
+    by_sectors = record["evaluation_by_sectors"]
+    assert [e["sectors"] for e in by_sectors] == [1, 4]
+    assert by_sectors[1]["latency"]["sector_capture_ms"] == pytest.approx(50.0 / 4)
+    assert all(set(e["scores"]) == {"mAP", "NDS", "mIoU", "PQ"} for e in by_sectors)
 
 
 def test_recorded_export_command_parses_to_the_same_options(exported):

@@ -16,7 +16,7 @@ def test_script_trains_exports_and_records_the_run(tiny_dataroot, tmp_path):
     env = dict(os.environ, PYTHON=sys.executable, DEVICE="cpu", PRESET="small", SIZE="tiny",
                EPOCHS="1", BATCH="1", WORKERS="0", MAX_STEPS="2", SECTORS="2",
                CONTEXT="trailing", DATA=tiny_dataroot, RUN=str(tmp_path / "run"),
-               WEIGHTS=str(weights), OMP_NUM_THREADS="1")
+               WEIGHTS=str(weights), SECTOR_COUNTS="1", OMP_NUM_THREADS="1")
     subprocess.run(["bash", os.path.join(ROOT, "scripts", "train_shipped_model.sh")], env=env,
                    check=True, capture_output=True, text=True, timeout=600)
     record = json.loads((tmp_path / "weights.json").read_text())
@@ -25,5 +25,6 @@ def test_script_trains_exports_and_records_the_run(tiny_dataroot, tmp_path):
                                       "--max-steps 2")
     assert record["card"].startswith("CPU: ") and record["duration_s"] >= 0
     assert record["training"]["progress"]["step"] == 2
+    assert [e["sectors"] for e in record["evaluation_by_sectors"]] == [1]
     model, _ = load_weights(str(weights))
     assert (model.config.num_sectors, model.config.context.value) == (2, "trailing")

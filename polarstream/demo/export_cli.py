@@ -13,6 +13,7 @@ import time
 
 import torch
 
+from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.demo.data import dataset_recipe
 from polarstream.demo.record import missing_fields, write_record
 from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
@@ -21,7 +22,7 @@ from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, is_weights_file
                                                 training_options, weights_contents, write_weights)
 from polarstream.streaming.cli import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS, check_device,
                                        format_latency, sample_tokens, stream_and_score,
-                                       stream_nsweeps, streaming_dataset)
+                                       stream_nsweeps, streaming_dataset, with_streaming)
 from polarstream.train.evaluation import headline_metrics
 
 
@@ -51,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='also score the key frames `polarstream demo --max-samples N` streams, '
                              'for it to compare with; 0 = no (default: %(default)s, the demo\'s '
                              'default)')
+    parser.add_argument('--sector-counts', type=int, nargs='+', default=[], choices=SECTOR_COUNTS,
+                        metavar='N', help='also score the same weights streamed with each of these '
+                                          'sector counts (e.g. 1 2 4 8 16 32), on the same key frames')
     parser.add_argument('--device', choices=('cuda', 'cpu'),
                         default='cuda' if torch.cuda.is_available() else 'cpu')
     parser.add_argument('--results', help='keep the devkit-format results of the split in this '
@@ -104,6 +108,9 @@ def main(args: argparse.Namespace) -> int:
         if demo_indices is not None:
             demo = (evaluation if demo_indices == split_indices
                     else evaluate(demo_indices, os.path.join(scratch, 'demo'))[0])
+        by_sectors = [evaluate_with_sectors(shipped, n, nusc, dataset, split_indices,
+                                            os.path.join(scratch, f'n{n}'), device)
+                      for n in args.sector_counts]
 
     metadata = plain_metadata({
         'command': args.train_command, 'card': args.card, 'duration_s': args.duration_s,
@@ -112,7 +119,7 @@ def main(args: argparse.Namespace) -> int:
                      'options': options, 'progress': contents.get('progress')},
         'model': {'sectors': config.num_sectors, 'context': config.context.value,
                   'parameters': sum(p.numel() for p in shipped.parameters())},
-        'evaluation': evaluation, 'demo_evaluation': demo,
+        'evaluation': evaluation, 'demo_evaluation': demo, 'evaluation_by_sectors': by_sectors,
         'export_command': command_line('export', args)})
     weights['metadata'] = metadata
     write_weights(args.out, weights)
@@ -120,12 +127,25 @@ def main(args: argparse.Namespace) -> int:
 
     print(format_summary(scores.metrics))
     print(format_latency(scores.latency))
+    for entry in by_sectors:
+        print(f"n={entry['sectors']:2d}  " + '  '.join(f'{k} {v:.4f}' for k, v in entry['scores'].items())
+              + f"  {entry['latency']['sector_runtime_ms']:.2f} ms per sector")
     print(f'wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB, float16) and {record_path}')
     missing = missing_fields(metadata)
     if missing:
         print(f'note: the record has no {", ".join(missing)}; pass '
               + ' '.join(f'--{m.replace("_", "-")}' for m in missing), file=sys.stderr)
     return 0
+
+
+def evaluate_with_sectors(model, num_sectors: int, nusc, dataset, indices, out: str,
+                          device: torch.device) -> dict:
+    """Scores of ``model``'s weights streamed with ``num_sectors`` sectors (same context)."""
+    streamed = with_streaming(model, num_sectors, model.config.context).to(device).eval()
+    started = time.perf_counter()
+    scores = stream_and_score(streamed, nusc, dataset, indices, out, device)
+    return {'sectors': num_sectors, 'seconds': round(time.perf_counter() - started, 1),
+            'scores': headline_metrics(scores.metrics), 'latency': scores.latency}
 
 
 def device_name(device: torch.device) -> str:
@@ -138,8 +158,13 @@ def command_line(command: str, args: argparse.Namespace) -> str:
     """``polarstream <command>`` with the parsed options (what reproduces this run)."""
     words = ['polarstream', command]
     for key, value in vars(args).items():
-        if key in ('run', 'command') or value is None or value is False:
+        if key in ('run', 'command') or value is None or value is False or value == []:
             continue
         flag = '--' + {'train_command': 'command'}.get(key, key).replace('_', '-')
-        words += [flag] if value is True else [flag, str(value)]
+        if value is True:
+            words.append(flag)
+        elif isinstance(value, list):
+            words += [flag, *map(str, value)]
+        else:
+            words += [flag, str(value)]
     return shlex.join(words)
