@@ -5,11 +5,18 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
+#include <type_traits>
+#include <vector>
 
 #include "segments.h"
 
 namespace polarstream {
 namespace {
+
+// Index type of a point's position inside its segment: as wide as scalar_t's accumulation type,
+// so that the value and position selects of the channel loop vectorise with the same lanes.
+template <typename acc_t>
+using position_t = std::conditional_t<sizeof(acc_t) == 8, int64_t, int32_t>;
 
 // Points of a segment are visited in ascending index, so a strict comparison keeps the lowest
 // index on ties; NaN beats every number and the first NaN wins.
@@ -17,6 +24,7 @@ template <typename scalar_t>
 void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
                         const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
   using acc_t = at::opmath_type<scalar_t>;
+  using pos_t = position_t<acc_t>;
   const int64_t m = offsets.size(0) - 1;
   const int64_t c = feats.size(1);
   const scalar_t* f = feats.data_ptr<scalar_t>();
@@ -25,28 +33,40 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
   scalar_t* o = out.data_ptr<scalar_t>();
   int64_t* a = argmax.data_ptr<int64_t>();
   at::parallel_for(0, m, 256, [&](int64_t begin, int64_t end) {
+    // Per channel, the running max (accumulation type) and the winner's position in the segment.
+    std::vector<acc_t> best_buffer(c);
+    std::vector<pos_t> position_buffer(c);
+    acc_t* __restrict__ best = best_buffer.data();
+    pos_t* __restrict__ pos = position_buffer.data();
     for (int64_t p = begin; p < end; ++p) {
       scalar_t* orow = o + p * c;
       int64_t* arow = a + p * c;
-      if (off[p] == off[p + 1]) {
+      const int64_t start = off[p], count = off[p + 1] - off[p];
+      if (count == 0) {
         std::fill(orow, orow + c, scalar_t(0));
         std::fill(arow, arow + c, int64_t(-1));
         continue;
       }
-      const int64_t first = ord[off[p]];
-      std::copy(f + first * c, f + (first + 1) * c, orow);
-      std::fill(arow, arow + c, first);
-      for (int64_t j = off[p] + 1; j < off[p + 1]; ++j) {
-        const int64_t point = ord[j];
-        const scalar_t* frow = f + point * c;
-        // Branch-free so that the compiler can vectorise the channel loop.
+      const scalar_t* first = f + ord[start] * c;
+      for (int64_t k = 0; k < c; ++k) {
+        best[k] = static_cast<acc_t>(first[k]);
+        pos[k] = 0;
+      }
+      for (int64_t j = 1; j < count; ++j) {
+        const scalar_t* __restrict__ frow = f + ord[start + j] * c;
+        const pos_t here = static_cast<pos_t>(j);
+        // Branch-free so that the compiler can vectorise the channel loop. !(v <= best) holds
+        // for v > best and for a NaN v; a NaN best (best != best) is never replaced.
         for (int64_t k = 0; k < c; ++k) {
-          const acc_t best = static_cast<acc_t>(orow[k]);
           const acc_t v = static_cast<acc_t>(frow[k]);
-          const bool take = (v > best) | ((v != v) & (best == best));
-          orow[k] = take ? frow[k] : orow[k];
-          arow[k] = take ? point : arow[k];
+          const bool take = !(v <= best[k]) & (best[k] == best[k]);
+          best[k] = take ? v : best[k];
+          pos[k] = take ? here : pos[k];
         }
+      }
+      for (int64_t k = 0; k < c; ++k) {
+        orow[k] = static_cast<scalar_t>(best[k]);
+        arow[k] = ord[start + pos[k]];
       }
     }
   });
