@@ -3,9 +3,9 @@
 - ``head`` (Tab. 4, full sweep): range-stratified conv + norm and feature undistortion on / off on
   polar pillars, and Cartesian pillars with the plain head;
 - ``strata`` (supplementary): the number of strata S of the stratified conv and norm;
-- ``fusion`` (supplementary): global against stateful panoptic fusion for n = 2..32, one CPx2
-  model trained with ``--train-sectors`` (fusion is post-processing: no retraining). Stateful NMS
-  is always on here; the paper's rows without it have no counterpart in the runtime.
+- ``fusion`` (supplementary): global against stateful panoptic fusion, each with and without
+  stateful NMS (``NMSMode.SECTOR``: each sector's NMS alone), for n = 2..32, one CPx2 model
+  trained with ``--train-sectors`` (both are post-processing: no retraining).
 
 Writes ``<out>/ablations.json`` and ``<out>/ablations.md`` (ours beside the paper's nuScenes
 numbers, which are for orientation only).
@@ -25,7 +25,7 @@ from methods import (METHOD_BY_NAME, Schedule, add_schedule_arguments, load_trai
                      schedule_from_args, stream_and_score, train_method, write_results)
 from paper_reference import FUSION_SECTORS, FUSION_TABLE, HEAD_ABLATION, STRATA, STRATA_MAP
 from polarstream.models import ModelConfig, PolarStreamModel
-from polarstream.models.config import PanopticFusion
+from polarstream.models.config import NMSMode, PanopticFusion
 from polarstream.train.trainer import TrainOptions, model_config, preset_defaults
 
 STUDIES = ("head", "strata", "fusion")
@@ -129,16 +129,20 @@ def fusion_study(runner: Runner) -> List[Dict]:
     model = runner.trained(f"fusion_cpx2_n{n}", "cpx2", n, base_config("cpx2", n, runner.schedule))
     rows = []
     for fusion in (PanopticFusion.GLOBAL, PanopticFusion.STATEFUL):
-        config = replace(model.config, postprocess=replace(model.config.postprocess,
-                                                           panoptic_fusion=fusion))
-        variant = PolarStreamModel(config)
-        variant.load_state_dict(model.state_dict())
-        for sectors in runner.args.fusion_sectors:
-            scores = runner.score(variant, "cpx2", f"fusion_{fusion.value}", sectors)
-            paper = FUSION_TABLE[(fusion.value, True)]
-            rows.append({"study": "fusion", "variant": f"{fusion.value} fusion", "sectors": sectors,
-                         **scores, "paper_PQ": paper[FUSION_SECTORS.index(sectors)]
-                         if sectors in FUSION_SECTORS else None})
+        for stateful_nms in (True, False):
+            nms_mode = model.config.postprocess.nms_mode if stateful_nms else NMSMode.SECTOR
+            config = replace(model.config, postprocess=replace(
+                model.config.postprocess, panoptic_fusion=fusion, nms_mode=nms_mode))
+            variant = PolarStreamModel(config)
+            variant.load_state_dict(model.state_dict())
+            name = f"{fusion.value} fusion" + ("" if stateful_nms else ", no stateful NMS")
+            for sectors in runner.args.fusion_sectors:
+                scores = runner.score(variant, "cpx2", f"fusion_{fusion.value}_{nms_mode.value}",
+                                      sectors)
+                paper = FUSION_TABLE[(fusion.value, stateful_nms)]
+                rows.append({"study": "fusion", "variant": name, "sectors": sectors, **scores,
+                             "paper_PQ": paper[FUSION_SECTORS.index(sectors)]
+                             if sectors in FUSION_SECTORS else None})
     return rows
 
 

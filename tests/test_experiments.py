@@ -60,11 +60,13 @@ def test_fusion_ablation_reuses_one_model(tiny_dataroot, cache_dir, tmp_path, on
                            "--fusion-sectors", "2", "--train-sectors", "2",
                            "--cache-dir", cache_dir, *SMOKE]) == 0
     rows = json.loads((out / "ablations.json").read_text())["rows"]
-    assert [(r["variant"], r["sectors"]) for r in rows] == [("global fusion", 2),
-                                                            ("stateful fusion", 2)]
+    assert [(r["variant"], r["sectors"]) for r in rows] == [
+        ("global fusion", 2), ("global fusion, no stateful NMS", 2), ("stateful fusion", 2),
+        ("stateful fusion, no stateful NMS", 2)]
+    assert [r["paper_PQ"] for r in rows] == [68.8, 68.3, 68.1, 67.9]
     # Fusion only assigns instance ids: detection and segmentation are the same stream.
     for key in ("mAP", "NDS", "mIoU"):
-        assert rows[0][key] == rows[1][key]
+        assert rows[0][key] == rows[2][key] and rows[1][key] == rows[3][key]
     assert os.listdir(out / "runs") == ["fusion_cpx2_n2"]
 
 

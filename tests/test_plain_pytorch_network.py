@@ -78,9 +78,10 @@ def test_plain_network_matches_runtime(num_sectors, context, rng, one_thread):
     assert_streams_agree(small_config(num_sectors, context), rng)
 
 
-def test_plain_network_matches_runtime_fixed_nms(rng, one_thread):
+@pytest.mark.parametrize("mode", [NMSMode.FIXED, NMSMode.SECTOR])
+def test_plain_network_matches_runtime_in_other_nms_modes(mode, rng, one_thread):
     config = small_config(4, ContextMode.BIDIRECTIONAL)
-    config = replace(config, postprocess=replace(config.postprocess, nms_mode=NMSMode.FIXED))
+    config = replace(config, postprocess=replace(config.postprocess, nms_mode=mode))
     assert_streams_agree(config, rng)
 
 

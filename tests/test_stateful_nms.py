@@ -81,6 +81,31 @@ def test_sweep_matches_oracle(rng, device, mode, per_class):
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("per_class", [True, False])
+def test_sector_mode_is_each_sectors_nms_alone(rng, device, per_class):
+    threshold, per_sector = 0.1, 12
+    nms = StatefulNMS(threshold, per_class=per_class, mode="sector", max_boxes_per_sector=per_sector)
+    expected_boxes, seen = [], 0
+    for boxes, scores, labels in unambiguous_sweep(rng, threshold):
+        result = nms.update(boxes.to(device), scores.to(device), labels.to(device))
+        keep, _, _, _ = oracle(torch.zeros(0, 5), torch.zeros(0), torch.zeros(0, dtype=torch.long),
+                               boxes, scores, labels if per_class else None, threshold, "union",
+                               per_sector)
+        assert result.keep.tolist() == sorted(keep)
+        assert result.ids.tolist() == [seen + i for i in sorted(keep)]
+        assert result.removed_ids.numel() == 0
+        expected_boxes.append(boxes[keep])  # this sector's survivors, in rank order
+        assert torch.equal(nms.boxes.cpu(), torch.cat(expected_boxes))
+        seen += len(boxes)
+    # Overlapping boxes of neighbouring sectors both survive: nothing suppresses across sectors.
+    kept = nms.boxes.cpu().double()
+    iou = ref.iou_matrix(kept, kept)
+    np.fill_diagonal(iou, 0)
+    same = (nms.labels.cpu()[:, None] == nms.labels.cpu()[None]).numpy() if per_class else True
+    assert (iou * same > threshold).any()
+
+
+@pytest.mark.parametrize("device", DEVICES)
 def test_union_kept_box_loses_to_better_new_box(device):
     kept = torch.tensor([[0.0, 0, 4, 2, 0], [20, 0, 4, 2, 0]], device=device)
     kept_scores = torch.tensor([0.5, 0.4], device=device)

@@ -69,6 +69,15 @@ class PlainSweepNMS:
         """Candidates of the next sector (sweep frame) -> those of them now kept (ascending)."""
         kept = self.kept if self.kept is not None else Detections(*(t[:0] for t in candidates))
         k = kept.boxes.shape[0]
+        if self.config.nms_mode == NMSMode.SECTOR:  # this sector's NMS alone
+            order = torch.sort(candidates.scores, descending=True, stable=True)[1]
+            labels = candidates.labels if self.config.per_class_nms else None
+            new = greedy_nms(candidates.boxes, order, labels, self.config.nms_iou, 0)
+            new = new[:self.config.max_boxes_per_sector]
+            self.kept = Detections(*(torch.cat((a, b.index_select(0, new)))
+                                     for a, b in zip(kept, candidates)))
+            self.num_sectors += 1
+            return candidates.select(new.sort()[0])
         union = Detections(*(torch.cat((a, b)) for a, b in zip(kept, candidates)))
         if self.config.nms_mode == NMSMode.UNION:
             order, protected = torch.sort(union.scores, descending=True, stable=True)[1], 0

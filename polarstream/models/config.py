@@ -35,8 +35,9 @@ class NormMode(str, enum.Enum):
 class NMSMode(str, enum.Enum):
     """How the stateful NMS treats the boxes kept by earlier sectors (DESIGN.md §5)."""
 
-    UNION = "union"
-    FIXED = "fixed"
+    UNION = "union"    # NMS over kept + new: a kept box can lose to a better new one
+    FIXED = "fixed"    # kept boxes are final and suppress new ones
+    SECTOR = "sector"  # no stateful NMS: each sector's NMS alone, earlier boxes play no part
 
 
 class MemoryMode(str, enum.Enum):

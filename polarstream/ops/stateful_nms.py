@@ -5,6 +5,9 @@ from typing import NamedTuple, Optional
 import torch
 
 from polarstream.ops._library import ops
+from polarstream.ops.nms import nms_bev
+
+MODES = ("union", "fixed", "sector")
 
 
 class StatefulNMSStep(NamedTuple):
@@ -71,7 +74,11 @@ class StatefulNMS:
 
     ``update(boxes, scores, labels)`` runs :func:`stateful_nms` of the next sector's candidates
     (already in the common frame) against the state; after sector i (counting from 0) at most
-    ``max_boxes_per_sector * (i + 1)`` boxes are kept (no cap when None). Every candidate that is
+    ``max_boxes_per_sector * (i + 1)`` boxes are kept (no cap when None). ``mode="sector"`` is
+    the baseline without stateful NMS: each sector's candidates go through :func:`nms_bev`
+    alone, at most ``max_boxes_per_sector`` of them are kept, and the boxes of earlier sectors
+    neither suppress them nor are removed (the state then lists the sectors in order, each in
+    rank order). Every candidate that is
     kept gets a stable id: its position among all candidates given to this sweep so far.
     ``reset()`` starts a new sweep. The state (``boxes``, ``scores``, ``labels``, ``ids``, in rank
     order) stays on the device of the inputs; on CUDA each update synchronises once, to read the
@@ -80,8 +87,8 @@ class StatefulNMS:
 
     def __init__(self, iou_threshold: float = 0.1, per_class: bool = True, mode: str = "union",
                  max_boxes_per_sector: Optional[int] = 83):
-        if mode not in ("union", "fixed"):
-            raise ValueError(f"mode must be 'union' or 'fixed', got {mode!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if max_boxes_per_sector is not None and max_boxes_per_sector < 0:
             raise ValueError(f"max_boxes_per_sector must be >= 0 or None, got {max_boxes_per_sector}")
         self.iou_threshold = float(iou_threshold)
@@ -116,11 +123,7 @@ class StatefulNMS:
         elif boxes.dim() != 2 or boxes.shape[1] != self.boxes.shape[1]:
             raise ValueError(f"boxes must be [N, {self.boxes.shape[1]}] like the earlier sectors of "
                              f"this sweep, got {tuple(boxes.shape)}")
-        cap = (None if self.max_boxes_per_sector is None
-               else self.max_boxes_per_sector * (self.num_sectors + 1))
-        step = stateful_nms(self.boxes, self.scores, self.labels if self.per_class else None,
-                            boxes, scores, labels if self.per_class else None, self.iou_threshold,
-                            self.mode, cap)
+        step = self._step(boxes, scores, labels)
         first_id = self.num_candidates
         new_ids = torch.arange(first_id, first_id + boxes.shape[0], device=boxes.device)
         self.boxes = torch.cat((self.boxes, boxes)).index_select(0, step.keep)
@@ -131,3 +134,19 @@ class StatefulNMS:
         self.num_sectors += 1
         self.num_candidates += boxes.shape[0]
         return StatefulNMSResult(step.added, step.added + first_id, removed_ids)
+
+    def _step(self, boxes: torch.Tensor, scores: torch.Tensor,
+              labels: torch.Tensor) -> StatefulNMSStep:
+        """The (keep, removed, added) of this update, indices as :func:`stateful_nms` gives them."""
+        if self.mode != "sector":
+            cap = (None if self.max_boxes_per_sector is None
+                   else self.max_boxes_per_sector * (self.num_sectors + 1))
+            return stateful_nms(self.boxes, self.scores, self.labels if self.per_class else None,
+                                boxes, scores, labels if self.per_class else None,
+                                self.iou_threshold, self.mode, cap)
+        new = nms_bev(boxes, scores, self.iou_threshold, labels if self.per_class else None)
+        if self.max_boxes_per_sector is not None:
+            new = new[:self.max_boxes_per_sector]
+        kept = self.boxes.shape[0]
+        state = torch.arange(kept, device=boxes.device)
+        return StatefulNMSStep(torch.cat((state, new + kept)), state[:0], torch.sort(new)[0])
