@@ -8,7 +8,7 @@ those of the canvas that the paper network's pillar net returns for sector 0 of 
 cloud, in the network's dtype (float32 unless --dtype). The paper's numbers are printed beside
 ours; they count another canvas width, so compare the ratios.
 
-Usage: python benchmarks/bench_canvas_memory.py [--dtype float32|bfloat16|float16]
+Usage: python benchmarks/bench_canvas_memory.py [--dtype float32|bfloat16|float16] [--device D]
 """
 
 import argparse
@@ -23,26 +23,28 @@ PAPER_MB = {"cartesian": (33.6, 16.8, 8.4, 8.4, 4.2, 2.1), "polar": (33.6, 16.8,
 
 
 @torch.no_grad()
-def canvas_bytes(config, points: torch.Tensor, dtype: torch.dtype) -> int:
+def canvas_bytes(config, points: torch.Tensor, dtype: torch.dtype, device: torch.device) -> int:
     """Bytes of the canvas the pillar net of ``config`` returns for sector 0's ``points [N, 5]``."""
-    model = PolarStreamModel(config).to(dtype).eval()
-    canvas = model.pillarize(points.to(dtype)).canvas
+    model = PolarStreamModel(config).to(device, dtype).eval()
+    canvas = model.pillarize(points.to(device, dtype)).canvas
     return canvas.numel() * canvas.element_size()
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
+    parser.add_argument("--device", default="cpu", help="where the pillar net runs (the sizes do "
+                                                        "not depend on it; default: %(default)s)")
     args = parser.parse_args()
-    dtype = getattr(torch, args.dtype)
+    dtype, device = getattr(torch, args.dtype), torch.device(args.device)
     cloud = lidar_like_cloud(250_000).numpy()
     rows = []
     for k, n in enumerate(SECTOR_COUNTS):
         sector0 = next(part for part in slice_points(cloud, n) if part.sector == 0)
         points = torch.from_numpy(cloud[sector0.indices]).float()
         polar, cartesian = paper_config(n), cartesian_config(n)
-        polar_mb = canvas_bytes(polar, points, dtype) / 1e6
-        cart_mb = canvas_bytes(cartesian, points, dtype) / 1e6
+        polar_mb = canvas_bytes(polar, points, dtype, device) / 1e6
+        cart_mb = canvas_bytes(cartesian, points, dtype, device) / 1e6
         rows.append({
             "sectors": n,
             "polar rows x cols": "x".join(map(str, polar.sector_grid.shape)),
@@ -55,7 +57,7 @@ def main():
     print(f"canvas per sector, {args.dtype}, {paper_config().pillars.channels[-1]} channels "
           "(paper: nuScenes setting of the authors, for orientation)")
     print_table(rows, list(rows[0]))
-    write_json("bench_canvas_memory", torch.device("cpu"), rows, {"dtype": args.dtype})
+    write_json("bench_canvas_memory", device, rows, {"dtype": args.dtype})
 
 
 if __name__ == "__main__":
