@@ -11,34 +11,25 @@ from polarstream.streaming import cli as stream_cli
 from polarstream.train import cli as train_cli
 
 
+# (name, module with add_arguments / main / a docstring, one-line help), in --help order.
+SUBCOMMANDS = (
+    ('synth', synth_cli, 'generate the synthetic nuScenes-format lidar dataset'),
+    ('eval', eval_cli, 'score results with the nuScenes devkit evaluators'),
+    ('stream', stream_cli, 'stream a split sector by sector through the model'),
+    ('train', train_cli, 'train the network sector by sector with context'),
+    ('export', export_cli, 'make the shipped float16 weights and their record'),
+    ('demo', demo_cli, 'stream the synthetic validation split with the shipped weights: scores, '
+                       'latencies, a GIF and a PNG'),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='polarstream', description='PolarStream: streaming lidar perception.')
     commands = parser.add_subparsers(dest='command', required=True)
-    synth = commands.add_parser('synth', help='generate the synthetic nuScenes-format lidar dataset',
-                                description=synth_cli.__doc__)
-    synth_cli.add_arguments(synth)
-    synth.set_defaults(run=synth_cli.main)
-    evaluate = commands.add_parser('eval', help='score results with the nuScenes devkit evaluators',
-                                   description=eval_cli.__doc__)
-    eval_cli.add_arguments(evaluate)
-    evaluate.set_defaults(run=eval_cli.main)
-    stream = commands.add_parser('stream', help='stream a split sector by sector through the model',
-                                 description=stream_cli.__doc__)
-    stream_cli.add_arguments(stream)
-    stream.set_defaults(run=stream_cli.main)
-    training = commands.add_parser('train', help='train the network sector by sector with context',
-                                   description=train_cli.__doc__)
-    train_cli.add_arguments(training)
-    training.set_defaults(run=train_cli.main)
-    export = commands.add_parser('export', help='make the shipped float16 weights and their record',
-                                 description=export_cli.__doc__)
-    export_cli.add_arguments(export)
-    export.set_defaults(run=export_cli.main)
-    demo = commands.add_parser('demo', help='stream the synthetic validation split with the shipped '
-                                            'weights: scores, latencies, a GIF and a PNG',
-                               description=demo_cli.__doc__)
-    demo_cli.add_arguments(demo)
-    demo.set_defaults(run=demo_cli.main)
+    for name, module, summary in SUBCOMMANDS:
+        command = commands.add_parser(name, help=summary, description=module.__doc__)
+        module.add_arguments(command)
+        command.set_defaults(run=module.main)
     return parser
 
 
