@@ -2,11 +2,12 @@
 
 Each entry holds everything a sample needs (file paths, the transforms of its sweeps into the key
 frame's lidar frame, time lags, ground-truth boxes in the lidar frame), so loading a sample never
-touches the devkit tables again.
+touches the devkit tables again. The cache is plain JSON (arrays as dtype, shape and values), so
+reading a cache file can never run code, whatever the file holds.
 """
 import hashlib
+import json
 import os
-import pickle
 from functools import reduce
 from typing import Dict, List, Optional
 
@@ -20,7 +21,7 @@ from pyquaternion import Quaternion
 from polarstream.data.classes import DETECTION_CLASSES, category_mapper, raw_to_seg_lookup
 from polarstream.data.frames import global_boxes_to_lidar
 
-INDEX_FORMAT = 1
+INDEX_FORMAT = 2
 
 
 def split_sample_tokens(nusc: NuScenes, split: str) -> List[str]:
@@ -111,6 +112,41 @@ def _fingerprint(dataroot: str, version: str, split: str, nsweeps: int) -> str:
     return hashlib.sha1('|'.join(parts).encode()).hexdigest()
 
 
+def _encoded(value):
+    """``value`` as JSON data: numpy arrays become ``{"ndarray": dtype, "shape", "values"}``."""
+    if isinstance(value, np.ndarray):
+        return {"ndarray": value.dtype.str, "shape": list(value.shape),
+                "values": value.ravel().tolist()}
+    if isinstance(value, dict):
+        return {str(k): _encoded(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_encoded(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _decoded(value):
+    """The inverse of :func:`_encoded` (floats round-trip exactly through JSON)."""
+    if isinstance(value, dict):
+        if set(value) == {"ndarray", "shape", "values"}:
+            return np.array(value["values"], dtype=np.dtype(value["ndarray"])).reshape(value["shape"])
+        return {k: _decoded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_decoded(v) for v in value]
+    return value
+
+
+def _read_cache(path: str, key: str) -> Optional[Dict]:
+    """The index cached at ``path`` if it is a readable cache of fingerprint ``key``, else None."""
+    try:
+        with open(path) as f:
+            index = _decoded(json.load(f))
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    return index if isinstance(index, dict) and index.get('fingerprint') == key else None
+
+
 def default_cache_dir() -> str:
     """$POLARSTREAM_CACHE, else $XDG_CACHE_HOME/polarstream, else ~/.cache/polarstream."""
     if os.environ.get('POLARSTREAM_CACHE'):
@@ -122,23 +158,22 @@ def load_index(dataroot: str, version: str, split: str, nsweeps: int = 10, cache
                nusc: Optional[NuScenes] = None) -> Dict:
     """The cached index of (dataroot, version, split, nsweeps); built (and cached) when missing or stale.
 
-    The cache key covers the dataroot path and the size and modification time of its tables.
+    The cache key covers the dataroot path and the size and modification time of its tables; a
+    cache file that is not valid JSON of that key is rebuilt.
     """
     if not os.path.isdir(os.path.join(dataroot, version)):
         raise FileNotFoundError(f'no nuScenes tables at {os.path.join(dataroot, version)}')
     key = _fingerprint(dataroot, version, split, nsweeps)
-    path = os.path.join(cache_dir or default_cache_dir(), 'index', f'{version}_{split}_{key[:16]}.pkl')
-    if os.path.exists(path):
-        with open(path, 'rb') as f:
-            index = pickle.load(f)
-        if index.get('fingerprint') == key:
-            return index
+    path = os.path.join(cache_dir or default_cache_dir(), 'index', f'{version}_{split}_{key[:16]}.json')
+    cached = _read_cache(path, key) if os.path.exists(path) else None
+    if cached is not None:
+        return cached
     nusc = nusc or NuScenes(version=version, dataroot=dataroot, verbose=False)
     index = build_index(nusc, split, nsweeps)
     index['fingerprint'] = key
     os.makedirs(os.path.dirname(path), exist_ok=True)
     tmp = f'{path}.{os.getpid()}.tmp'
-    with open(tmp, 'wb') as f:
-        pickle.dump(index, f)
+    with open(tmp, 'w') as f:
+        json.dump(_encoded(index), f)
     os.replace(tmp, path)
     return index

@@ -46,9 +46,12 @@ def _backward(ctx, grad):
     rel = grad[:, base:] * valid
     # Each point's share of the gradient that reaches it through its pillar's means.
     mean_channels = rel[:, [0, 1, 2, 5, 6]].contiguous()
-    pillar_sums = ops.segment_sum(mean_channels, order, offsets)
-    counts = offsets.diff().clamp(min=1).to(grad.dtype).unsqueeze(1)
-    through_mean = (pillar_sums / counts).index_select(0, inverse.clamp(min=0)) * valid
+    # summed and divided in at least fp32: a half-type sum over a dense pillar overflows
+    pillar_sums = ops.segment_sum(mean_channels.to(torch.promote_types(grad.dtype, torch.float32)),
+                                  order, offsets)
+    counts = offsets.diff().clamp(min=1).to(pillar_sums.dtype).unsqueeze(1)
+    pillar_means = (pillar_sums / counts).to(grad.dtype)
+    through_mean = pillar_means.index_select(0, inverse.clamp(min=0)) * valid
     g_x = grad[:, 3] + rel[:, 0] + rel[:, 3] - through_mean[:, 0]
     g_y = grad[:, 4] + rel[:, 1] + rel[:, 4] - through_mean[:, 1]
     g_z = grad[:, 2] + rel[:, 2] - through_mean[:, 2]

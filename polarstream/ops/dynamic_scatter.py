@@ -34,7 +34,8 @@ def dynamic_scatter(
     NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
     ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`)
     skips recomputing the CSR form of ``inverse``; it must describe the same map.
-    Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types.
+    Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types, and a mean
+    divides in fp32 before it rounds back (a half-type sum may overflow where the mean does not).
     """
     if reduce not in ("max", "mean", "sum"):
         raise ValueError(f"reduce must be 'max', 'mean' or 'sum', got {reduce!r}")
@@ -45,11 +46,13 @@ def dynamic_scatter(
         segments = pillar_segments(inverse, num_pillars)
     if reduce == "max":
         return ops.segment_max(feats, segments.order, segments.offsets)
-    out = ops.segment_sum(feats, segments.order, segments.offsets)
     if reduce == "sum":
-        return out
+        return ops.segment_sum(feats, segments.order, segments.offsets)
+    # A half-type sum of many points overflows before the division: sum and divide in fp32.
+    wide = feats.to(torch.promote_types(feats.dtype, torch.float32))
+    out = ops.segment_sum(wide, segments.order, segments.offsets)
     counts = segments.offsets.diff().clamp(min=1).to(out.dtype)
-    return out / counts.unsqueeze(1)
+    return (out / counts.unsqueeze(1)).to(feats.dtype)
 
 
 @torch.library.register_fake("polarstream::pillar_segments")

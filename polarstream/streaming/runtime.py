@@ -18,12 +18,20 @@ Defined behaviour for imperfect streams:
 - a dropped sweep (never fed): the previous sweep is the last one ended, warped by the ego
   motion between its pose and the new one;
 - ``reset()`` forgets everything (the next sweep has no previous sweep);
-- sector indices that do not increase within a sweep, a second pose within one sweep, or points
-  that are not ``[N, 5]`` raise ``ValueError``; NaN / infinite points are dropped from the pillars
-  and get the label of the clamped cell at the origin's side.
+- a sector with no point inside the grid runs like an empty one (its points get the labels of
+  the clamped cells);
+- sector indices that are not integers or do not increase within a sweep, a second pose within
+  one sweep, a pose that is not a finite rigid transform, or points that are not ``[N, 5]`` raise
+  ``ValueError`` before anything changes;
+- a point with any non-finite value (x, y, z, intensity or time lag) is dropped from the pillars,
+  so it cannot reach a feature, this sweep's maps or the next sweep's context; it still gets a
+  label: that of its cell, or of the clamped cell at the origin's side when x or y is not finite;
+- every call either succeeds or raises with the stream's state as it was before the call (the
+  sector then counts as missing).
 """
 
 import math
+import operator
 from typing import List, NamedTuple, Optional
 
 import numpy as np
@@ -36,6 +44,7 @@ from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,
                                             decode_detections, panoptic_ids)
 from polarstream.streaming.context import StreamContext
+from polarstream.streaming.rollback import StateSnapshot
 from polarstream.streaming.timing import SectorTiming, StageTimer
 
 MAX_INSTANCES = 999  # panoptic instance ids are 1..999
@@ -91,6 +100,15 @@ def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
     return torch.tensor([[prev_from_cur[0, 3], prev_from_cur[1, 3], yaw]], dtype=torch.float64)
 
 
+def is_rigid_pose(pose: np.ndarray, tolerance: float = 1e-4) -> bool:
+    """True for a finite 4x4 ``[[R, t], [0, 1]]`` with ``R`` orthonormal (within ``tolerance``)."""
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        return False
+    rotation = pose[:3, :3]
+    return (np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0), atol=tolerance)
+            and np.allclose(rotation.T @ rotation, np.eye(3), atol=tolerance))
+
+
 class StreamingRuntime:
     """Runs a :class:`PolarStreamModel` (in eval mode) on one lidar's stream of sectors.
 
@@ -139,7 +157,11 @@ class StreamingRuntime:
         self.timings: List[SectorTiming] = []
         self.stateful_instances = {}
 
-    def _check_sector(self, points, sector: int, pose: np.ndarray) -> None:
+    def _check_sector(self, points, sector, pose: np.ndarray) -> int:
+        try:
+            sector = operator.index(sector)
+        except TypeError:
+            raise ValueError(f"sector must be an integer, got {sector!r}") from None
         if not 0 <= sector < self.num_sectors:
             raise ValueError(f"sector {sector} is outside [0, {self.num_sectors})")
         if sector <= self.last_sector:
@@ -148,11 +170,13 @@ class StreamingRuntime:
         if points.dim() != 2 or points.shape[1] != 5:
             raise ValueError(f"points must be [N, 5] (x, y, z, intensity, time_lag), got "
                              f"{tuple(points.shape)}")
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise ValueError("ego_pose must be a finite 4x4 world_from_lidar matrix")
+        if not is_rigid_pose(pose):
+            raise ValueError("ego_pose must be a finite 4x4 world_from_lidar rigid transform "
+                             "(orthonormal rotation, last row 0 0 0 1)")
         if self.pose is not None and not np.allclose(pose, self.pose, atol=1e-6):
             raise ValueError("all sectors of a sweep must share the sweep's ego pose (the frame "
                              "of its points)")
+        return sector
 
     @torch.no_grad()
     def process_sector(self, points, sector: int, ego_pose, indices=None,
@@ -162,11 +186,22 @@ class StreamingRuntime:
         points [N, 5]: x, y, z, intensity, time_lag in the sweep's lidar frame (numpy or torch);
         ego_pose [4, 4]: world_from_lidar of that frame; indices [N]: rows of the points in the
         sweep's cloud (default: consecutive over the sectors fed); keyframe [N] bool: points that
-        get labels in the sweep result (default: all).
+        get labels in the sweep result (default: all). On any error the stream's state is left as
+        it was before the call.
         """
         points = torch.as_tensor(points)
         pose = np.asarray(ego_pose, dtype=np.float64)
-        self._check_sector(points, sector, pose)
+        sector = self._check_sector(points, sector, pose)
+        snapshot = StateSnapshot(self, self.context, self.memory, self.detections,
+                                 self.detections.nms)
+        try:
+            return self._run_sector(points, sector, pose, indices, keyframe)
+        except BaseException:
+            snapshot.restore()
+            raise
+
+    def _run_sector(self, points: torch.Tensor, sector: int, pose: np.ndarray, indices,
+                    keyframe) -> SectorResult:
         n = points.shape[0]
         indices = (torch.arange(self.next_index, self.next_index + n) if indices is None
                    else torch.as_tensor(indices, dtype=torch.long).reshape(-1))

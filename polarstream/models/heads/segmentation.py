@@ -47,6 +47,8 @@ def point_cells(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.T
         u = (xy[:, 1] - grid.y_bounds[0]) / dy
         v = (xy[:, 0] - grid.x_bounds[0]) / dx
     cells = torch.stack((u.floor().clamp(0, rows - 1), v.floor().clamp(0, cols - 1)), 1).long()
+    if index.coords.shape[0] == 0:  # no point inside the grid: every point takes its clamped cell
+        return cells
     pillar_cells = index.coords.index_select(0, index.inverse.clamp(min=0))[:, 1:].long()
     return torch.where((index.inverse >= 0).unsqueeze(1), pillar_cells, cells)
 

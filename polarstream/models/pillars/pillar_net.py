@@ -27,7 +27,8 @@ class Pillars(NamedTuple):
 class PillarFeatureNet(nn.Module):
     """Points ``[N, 5]`` (x, y, z, intensity, time_lag) -> canvas ``[B, channels[1], H, W]``.
 
-    Every point inside ``grid`` is used; points outside it or non-finite are dropped. Two layers:
+    Every point inside ``grid`` is used; points outside it or with any non-finite value (x, y, z,
+    intensity or time lag) are dropped. Two layers:
     Linear(16 -> c0) + BN + ReLU, pillar max, concat (2 * c0), Linear(2 * c0 -> c1) + BN + ReLU,
     pillar max. BatchNorm statistics are over the points kept.
     """
@@ -48,6 +49,13 @@ class PillarFeatureNet(nn.Module):
         return pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch)
 
 
+def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
+    """``points [N, F]`` with every row that holds a non-finite value set to NaN, which the pillar
+    index drops: a NaN or inf intensity or time lag never reaches a pillar's features."""
+    finite = torch.isfinite(points).all(1, keepdim=True)
+    return points.where(finite, points.new_full((), float("nan")))
+
+
 def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
                   batch_size: int = 1, batch: Optional[torch.Tensor] = None,
                   point_dtype: Optional[torch.dtype] = None,
@@ -64,6 +72,7 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
                          f"time_lag), got {tuple(points.shape)}")
     if point_dtype is not None:
         points = points.to(point_dtype)
+    points = drop_non_finite_points(points)
     index = ops.pillar_index(points, grid, batch)
     kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
     segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
