@@ -1,6 +1,6 @@
 """Multi-sweep accumulation with motion compensation, from index entries."""
 import os
-from typing import Dict, List
+from typing import Callable, Dict, List
 
 import numpy as np
 
@@ -14,7 +14,8 @@ def load_lidar_file(path: str) -> np.ndarray:
 
 
 def accumulate(dataroot: str, sweeps: List[Dict], reference: np.ndarray, reference_lag: float,
-               min_distance: float = 1.0, keep_first: bool = True):
+               min_distance: float = 1.0, keep_first: bool = True,
+               loader: Callable[[str], np.ndarray] = load_lidar_file):
     """Merge sweeps into one frame.
 
     :param sweeps: index sweep records (path, lidar_from_sweep (4, 4) into the key frame, time_lag),
@@ -25,12 +26,13 @@ def accumulate(dataroot: str, sweeps: List[Dict], reference: np.ndarray, referen
         frame, as the devkit's ``remove_close``) are dropped.
     :param keep_first: keep the first sweep whole (a key frame, so that its points stay aligned with
         its label files).
+    :param loader: reads one sweep file as (N, 4) float32 x, y, z, intensity.
     :return: points (N, 5) float32 (x, y, z, intensity, time_lag), the first sweep's points first
         in file order; sizes (S,) int64: the number of points kept from each sweep.
     """
     parts = []
     for i, sweep in enumerate(sweeps):
-        points = load_lidar_file(os.path.join(dataroot, sweep['path']))
+        points = loader(os.path.join(dataroot, sweep['path']))
         if (i > 0 or not keep_first) and min_distance > 0:
             close = (np.abs(points[:, 0]) < min_distance) & (np.abs(points[:, 1]) < min_distance)
             points = points[~close]
