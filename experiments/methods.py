@@ -21,8 +21,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from polarstream.models import ContextMode, ModelConfig, PolarStreamModel  # noqa: E402
 from polarstream.models.checkpoint import load_model  # noqa: E402
-from polarstream.streaming import cli as streaming  # noqa: E402
-from polarstream.train.evaluation import headline_metrics  # noqa: E402
+from polarstream.streaming import dataset_stream as streaming  # noqa: E402
+from polarstream.eval.evaluate import headline_metrics  # noqa: E402
 from polarstream.train.state import load_training_state  # noqa: E402
 from polarstream.train.trainer import (RESUME_MUST_MATCH, TrainOptions, train,  # noqa: E402
                                        with_preset_defaults)
@@ -139,7 +139,7 @@ def _check_same_run(checkpoint: str, options: TrainOptions, config: Optional[Mod
 def stream_and_score(model: PolarStreamModel, sectors: int, context: ContextMode,
                      schedule: Schedule, out: str, nusc, nsweeps: int) -> Dict[str, float]:
     """Streams the evaluation split through ``model`` run with ``sectors`` sectors and ``context``
-    (:func:`polarstream.streaming.cli.stream_and_score`, results and ``latency.json`` in ``out``);
+    (:func:`polarstream.streaming.dataset_stream.stream_and_score`, results and ``latency.json`` in ``out``);
     returns mAP, NDS, mIoU, PQ (devkit) and the mean per-sector runtime and end-to-end latency
     (ms) of that stream."""
     streamed = streaming.with_streaming(model, sectors, context).to(schedule.device).eval()

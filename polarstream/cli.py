@@ -5,8 +5,8 @@ from typing import List, Optional
 
 from polarstream.data.synthetic import cli as synth_cli
 from polarstream.demo import cli as demo_cli
-from polarstream.demo import export_cli
 from polarstream.eval import cli as eval_cli
+from polarstream.export import cli as export_cli
 from polarstream.streaming import cli as stream_cli
 from polarstream.train import cli as train_cli
 

@@ -18,18 +18,19 @@ from polarstream.cli import build_parser, main
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.demo import cli as demo_cli
 from polarstream.demo.animation import SweepRecorder, box_outline, grid_reach
-from polarstream.demo.eval_subset import SampleSubsetView
-from polarstream.demo.record import file_sha256
 from polarstream.demo.scoring import spread_samples
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
 from polarstream.eval.ground_truth_predictions import write_ground_truth_predictions
+from polarstream.eval.subset import SampleSubsetView
+from polarstream.export.record import file_sha256
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config, small_config
 from polarstream.models.checkpoint import save_checkpoint
 from polarstream.models.shipped_weights import (FLOAT16_MAX, load_any_model, load_weights,
                                                 read_model_file, save_weights, training_options)
 from polarstream.ops.grids import CartesianGrid, PolarGrid
-from polarstream.streaming import cli as streaming_cli
-from polarstream.streaming.cli import LATENCY_NAME, stream_item
+from polarstream.streaming import dataset_stream
+from polarstream.streaming.dataset_stream import stream_item
+from polarstream.streaming.latency import LATENCY_NAME
 from polarstream.streaming.runtime import StreamingRuntime
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -86,7 +87,7 @@ class PreviousSweepProbe:
     of the key frame's sweep, the runtime's sweep memory held all maps of a previous sweep."""
 
     def __init__(self):
-        self.stream_item = streaming_cli.stream_item
+        self.stream_item = dataset_stream.stream_item
         self.items = []
 
     def __call__(self, runtime, item, on_sector=None):
@@ -115,7 +116,7 @@ def exported_strobe(tiny_dataroot, cache_dir, tmp_path_factory, module_seed):
     torch.manual_seed(module_seed + 1)
     probe = PreviousSweepProbe()
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(streaming_cli, "stream_item", probe)
+        patch.setattr(dataset_stream, "stream_item", probe)
         result = _export(PolarStreamModel(small_cartesian_config(SECTORS, MemoryMode.SWEEP_MEMORY)),
                          {"seed": 5, "nsweeps": STROBE_NSWEEPS, "preset": "small-strobe"},
                          tmp_path_factory.mktemp("export_strobe"), tiny_dataroot, cache_dir)
@@ -283,7 +284,7 @@ def test_strobe_export_streams_the_previous_sweep_with_the_trained_sweeps(export
 def test_demo_streams_a_strobe_checkpoint_with_its_memory_and_draws_it(
         exported_strobe, tiny_dataroot, cache_dir, tmp_path, monkeypatch, capsys):
     probe = PreviousSweepProbe()
-    monkeypatch.setattr(streaming_cli, "stream_item", probe)
+    monkeypatch.setattr(dataset_stream, "stream_item", probe)
     out = tmp_path / "demo"
     code, printed, _ = _demo(["--checkpoint", exported_strobe["weights"], "--dataroot",
                               tiny_dataroot, "--out", str(out), "--cache-dir", cache_dir], capsys)

@@ -13,7 +13,7 @@ from polarstream.cli import main
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config, small_config
 from polarstream.models.checkpoint import save_checkpoint
-from polarstream.streaming.cli import stream_nsweeps
+from polarstream.streaming.dataset_stream import stream_nsweeps
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -75,7 +75,7 @@ def test_stream_samples_with_loader_workers_matches_inline_loading(tiny_dataroot
                                                                    tmp_path):
     from polarstream.data.dataset import LidarKeyframeDataset
     from polarstream.streaming import StreamingRuntime
-    from polarstream.streaming.cli import stream_samples
+    from polarstream.streaming.dataset_stream import stream_samples
 
     dataset = LidarKeyframeDataset(tiny_dataroot, "v1.0-mini", "mini_val", nsweeps=2,
                                    with_previous=True, cache_dir=cache_dir)
@@ -95,7 +95,7 @@ def test_stream_of_a_strobe_checkpoint_takes_one_sweep_and_no_context(tiny_datar
                                                                       tmp_path, monkeypatch):
     """No --nsweeps / --context: STROBE streams one sweep per cloud (its memory aggregates the
     past) with its own context 'none', and its memory reads the previous sweep."""
-    from polarstream.streaming import cli as streaming_cli
+    from polarstream.streaming import dataset_stream
 
     checkpoint = str(tmp_path / "strobe.pt")
     save_checkpoint(checkpoint, PolarStreamModel(small_cartesian_config(2, MemoryMode.SWEEP_MEMORY)))
@@ -105,8 +105,8 @@ def test_stream_of_a_strobe_checkpoint_takes_one_sweep_and_no_context(tiny_datar
         streamed.append((item["sample_token"], len(item["points"]), "prev_points" in item))
         return original(runtime, item, on_sector)
 
-    original = streaming_cli.stream_item
-    monkeypatch.setattr(streaming_cli, "stream_item", recording)
+    original = dataset_stream.stream_item
+    monkeypatch.setattr(dataset_stream, "stream_item", recording)
     out = tmp_path / "results"
     code = main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
                  checkpoint, "--out", str(out), "--device", "cpu", "--cache-dir", cache_dir])

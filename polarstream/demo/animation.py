@@ -76,7 +76,7 @@ class SweepPrediction(NamedTuple):
 
 
 class SweepRecorder:
-    """An ``on_sector`` callback (``polarstream.streaming.cli.stream_cloud``) that keeps a
+    """An ``on_sector`` callback (``polarstream.streaming.dataset_stream.stream_cloud``) that keeps a
     :class:`SectorFrame` per sector of one sweep of ``cloud [N, 5]`` (its first
     ``num_keyframe`` rows are the key frame's points)."""
 

@@ -23,9 +23,10 @@ from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
 from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, model_from_contents, read_model_file,
                                                 training_options)
-from polarstream.streaming.cli import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS, check_device,
-                                       sample_tokens, stream_and_score, stream_nsweeps,
-                                       streaming_dataset, with_streaming)
+from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
+                                                  check_device, sample_tokens, stream_and_score,
+                                                  stream_nsweeps, streaming_dataset,
+                                                  with_streaming)
 from polarstream.streaming.timing import STAGES
 
 VERSION, SPLIT = 'v1.0-mini', 'mini_val'
@@ -172,8 +173,7 @@ def format_scores(label: str, scores: Dict[str, float]) -> str:
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
-    from polarstream.eval.evaluate import format_summary
-    from polarstream.train.evaluation import headline_metrics
+    from polarstream.eval.evaluate import format_summary, headline_metrics
 
     started = time.perf_counter()
     check_device(args.device)

@@ -4,15 +4,14 @@ import json
 import os
 from typing import Dict, Optional
 
-from polarstream.data.synthetic.cli import SIZES
-from polarstream.data.synthetic.generate import SynthConfig, generate_dataset
+from polarstream.data.synthetic.generate import DATASET_SIZES, SynthConfig, generate_dataset
 
 GENERATOR = 'polarstream synth'
 SYNTHETIC_RECORD = 'synthetic.json'  # written by the generator into its dataroot
 # What fixes the validation scenes' content (their names come from the devkit's mini_val split).
 VALIDATION_KEYS = ('seed', 'keyframes', 'azimuth_steps')
 # Without a record of the training data: the validation scenes of ``polarstream synth --size train``.
-DEFAULT_VALIDATION = {'seed': SynthConfig.seed, 'keyframes': SIZES['train'][2],
+DEFAULT_VALIDATION = {'seed': SynthConfig.seed, 'keyframes': DATASET_SIZES['train'][2],
                       'azimuth_steps': SynthConfig.azimuth_steps}
 
 

@@ -1,5 +1,5 @@
 """Which key frames of a split the demo and the exporter stream and score (with
-``polarstream.streaming.cli.stream_and_score``)."""
+``polarstream.streaming.dataset_stream.stream_and_score``)."""
 
 import itertools
 from typing import Dict, List, Optional

@@ -1,1 +1,2 @@
-"""Evaluation: result writers in the devkit formats and the devkit's own evaluators."""
+"""Evaluation: result writers in the devkit formats, the devkit's own evaluators and a view of
+chosen key frames for them."""

@@ -79,6 +79,12 @@ def evaluate_all(nusc: NuScenes, results_dir: str, split: str, tasks: Iterable[s
     return summary
 
 
+def headline_metrics(summary: Dict) -> Dict[str, float]:
+    """mAP, NDS, mIoU and PQ of an ``evaluate_all`` summary."""
+    return {'mAP': summary['detection']['mAP'], 'NDS': summary['detection']['NDS'],
+            'mIoU': summary['lidarseg']['mIoU'], 'PQ': summary['panoptic']['PQ']}
+
+
 def format_summary(summary: Dict) -> str:
     """Human-readable table of an ``evaluate_all`` summary."""
     lines = []

@@ -2,33 +2,17 @@
 write devkit-format results and per-sector latencies, print the devkit scores and a latency table."""
 
 import argparse
-import json
-import os
-import statistics
-from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 
-import numpy as np
 import torch
-from torch.utils.data import DataLoader, Subset
-from tqdm import tqdm
 
-from polarstream.data.dataset import LidarKeyframeDataset
-from polarstream.data.sectors import SECTOR_COUNTS, slice_points
-from polarstream.demo.eval_subset import SampleSubsetView
-from polarstream.models import ContextMode, MemoryMode, ModelConfig, PolarStreamModel, paper_config
+from polarstream.data.sectors import SECTOR_COUNTS
+from polarstream.models import ContextMode, MemoryMode, PolarStreamModel, paper_config
 from polarstream.models.inference import PRECISIONS, inference_model
 from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
-from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepResult
-from polarstream.streaming.timing import STAGES
-
-LATENCY_NAME = "latency.json"
-# Sweeps per cloud without a recorded training value: PolarStream's 10; STROBE reads one sweep
-# per cloud (its memory aggregates the past, paper §5.3).
-DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
-# on_sector(indices [Ni] rows of the sector's points in the cloud, result) after each sector.
-SectorCallback = Callable[[np.ndarray, SectorResult], None]
-# on_item(dataset index, item) -> the on_sector callback of that item's sweep, or None.
-ItemCallback = Callable[[int, Dict], Optional[SectorCallback]]
+from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
+                                                  check_device, stream_and_score, stream_nsweeps,
+                                                  streaming_dataset, with_streaming)
+from polarstream.streaming.latency import format_latency
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,175 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"{DEFAULT_NSWEEPS} otherwise)")
     parser.add_argument("--seed", type=int, default=0, help="seed of a randomly initialised model")
     parser.add_argument("--cache-dir", help="sample index cache folder")
-
-
-def stream_cloud(runtime: StreamingRuntime, points: np.ndarray, num_keyframe: int,
-                 pose: np.ndarray, on_sector: Optional[SectorCallback] = None) -> SweepResult:
-    """Feeds one accumulated cloud ``[N, 5]`` sector by sector and ends the sweep.
-
-    ``on_sector(indices, result)`` is called after every sector with the rows of its points.
-    """
-    for sector in slice_points(points, runtime.num_sectors):
-        result = runtime.process_sector(points[sector.indices], sector.sector, pose,
-                                        indices=sector.indices,
-                                        keyframe=sector.indices < num_keyframe)
-        if on_sector is not None:
-            on_sector(sector.indices, result)
-    return runtime.end_sweep()
-
-
-def stream_item(runtime: StreamingRuntime, item: Dict,
-                on_sector: Optional[SectorCallback] = None) -> SweepResult:
-    """Streams one dataset item as a fresh stream: when the network reads the previous sweep
-    (bidirectional context, STROBE's memory) its previous cloud first, then its own cloud
-    (``on_sector`` sees only the latter's sectors)."""
-    pose, token = item["global_from_lidar"], item["sample_token"]
-    runtime.reset()
-    if runtime.config.uses_previous_sweep and "prev_points" in item:
-        previous = item["prev_points"]
-        stream_cloud(runtime, previous, len(previous), pose @ item["prev_to_current"])
-    num_key = item["num_keyframe_points"]
-    sweep = stream_cloud(runtime, item["points"], num_key, pose, on_sector)
-    if not torch.equal(sweep.point_indices, torch.arange(num_key)):
-        raise RuntimeError(f"{token}: the sweep did not label every key-frame point")
-    return sweep
-
-
-def _only_item(items):
-    """Collate of a batch of one: the dataset item itself, arrays untouched."""
-    return items[0]
-
-
-def _items(dataset, indices: Sequence[int], workers: int):
-    """(index, item) of ``indices`` in order, loaded ahead by ``workers`` processes (0: inline)."""
-    if workers == 0:
-        return ((i, dataset[i]) for i in indices)
-    loader = DataLoader(Subset(dataset, list(indices)), batch_size=1, num_workers=workers,
-                        collate_fn=_only_item)
-    return zip(indices, loader)
-
-
-def stream_samples(runtime: StreamingRuntime, dataset, indices: Sequence[int], out: str,
-                   on_item: Optional[ItemCallback] = None, workers: int = 0) -> List[Dict]:
-    """Streams the dataset items ``indices`` and writes their results into ``out``.
-
-    Writes ``detection_results.json`` (exactly these samples' tokens), ``lidarseg/<split>`` and
-    ``panoptic/<split>``; returns one latency record per sector (sample token, sector, stages).
-    ``on_item(index, item)`` may return an ``on_sector`` callback for that item's sweep.
-    ``workers`` processes load the items ahead of the streaming.
-    """
-    from polarstream.eval.detection_results import lidar_detections_to_results, write_detection_results
-    from polarstream.eval.evaluate import DETECTION_RESULTS_NAME
-    from polarstream.eval.segmentation_results import write_lidarseg, write_panoptic
-
-    os.makedirs(out, exist_ok=True)
-    detections, latencies, tokens = {}, [], []
-    context = runtime.config.context.value
-    for i, item in tqdm(_items(dataset, indices, workers), total=len(indices),
-                        desc=f"stream n={runtime.num_sectors} {context}", unit="sample"):
-        token = item["sample_token"]
-        sweep = stream_item(runtime, item, on_item(i, item) if on_item is not None else None)
-        found = sweep.detections
-        detections[token] = lidar_detections_to_results(
-            token, item["global_from_lidar"], found.boxes.double().numpy(),
-            found.velocities.double().numpy(), found.labels.numpy(), found.scores.double().numpy())
-        write_lidarseg(out, dataset.split, item["lidar_token"], sweep.labels.numpy())
-        write_panoptic(out, dataset.split, item["lidar_token"], sweep.panoptic.numpy())
-        latencies += [{"sample_token": token, "sector": s, **t.as_dict()}
-                      for s, t in zip(sweep.sectors, sweep.timings)]
-        tokens.append(token)
-    write_detection_results(os.path.join(out, DETECTION_RESULTS_NAME), detections, tokens)
-    return latencies
-
-
-def stream_nsweeps(requested: Optional[int], config: ModelConfig, options: Dict) -> int:
-    """Sweeps per cloud to stream ``config``'s network with: ``requested`` (``--nsweeps``), else
-    the ``nsweeps`` of its training ``options``
-    (:func:`polarstream.models.shipped_weights.training_options`), else 1 for STROBE's sweep
-    memory and 10 for every other network."""
-    if requested is not None:
-        if requested < 1:
-            raise ValueError(f"--nsweeps must be >= 1, got {requested}")
-        return requested
-    if options.get("nsweeps") is not None:
-        return int(options["nsweeps"])
-    return SWEEP_MEMORY_NSWEEPS if config.memory == MemoryMode.SWEEP_MEMORY else DEFAULT_NSWEEPS
-
-
-def streaming_dataset(dataroot: str, version: str, split: str, config: ModelConfig, nsweeps: int,
-                      cache_dir: Optional[str] = None, nusc=None) -> LidarKeyframeDataset:
-    """The key frames of a split as ``config``'s network streams them: ``nsweeps`` sweeps per
-    cloud, and the cloud one sweep earlier when it reads the previous sweep (bidirectional
-    context, STROBE's memory)."""
-    return LidarKeyframeDataset(dataroot, version, split, nsweeps=nsweeps,
-                                with_previous=config.uses_previous_sweep, cache_dir=cache_dir,
-                                nusc=nusc)
-
-
-class StreamScores(NamedTuple):
-    """metrics: the ``evaluate_all`` summary; latency: the ``latency_summary``; records: one
-    latency record per sector; samples: the dataset indices streamed."""
-
-    metrics: Dict
-    latency: Dict[str, float]
-    records: List[Dict]
-    samples: List[int]
-
-
-def stream_and_score(model: PolarStreamModel, nusc, dataset, indices: Sequence[int], out: str,
-                     device: torch.device, on_item: Optional[ItemCallback] = None) -> StreamScores:
-    """Streams ``dataset[i]`` for ``i`` in ``indices`` (n sectors and context of
-    ``model.config``), writes the results folder ``out`` (with ``latency.json``) and scores
-    exactly those key frames with the devkit (the whole split through ``nusc`` itself)."""
-    from polarstream.eval.evaluate import evaluate_all
-
-    indices = list(indices)
-    if not indices:
-        raise ValueError("no sample to stream")
-    runtime = StreamingRuntime(model, device)
-    records = stream_samples(runtime, dataset, indices, out, on_item)
-    latency = write_latency(out, records, device.type, model.config.num_sectors,
-                            model.config.context, dataset.nsweeps)
-    scored = nusc
-    if len(indices) < len(dataset):
-        scored = SampleSubsetView(nusc, sample_tokens(dataset, indices))
-    return StreamScores(evaluate_all(scored, out, dataset.split), latency, records, indices)
-
-
-def sample_tokens(dataset, indices: Sequence[int]) -> List[str]:
-    return [dataset.samples[i]["sample_token"] for i in indices]
-
-
-def latency_summary(records: List[Dict], num_sectors: int) -> Dict[str, float]:
-    """Mean per-sector milliseconds of each stage, runtime and end-to-end; per-sweep runtime."""
-    keys = STAGES + ("runtime", "capture", "end_to_end")
-    summary = {f"sector_{k}_ms": statistics.fmean(r[k] for r in records) for k in keys}
-    summary["sweep_runtime_ms"] = summary["sector_runtime_ms"] * num_sectors
-    return summary
-
-
-def write_latency(out: str, records: List[Dict], device: str, num_sectors: int,
-                  context: ContextMode, nsweeps: int) -> Dict[str, float]:
-    """Writes ``latency.json`` (device, sectors, context, sweeps per cloud, summary + per-sector
-    records) into ``out``; returns the summary."""
-    summary = latency_summary(records, num_sectors)
-    with open(os.path.join(out, LATENCY_NAME), "w") as f:
-        json.dump({"device": device, "sectors": num_sectors, "context": ContextMode(context).value,
-                   "nsweeps": nsweeps, "summary": summary, "per_sector": records}, f, indent=1)
-    return summary
-
-
-def format_latency(summary: Dict[str, float]) -> str:
-    lines = ["latency (mean ms per sector)"]
-    lines += [f"  {key[len('sector_'):-3]:14s} {value:9.3f}" for key, value in summary.items()
-              if key.startswith("sector_")]
-    lines.append(f"  {'sweep runtime':14s} {summary['sweep_runtime_ms']:9.3f}")
-    return "\n".join(lines)
-
-
-def check_device(device: str) -> None:
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda but no CUDA device is available")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -260,11 +75,3 @@ def main(args: argparse.Namespace) -> int:
     print(format_summary(scores.metrics))
     print(format_latency(scores.latency))
     return 0
-
-
-def with_streaming(model: PolarStreamModel, num_sectors: int,
-                   context: ContextMode) -> PolarStreamModel:
-    """The same weights run with another sector count and context mode."""
-    streamed = PolarStreamModel(model.config.with_streaming(num_sectors, context))
-    streamed.load_state_dict(model.state_dict())
-    return streamed

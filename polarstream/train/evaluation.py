@@ -6,14 +6,8 @@ import torch
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.eval.evaluate import evaluate_all
 from polarstream.models import PolarStreamModel
-from polarstream.streaming.cli import stream_samples
+from polarstream.streaming.dataset_stream import stream_samples
 from polarstream.streaming.runtime import StreamingRuntime
-
-
-def headline_metrics(summary: Dict) -> Dict[str, float]:
-    """mAP, NDS, mIoU and PQ of an ``evaluate_all`` summary."""
-    return {'mAP': summary['detection']['mAP'], 'NDS': summary['detection']['NDS'],
-            'mIoU': summary['lidarseg']['mIoU'], 'PQ': summary['panoptic']['PQ']}
 
 
 class SplitEvaluator:

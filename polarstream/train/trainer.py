@@ -23,7 +23,8 @@ from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segm
 from polarstream.train.csv_log import CsvLog
 from polarstream.train.distributed import (ProcessInfo, barrier, mean_over_processes,
                                            setup_processes, teardown)
-from polarstream.train.evaluation import SplitEvaluator, headline_metrics
+from polarstream.eval.evaluate import headline_metrics
+from polarstream.train.evaluation import SplitEvaluator
 from polarstream.train.optim import OptimConfig, build_optimizer, build_schedule, clip_gradients
 from polarstream.data.sampling import visible_box_classes
 from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size

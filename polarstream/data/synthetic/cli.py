@@ -3,17 +3,14 @@ import argparse
 import json
 import os
 
-from polarstream.data.synthetic.generate import SynthConfig, generate_dataset
-
-# Dataset sizes: (train scenes, val scenes, key frames per scene).
-SIZES = {'tiny': (1, 2, 3), 'small': (2, 2, 10), 'train': (8, 2, 40)}
+from polarstream.data.synthetic.generate import DATASET_SIZES, SynthConfig, generate_dataset
 
 
 def add_arguments(parser: argparse.ArgumentParser):
     parser.add_argument('--dataroot', default='data/synthetic', help='output folder (default: %(default)s)')
-    parser.add_argument('--size', choices=sorted(SIZES), default='small',
+    parser.add_argument('--size', choices=sorted(DATASET_SIZES), default='small',
                         help='preset (train scenes, val scenes, key frames): '
-                             + ', '.join(f'{k}={v}' for k, v in SIZES.items()) + ' (default: %(default)s)')
+                             + ', '.join(f'{k}={v}' for k, v in DATASET_SIZES.items()) + ' (default: %(default)s)')
     parser.add_argument('--train-scenes', type=int, help='override the preset: train scenes (0..8)')
     parser.add_argument('--val-scenes', type=int, help='override the preset: val scenes (0 or 2)')
     parser.add_argument('--keyframes', type=int, help='override the preset: key frames per scene (>= 2)')
@@ -33,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 def main(args: argparse.Namespace) -> int:
     if not args.preview_only:
-        train, val, keyframes = SIZES[args.size]
+        train, val, keyframes = DATASET_SIZES[args.size]
         config = SynthConfig(
             dataroot=args.dataroot,
             train_scenes=train if args.train_scenes is None else args.train_scenes,

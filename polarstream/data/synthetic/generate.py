@@ -30,6 +30,8 @@ from polarstream.data.synthetic.world import World
 SWEEP_HZ = 20
 SWEEPS_PER_KEYFRAME = 10
 LEAD_IN_SWEEPS = 10
+# Dataset sizes of ``polarstream synth --size``: (train scenes, val scenes, key frames per scene).
+DATASET_SIZES = {'tiny': (1, 2, 3), 'small': (2, 2, 10), 'train': (8, 2, 40)}
 _TABLES = ('category', 'attribute', 'visibility', 'instance', 'sensor', 'calibrated_sensor', 'ego_pose',
            'log', 'scene', 'sample', 'sample_data', 'sample_annotation', 'map', 'lidarseg', 'panoptic')
 _SCENE_TABLES = ('log', 'calibrated_sensor', 'scene', 'sample', 'sample_data', 'ego_pose',

@@ -15,15 +15,17 @@ import torch
 
 from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.demo.data import dataset_recipe
-from polarstream.demo.record import missing_fields, write_record
 from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
+from polarstream.eval.evaluate import headline_metrics
+from polarstream.export.record import missing_fields, write_record
 from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, is_weights_file,
                                                 model_from_contents, plain_metadata, read_model_file,
                                                 training_options, weights_contents, write_weights)
-from polarstream.streaming.cli import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS, check_device,
-                                       format_latency, sample_tokens, stream_and_score,
-                                       stream_nsweeps, streaming_dataset, with_streaming)
-from polarstream.train.evaluation import headline_metrics
+from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
+                                                  check_device, sample_tokens, stream_and_score,
+                                                  stream_nsweeps, streaming_dataset,
+                                                  with_streaming)
+from polarstream.streaming.latency import format_latency
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
