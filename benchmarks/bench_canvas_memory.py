@@ -17,7 +17,8 @@ import torch
 
 from common import lidar_like_cloud, print_table, write_json
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
-from polarstream.models import PolarStreamModel, cartesian_config, paper_config
+from polarstream.models import PolarStreamModel
+from polarstream.models.registry import network_config
 
 PAPER_MB = {"cartesian": (33.6, 16.8, 8.4, 8.4, 4.2, 2.1), "polar": (33.6, 16.8, 8.4, 4.2, 2.1, 1.3)}
 
@@ -42,7 +43,7 @@ def main():
     for k, n in enumerate(SECTOR_COUNTS):
         sector0 = next(part for part in slice_points(cloud, n) if part.sector == 0)
         points = torch.from_numpy(cloud[sector0.indices]).float()
-        polar, cartesian = paper_config(n), cartesian_config(n)
+        polar, cartesian = network_config("paper", n), network_config("cartesian", n)
         polar_mb = canvas_bytes(polar, points, dtype, device) / 1e6
         cart_mb = canvas_bytes(cartesian, points, dtype, device) / 1e6
         rows.append({
@@ -54,7 +55,7 @@ def main():
             "paper polar MB": PAPER_MB["polar"][k], "paper cartesian MB": PAPER_MB["cartesian"][k],
             "paper cartesian / polar": round(PAPER_MB["cartesian"][k] / PAPER_MB["polar"][k], 2),
         })
-    print(f"canvas per sector, {args.dtype}, {paper_config().pillars.channels[-1]} channels "
+    print(f"canvas per sector, {args.dtype}, {polar.pillars.channels[-1]} channels "
           "(paper: nuScenes setting of the authors, for orientation)")
     print_table(rows, list(rows[0]))
     write_json("bench_canvas_memory", device, rows, {"dtype": args.dtype})

@@ -1,7 +1,8 @@
 """Per-sector and per-sweep runtime of the streaming runtime (det + seg, fp32).
 
 For n in 1..32 and each context mode, streams a nuScenes-like 250k-point cloud through
-:class:`StreamingRuntime` with a randomly initialised paper network and reports the median
+:class:`StreamingRuntime` with a randomly initialised network of the registry (``--network``,
+default the paper's) and reports the median
 per-stage milliseconds (CUDA events on GPU). In the same run the same network (same weights) is
 streamed through :class:`plain_pytorch.PlainPolarStream`, written with plain PyTorch ops
 (``torch.unique`` + ``scatter_reduce``, ``torch.cat`` padding, per-stratum norm loops, Python
@@ -21,7 +22,8 @@ import torch
 from common import device_name, lidar_like_cloud
 from plain_pytorch import PlainPolarStream
 from polarstream.data.sectors import SECTOR_COUNTS, slice_points
-from polarstream.models import ContextMode, PolarStreamModel, paper_config
+from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models.registry import NETWORKS, network_config
 from polarstream.streaming import StreamingRuntime
 from polarstream.streaming.timing import STAGES
 
@@ -45,10 +47,10 @@ def _stream(process_sector, end_sweep, sectors, sweeps, warmup):
     return timings
 
 
-def bench(num_sectors, context, cloud, device, sweeps, warmup, plain_sweeps):
-    """(ours, plain) rows of median milliseconds for one sector count and context mode."""
+def bench(network, num_sectors, context, cloud, device, sweeps, warmup, plain_sweeps):
+    """(ours, plain) rows of median milliseconds for one network, sector count and context."""
     torch.manual_seed(0)
-    model = PolarStreamModel(paper_config(num_sectors, context)).to(device).eval()
+    model = PolarStreamModel(network_config(network, num_sectors, context)).to(device).eval()
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
     runtime = StreamingRuntime(model, device)
@@ -61,6 +63,7 @@ def bench(num_sectors, context, cloud, device, sweeps, warmup, plain_sweeps):
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
     parser.add_argument("--points", type=int, default=250_000)
     parser.add_argument("--sweeps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
@@ -78,9 +81,11 @@ def main():
           + f" {'sector':>9} {'end2end':>9} {'sweep':>9} {'plain sec':>9} {'plain swp':>9}"
           + f" {'ratio':>6}  (median ms; ratio = plain / ours per sector)")
     rows = []
+    padded = NETWORKS[args.network].context != ContextMode.NONE
     for n in args.sectors:
-        for context in ContextMode:
-            row, plain = bench(n, context, cloud, device, args.sweeps, args.warmup, plain_sweeps)
+        for context in ContextMode if padded else (ContextMode.NONE,):
+            row, plain = bench(args.network, n, context, cloud, device, args.sweeps, args.warmup,
+                               plain_sweeps)
             ratio = plain["runtime"] / row["runtime"]
             rows.append({"sectors": n, "context": context.value, **row, "plain": plain,
                          "plain_over_ours": ratio})
@@ -89,7 +94,8 @@ def main():
                   + f" {plain['runtime']:9.3f} {plain['sweep_runtime']:9.3f} {ratio:6.2f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"device": device_name(device), "points": args.points,
+            json.dump({"device": device_name(device), "network": args.network,
+                       "points": args.points,
                        "sweeps": args.sweeps, "plain_sweeps": plain_sweeps, "rows": rows}, f,
                       indent=1)
 

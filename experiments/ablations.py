@@ -26,7 +26,7 @@ from methods import (METHOD_BY_NAME, Schedule, add_schedule_arguments, load_trai
 from paper_reference import FUSION_SECTORS, FUSION_TABLE, HEAD_ABLATION, STRATA, STRATA_MAP
 from polarstream.models import ModelConfig, PolarStreamModel
 from polarstream.models.config import NMSMode, PanopticFusion
-from polarstream.train.trainer import TrainOptions, model_config, preset_defaults
+from polarstream.models.registry import network_config, preset_defaults
 
 STUDIES = ("head", "strata", "fusion")
 # Tab. 4 variants: (name, stratified conv + norm, feature undistortion).
@@ -47,9 +47,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def base_config(method_name: str, sectors: int, schedule: Schedule) -> ModelConfig:
     method = METHOD_BY_NAME[method_name]
-    preset = method.small_preset if schedule.small else method.preset
-    return model_config(TrainOptions(dataroot="", out="", preset=preset, sectors=sectors,
-                                     context=method.context.value))
+    return network_config(method.network(schedule.small), sectors, method.context)
 
 
 def with_head(config: ModelConfig, stratified: bool, undistortion: bool,
@@ -89,10 +87,10 @@ class Runner:
     def score(self, model: PolarStreamModel, method_name: str, name: str,
               sectors: int) -> Dict[str, float]:
         method = METHOD_BY_NAME[method_name]
-        preset = method.small_preset if self.schedule.small else method.preset
+        nsweeps = preset_defaults(method.network(self.schedule.small))["nsweeps"]
         return stream_and_score(model, sectors, model.config.context, self.schedule,
                                 os.path.join(self.args.out, "streams", f"{name}_n{sectors}"),
-                                self.nusc, preset_defaults(preset)["nsweeps"])
+                                self.nusc, nsweeps)
 
 
 def head_study(runner: Runner) -> List[Dict]:

@@ -1,7 +1,8 @@
 """The methods of the paper's comparisons, and the train -> stream -> score steps every experiment
 script shares.
 
-A method is a training preset with a context mode. Each is trained once with one schedule (the
+A method is a network of the registry (:data:`polarstream.models.registry.NETWORKS`) with a
+context mode. Each is trained once with one schedule (the
 same for every method of a run) and its weights are then streamed with every sector count asked
 for; scores come from the devkit on the evaluation split, latencies from the runtime's per-sector
 timings of the same stream.
@@ -21,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from polarstream.models import ContextMode, ModelConfig, PolarStreamModel  # noqa: E402
 from polarstream.models.checkpoint import load_model  # noqa: E402
+from polarstream.models.registry import NETWORKS  # noqa: E402
 from polarstream.streaming import dataset_stream as streaming  # noqa: E402
 from polarstream.eval.evaluate import headline_metrics  # noqa: E402
 from polarstream.train.state import load_training_state  # noqa: E402
@@ -30,22 +32,26 @@ from polarstream.train.trainer import (RESUME_MUST_MATCH, TrainOptions, train,  
 
 @dataclass(frozen=True)
 class Method:
-    """``preset`` (``small_preset`` for smoke runs) trained and streamed with ``context``."""
+    """The network ``preset`` (its narrow version for smoke runs) trained and streamed with
+    ``context``."""
 
     name: str
     label: str
     preset: str
-    small_preset: str
     context: ContextMode
+
+    def network(self, small: bool) -> str:
+        """The registry name trained: ``preset``, or its narrow version when ``small``."""
+        return NETWORKS[self.preset].small if small else self.preset
 
 
 METHODS = (
-    Method("cartesian", "Cartesian pillars", "cartesian", "small-cartesian", ContextMode.NONE),
-    Method("han", "Han et al.", "han", "small-han", ContextMode.NONE),
-    Method("strobe", "STROBE", "strobe", "small-strobe", ContextMode.NONE),
-    Method("polar", "Polar pillars", "paper", "small", ContextMode.NONE),
-    Method("cpx1", "PolarStream CPx1", "paper", "small", ContextMode.TRAILING),
-    Method("cpx2", "PolarStream CPx2", "paper", "small", ContextMode.BIDIRECTIONAL),
+    Method("cartesian", "Cartesian pillars", "cartesian", ContextMode.NONE),
+    Method("han", "Han et al.", "han", ContextMode.NONE),
+    Method("strobe", "STROBE", "strobe", ContextMode.NONE),
+    Method("polar", "Polar pillars", "paper", ContextMode.NONE),
+    Method("cpx1", "PolarStream CPx1", "paper", ContextMode.TRAILING),
+    Method("cpx2", "PolarStream CPx2", "paper", ContextMode.BIDIRECTIONAL),
 )
 METHOD_BY_NAME = {m.name: m for m in METHODS}
 
@@ -112,7 +118,7 @@ def train_method(method: Method, sectors: int, schedule: Schedule, out: str,
     checkpoint = os.path.join(out, "last.pt")
     options = TrainOptions(
         dataroot=schedule.dataroot, out=out, version=schedule.version, split=schedule.train_split,
-        val_split=schedule.val_split, preset=method.small_preset if schedule.small else method.preset,
+        val_split=schedule.val_split, preset=method.network(schedule.small),
         sectors=sectors, context=method.context.value, epochs=schedule.epochs,
         batch_size=schedule.batch_size, lr=schedule.lr, workers=schedule.workers,
         device=schedule.device, eval_every=0, seed=schedule.seed, max_steps=schedule.max_steps,

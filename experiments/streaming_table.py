@@ -22,7 +22,7 @@ from nuscenes import NuScenes
 from methods import (METHOD_BY_NAME, METHODS, add_schedule_arguments, load_trained,
                      schedule_from_args, stream_and_score, train_method, write_results)
 from paper_reference import SECTORS, STREAMING_TABLE
-from polarstream.train.trainer import preset_defaults
+from polarstream.models.registry import preset_defaults
 
 METRICS = ("PQ", "mIoU", "mAP", "NDS")
 
@@ -47,8 +47,7 @@ def run(args: argparse.Namespace) -> List[Dict]:
     rows = []
     for name in args.methods:
         method = METHOD_BY_NAME[name]
-        preset = method.small_preset if args.small else method.preset
-        nsweeps = preset_defaults(preset)["nsweeps"]
+        nsweeps = preset_defaults(method.network(args.small))["nsweeps"]
         trained = {}
         for n in args.sectors:
             train_n = n if args.train_per_n else args.train_sectors

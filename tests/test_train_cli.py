@@ -29,12 +29,12 @@ def test_every_option_reaches_the_training_options(tmp_path):
                             sync_bn=True, nsweeps=3, augment=False, class_balanced=True,
                             cache_dir="cache")
     assert _parse(argv) == expected
-    # Every field but device and amp (their CUDA values are checked below) was set to a
-    # non-default value, so none lacks an option.
+    # Every field but device and amp (their CUDA values are checked below) and the one-cycle
+    # shape (the paper's, no option) was set to a non-default value, so none lacks an option.
     defaults = TrainOptions(dataroot="", out="")
     same = [f.name for f in dataclasses.fields(TrainOptions)
             if getattr(expected, f.name) == getattr(defaults, f.name)]
-    assert same == ["device", "amp"]
+    assert same == ["div_factor", "pct_start", "base_momentum", "max_momentum", "device", "amp"]
 
 
 def test_defaults_are_the_paper_schedule_and_amp_follows_the_device(tmp_path):

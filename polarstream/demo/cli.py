@@ -21,10 +21,10 @@ from polarstream.demo.animation import (SweepRecorder, SweepTruth, grid_reach, w
 from polarstream.demo.data import generate_validation_scenes, has_dataset, mismatch, validation_settings
 from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
+from polarstream.models.registry import DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS
 from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, model_from_contents, read_model_file,
                                                 training_options)
-from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
-                                                  check_device, sample_tokens, stream_and_score,
+from polarstream.streaming.dataset_stream import (check_device, sample_tokens, stream_and_score,
                                                   stream_nsweeps, streaming_dataset,
                                                   with_streaming)
 from polarstream.streaming.timing import STAGES

@@ -18,11 +18,11 @@ from polarstream.demo.data import dataset_recipe
 from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.eval.evaluate import headline_metrics
 from polarstream.export.record import missing_fields, write_record
+from polarstream.models.registry import DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS
 from polarstream.models.shipped_weights import (SHIPPED_WEIGHTS, is_weights_file,
                                                 model_from_contents, plain_metadata, read_model_file,
                                                 training_options, weights_contents, write_weights)
-from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
-                                                  check_device, sample_tokens, stream_and_score,
+from polarstream.streaming.dataset_stream import (check_device, sample_tokens, stream_and_score,
                                                   stream_nsweeps, streaming_dataset,
                                                   with_streaming)
 from polarstream.streaming.latency import format_latency

@@ -8,9 +8,9 @@ import torch
 from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.models import ContextMode, MemoryMode, PolarStreamModel, paper_config
 from polarstream.models.inference import PRECISIONS, inference_model
+from polarstream.models.registry import DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS
 from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
-from polarstream.streaming.dataset_stream import (DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS,
-                                                  check_device, stream_and_score, stream_nsweeps,
+from polarstream.streaming.dataset_stream import (check_device, stream_and_score, stream_nsweeps,
                                                   streaming_dataset, with_streaming)
 from polarstream.streaming.latency import format_latency
 

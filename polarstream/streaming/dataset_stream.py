@@ -16,13 +16,11 @@ from tqdm import tqdm
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.data.sectors import slice_points
 from polarstream.eval.subset import SampleSubsetView
-from polarstream.models import ContextMode, MemoryMode, ModelConfig, PolarStreamModel
+from polarstream.models import ContextMode, ModelConfig, PolarStreamModel
+from polarstream.models.registry import default_nsweeps
 from polarstream.streaming.latency import write_latency
 from polarstream.streaming.runtime import SectorResult, StreamingRuntime, SweepResult
 
-# Sweeps per cloud without a recorded training value: PolarStream's 10; STROBE reads one sweep
-# per cloud (its memory aggregates the past, paper §5.3).
-DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
 # on_sector(indices [Ni] rows of the sector's points in the cloud, result) after each sector.
 SectorCallback = Callable[[np.ndarray, SectorResult], None]
 # on_item(dataset index, item) -> the on_sector callback of that item's sweep, or None.
@@ -119,7 +117,7 @@ def stream_nsweeps(requested: Optional[int], config: ModelConfig, options: Dict)
         return requested
     if options.get("nsweeps") is not None:
         return int(options["nsweeps"])
-    return SWEEP_MEMORY_NSWEEPS if config.memory == MemoryMode.SWEEP_MEMORY else DEFAULT_NSWEEPS
+    return default_nsweeps(config)
 
 
 def streaming_dataset(dataroot: str, version: str, split: str, config: ModelConfig, nsweeps: int,

@@ -10,7 +10,8 @@ import torch
 
 from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.models import ContextMode
-from polarstream.train.trainer import PRESETS, TrainOptions, train
+from polarstream.models.registry import NETWORKS
+from polarstream.train.trainer import TrainOptions, train
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,12 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--split', default=defaults.split, help='devkit training split (default: %(default)s)')
     parser.add_argument('--val-split', default=defaults.val_split,
                         help='devkit split evaluated after epochs (default: %(default)s)')
-    parser.add_argument('--preset', choices=PRESETS, default=defaults.preset,
-                        help="network: PolarStream (paper), the paper's streaming baselines on "
-                             'Cartesian pillars (cartesian: sectors alone, han: LSTM across the '
-                             "sectors of a sweep, strobe: memory of the previous sweep), or a "
-                             'narrow version of each on a coarse grid for smoke tests (small, '
-                             'small-cartesian, small-han, small-strobe) (default: %(default)s)')
+    parser.add_argument('--preset', choices=tuple(NETWORKS), default=defaults.preset,
+                        help='network: ' + '; '.join(f'{name}: {network.summary}'
+                                                     for name, network in NETWORKS.items())
+                             + ' (the small ones on a coarse grid, for smoke tests) '
+                               '(default: %(default)s)')
     parser.add_argument('--sectors', type=int, choices=SECTOR_COUNTS, default=defaults.sectors,
                         help='sectors per sweep (default: %(default)s)')
     parser.add_argument('--context', choices=[m.value for m in ContextMode], default=defaults.context,

@@ -15,9 +15,8 @@ from tqdm import tqdm
 
 from polarstream.data.augment import GlobalAugmentation
 from polarstream.data.dataset import LidarKeyframeDataset
-from polarstream.models import (ContextMode, MemoryMode, ModelConfig, PolarStreamModel,
-                                cartesian_config, han_config, paper_config,
-                                small_cartesian_config, small_config, strobe_config)
+from polarstream.models import ContextMode, ModelConfig, PolarStreamModel
+from polarstream.models.registry import network_config, preset_defaults
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate, batch_to_device
 from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segmentation_label_counts
 from polarstream.train.csv_log import CsvLog
@@ -31,20 +30,19 @@ from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size
 from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
 
-POLAR_PRESETS = ('paper', 'small')
-CARTESIAN_PRESETS = ('cartesian', 'han', 'strobe', 'small-cartesian', 'small-han', 'small-strobe')
-PRESETS = POLAR_PRESETS + CARTESIAN_PRESETS
 LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
 STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds')
 EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
 LAST_CHECKPOINT = 'last.pt'
 
 
-@dataclass(frozen=True)
-class TrainOptions:
-    """Everything a run needs (the CLI fills it). ``batch_size`` is per process; ``max_steps``
-    stops early (smoke tests) without changing the schedule; ``eval_every`` 0 never evaluates.
-    ``context`` and ``nsweeps`` None take the preset's defaults (:func:`preset_defaults`)."""
+@dataclass(frozen=True, kw_only=True)
+class TrainOptions(OptimConfig):
+    """Everything a run needs (the CLI fills it): the optimiser's fields (:class:`OptimConfig`)
+    and these. ``preset`` names a network of :data:`~polarstream.models.registry.NETWORKS`;
+    ``batch_size`` is per process; ``max_steps`` stops early (smoke tests) without changing the
+    schedule; ``eval_every`` 0 never evaluates. ``context`` and ``nsweeps`` None take the
+    preset's defaults (:func:`~polarstream.models.registry.preset_defaults`)."""
 
     dataroot: str
     out: str
@@ -56,9 +54,6 @@ class TrainOptions:
     context: Optional[str] = None
     epochs: int = 20
     batch_size: int = 4
-    lr: float = 0.01
-    weight_decay: float = 0.01
-    grad_clip: float = 35.0
     workers: int = 2
     device: str = 'cpu'
     resume: Optional[str] = None
@@ -73,16 +68,6 @@ class TrainOptions:
     cache_dir: Optional[str] = None
 
 
-def preset_defaults(preset: str) -> Dict:
-    """``context`` and ``nsweeps`` of a preset: PolarStream's bidirectional context over 10
-    accumulated sweeps; the Cartesian baselines have no context padding, and STROBE reads one
-    sweep per cloud (it aggregates the past through its memory, paper §5.3)."""
-    if preset not in PRESETS:
-        raise ValueError(f'preset must be one of {PRESETS}, got {preset!r}')
-    context = ContextMode.BIDIRECTIONAL if preset in POLAR_PRESETS else ContextMode.NONE
-    return {'context': context.value, 'nsweeps': 1 if preset.endswith('strobe') else 10}
-
-
 def with_preset_defaults(options: TrainOptions) -> TrainOptions:
     """``options`` with ``context`` / ``nsweeps`` left at None set to the preset's defaults."""
     defaults = preset_defaults(options.preset)
@@ -93,25 +78,7 @@ def with_preset_defaults(options: TrainOptions) -> TrainOptions:
 def model_config(options: TrainOptions) -> ModelConfig:
     """The network of ``options.preset`` with the requested sectors and context."""
     options = with_preset_defaults(options)
-    context, n = ContextMode(options.context), options.sectors
-    if options.preset == 'paper':
-        return paper_config(n, context)
-    if options.preset == 'small':
-        return small_config(n, context)
-    if context != ContextMode.NONE:
-        raise ValueError(f'preset {options.preset!r} (Cartesian pillars) has no context padding: '
-                         f'use --context none, got {context.value!r}')
-    if options.preset == 'cartesian':
-        return cartesian_config(n)
-    if options.preset == 'han':
-        return han_config(n)
-    if options.preset == 'strobe':
-        return strobe_config(n)
-    if options.preset == 'small-cartesian':
-        return small_cartesian_config(n)
-    if options.preset == 'small-han':
-        return small_cartesian_config(n, MemoryMode.SECTOR_LSTM)
-    return small_cartesian_config(n, MemoryMode.SWEEP_MEMORY)
+    return network_config(options.preset, options.sectors, options.context)
 
 
 def _check(options: TrainOptions, info: ProcessInfo) -> None:
@@ -180,14 +147,12 @@ class Trainer:
         self.forward = (DistributedDataParallel(self.loss, device_ids=[info.local_rank]
                                                 if info.device.type == 'cuda' else None)
                         if info.distributed else self.loss)
-        self.optim = OptimConfig(lr=options.lr, weight_decay=options.weight_decay,
-                                 grad_clip=options.grad_clip)
         self.sample_classes = (visible_box_classes(self.dataset) if options.class_balanced
                                else None)
         self.steps_per_epoch = math.ceil(
             shard_size(len(self._epoch_order(0)), info.world_size) / options.batch_size)
-        self.optimizer = build_optimizer(self.model, self.optim)
-        self.schedule = build_schedule(self.optimizer, self.optim,
+        self.optimizer = build_optimizer(self.model, self.options)
+        self.schedule = build_schedule(self.optimizer, self.options,
                                        options.epochs * self.steps_per_epoch)
         self.progress = {'epoch': 0, 'batch_in_epoch': 0, 'step': 0,
                          'world_size': info.world_size}
@@ -220,7 +185,7 @@ class Trainer:
             raise FloatingPointError(f'non-finite loss at step {self.progress["step"]}: '
                                      f'{ {k: float(v) for k, v in losses.items()} }')
         losses['total'].backward()
-        grad_norm = clip_gradients(self.model, self.optim.grad_clip)
+        grad_norm = clip_gradients(self.model, self.options.grad_clip)
         self.optimizer.step()
         self.schedule.step()
         return mean_over_processes({**{k: losses[k] for k in LOSS_NAMES},

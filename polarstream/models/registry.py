@@ -1,0 +1,75 @@
+"""The networks by name: one table of config factories, read by ``polarstream train --preset``
+(and its ``--help``), the experiments and the benchmarks.
+
+A network is ``build(num_sectors, context) -> ModelConfig`` with its default context mode, the
+name of its narrow version on a coarse grid (smoke tests) and a line for ``--help``. Adding a
+network is one line of :data:`NETWORKS`.
+"""
+
+from typing import Callable, Dict, NamedTuple, Optional
+
+from polarstream.models.config import (ContextMode, MemoryMode, ModelConfig, cartesian_config,
+                                       han_config, paper_config, small_cartesian_config,
+                                       small_config, strobe_config)
+
+# Sweeps per cloud a network reads by default: PolarStream's 10; STROBE reads one sweep per
+# cloud (its memory aggregates the past, paper §5.3).
+DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
+
+
+class Network(NamedTuple):
+    """``build(num_sectors, context)``: the config; ``context``: the default context mode (none:
+    the network has no context padding); ``small``: the name of its narrow version."""
+
+    build: Callable[[int, ContextMode], ModelConfig]
+    context: ContextMode
+    small: str
+    summary: str
+
+
+POLAR, NONE = ContextMode.BIDIRECTIONAL, ContextMode.NONE
+NETWORKS: Dict[str, Network] = {
+    "paper": Network(paper_config, POLAR, "small", "PolarStream (the paper's network)"),
+    "small": Network(small_config, POLAR, "small", "a narrow PolarStream on a coarse grid"),
+    "cartesian": Network(lambda n, context: cartesian_config(n), NONE, "small-cartesian",
+                         "the paper's baseline on Cartesian pillars, sectors alone"),
+    "han": Network(lambda n, context: han_config(n), NONE, "small-han",
+                   "Han et al.: Cartesian pillars, an LSTM across the sectors of a sweep"),
+    "strobe": Network(lambda n, context: strobe_config(n), NONE, "small-strobe",
+                      "STROBE: Cartesian pillars, a memory of the previous sweep"),
+    "small-cartesian": Network(lambda n, context: small_cartesian_config(n), NONE,
+                               "small-cartesian", "a narrow cartesian"),
+    "small-han": Network(lambda n, context: small_cartesian_config(n, MemoryMode.SECTOR_LSTM),
+                         NONE, "small-han", "a narrow han"),
+    "small-strobe": Network(lambda n, context: small_cartesian_config(n, MemoryMode.SWEEP_MEMORY),
+                            NONE, "small-strobe", "a narrow strobe"),
+}
+
+
+def network(name: str) -> Network:
+    if name not in NETWORKS:
+        raise ValueError(f"preset must be one of {tuple(NETWORKS)}, got {name!r}")
+    return NETWORKS[name]
+
+
+def network_config(name: str, num_sectors: int,
+                   context: Optional[ContextMode] = None) -> ModelConfig:
+    """The network ``name`` streamed with ``num_sectors`` sectors and ``context`` (default: its
+    own); a network without context padding accepts only ``none``."""
+    entry = network(name)
+    context = entry.context if context is None else ContextMode(context)
+    if entry.context == NONE and context != NONE:
+        raise ValueError(f"preset {name!r} has no context padding: use --context none, got "
+                         f"{context.value!r}")
+    return entry.build(num_sectors, context)
+
+
+def default_nsweeps(config: ModelConfig) -> int:
+    """Sweeps per cloud of ``config``'s network: 1 for STROBE's sweep memory, else 10."""
+    return SWEEP_MEMORY_NSWEEPS if config.memory == MemoryMode.SWEEP_MEMORY else DEFAULT_NSWEEPS
+
+
+def preset_defaults(name: str) -> Dict:
+    """``context`` and ``nsweeps`` of the network ``name`` when a run leaves them open."""
+    context = network(name).context
+    return {"context": context.value, "nsweeps": default_nsweeps(network_config(name, 1, context))}
