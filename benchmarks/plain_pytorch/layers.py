@@ -18,11 +18,6 @@ def conv(x: torch.Tensor, module: nn.Conv2d) -> torch.Tensor:
     return F.conv2d(x, module.weight, module.bias, module.stride, module.padding)
 
 
-def conv_norm_relu(x: torch.Tensor, branch: nn.Sequential) -> torch.Tensor:
-    """Sequential(Conv2d, BatchNorm2d, ReLU) -> relu(bn(conv(x)))."""
-    return torch.relu(batch_norm(conv(x, branch[0]), branch[1]))
-
-
 def stratified_conv(x: torch.Tensor, module: RangeStratifiedConv2d) -> torch.Tensor:
     """Range-stratified conv as a loop over the S bands of ``x [B, C, H, W]`` along W: band s
     convolves its columns plus ``k // 2`` halo columns of the zero-padded map with kernel s."""

@@ -5,7 +5,6 @@ from typing import NamedTuple, Optional
 import numpy as np
 import torch
 
-from plain_pytorch.backbone import plain_backbone
 from plain_pytorch.heads import PlainDetectionHead, plain_segmentation
 from plain_pytorch.nms import PlainSweepNMS
 from plain_pytorch.padding import PlainStreamContext
@@ -35,6 +34,8 @@ class PlainSectorOutput(NamedTuple):
 class PlainPolarStream:
     """The sector-by-sector inference of ``model`` (its weights, eval mode) with plain ops.
 
+    The backbone is ``model``'s own module: its convs, norms and ReLUs are plain PyTorch, and
+    its context padding comes from :class:`~plain_pytorch.padding.PlainStreamContext`.
     Keeps the same stream state as :class:`~polarstream.streaming.StreamingRuntime`: the context
     padding state, the boxes kept so far in the sweep and the previous sweep's pose.
     """
@@ -72,7 +73,7 @@ class PlainPolarStream:
         pillars = plain_pillarize(canonical, self.sector_grid, self.model.pillar_net)
         self.timer.mark()
         self.context.begin_sector(sector, self.ego)
-        features = plain_backbone(pillars.canvas, self.model.backbone, self.context)
+        features = self.model.backbone(pillars.canvas, self.context)
         self.timer.mark()
         maps = self.detection_head(features)
         seg_logits = plain_segmentation(features, pillars.canvas, self.model.segmentation_head)

@@ -66,8 +66,10 @@ class PillarConfig:
 
 @dataclass(frozen=True)
 class BackboneConfig:
-    """PointPillars RPN: blocks of ``layers[b]`` 3x3 convs (the first with stride 2)."""
+    """The backbone: ``name`` picks its factory (:data:`polarstream.models.registry.BACKBONES`);
+    the PointPillars RPN has blocks of ``layers[b]`` 3x3 convs (the first with stride 2)."""
 
+    name: str = "rpn"
     layers: Tuple[int, ...] = (4, 6, 6)
     channels: Tuple[int, ...] = (128, 128, 256)
     upsample_channels: int = 128  # per block, concatenated at stride 4

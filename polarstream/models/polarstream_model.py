@@ -5,12 +5,12 @@ from typing import NamedTuple, Optional
 import torch
 from torch import nn
 
-from polarstream.models.backbone import (MemoryState, Padding, RPNBackbone, ZeroPadding,
-                                         memory_fusion)
+from polarstream.models.backbone import MemoryState, Padding, ZeroPadding
 from polarstream.models.config import ModelConfig
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import DetectionHead, DetectionMaps, SegmentationHead
 from polarstream.models.pillars import PillarFeatureNet, Pillars
+from polarstream.models.registry import build_backbone
 
 
 class SectorOutput(NamedTuple):
@@ -63,7 +63,9 @@ class SectorNetwork(nn.Module):
 class PolarStreamModel(SectorNetwork):
     """The whole network for ``config.sector_grid`` inputs (the full grid when n = 1).
 
-    The weights do not depend on ``num_sectors`` or ``context``; only the undistortion's position
+    The backbone is the one ``config.backbone.name`` names
+    (:data:`~polarstream.models.registry.BACKBONES`). The weights do not depend on
+    ``num_sectors`` or ``context``; only the undistortion's position
     code does (it is a non-persistent buffer built from the sector grid). A streaming baseline's
     memory (``config.memory``) adds its fusion weights to the backbone; its state is passed in
     (``memory``, from :func:`~polarstream.models.backbone.memory_state`).
@@ -74,8 +76,7 @@ class PolarStreamModel(SectorNetwork):
         self.config = config
         grid = config.sector_grid
         self.pillar_net = PillarFeatureNet(config.pillars)
-        self.backbone = RPNBackbone(self.pillar_net.out_channels, config.backbone,
-                                    memory_fusion(config))
+        self.backbone = build_backbone(self.pillar_net.out_channels, config)
         self.detection_head = DetectionHead(self.backbone.out_channels,
                                             grid_at_stride(grid, config.head_stride),
                                             config.detection)

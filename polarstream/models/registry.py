@@ -1,16 +1,29 @@
-"""The networks by name: one table of config factories, read by ``polarstream train --preset``
-(and its ``--help``), the experiments and the benchmarks.
+"""The networks and backbones by name: plain tables of factories.
 
-A network is ``build(num_sectors, context) -> ModelConfig`` with its default context mode, the
-name of its narrow version on a coarse grid (smoke tests) and a line for ``--help``. Adding a
-network is one line of :data:`NETWORKS`.
+:data:`NETWORKS` (read by ``polarstream train --preset`` and its ``--help``, the experiments and
+the benchmarks): ``build(num_sectors, context) -> ModelConfig`` with its default context mode,
+the name of its narrow version on a coarse grid (smoke tests) and a line for ``--help``.
+:data:`BACKBONES`: the backbone a config names (``config.backbone.name``). Adding either is one
+line here (and, for a backbone, its module).
 """
 
 from typing import Callable, Dict, NamedTuple, Optional
 
+from torch import nn
+
+from polarstream.models.backbone import RPNBackbone, memory_fusion
 from polarstream.models.config import (ContextMode, MemoryMode, ModelConfig, cartesian_config,
                                        han_config, paper_config, small_cartesian_config,
                                        small_config, strobe_config)
+
+# build(in_channels, config) -> the backbone: ``forward(canvas [B, Cin, H, W], padding, memory
+# state)`` -> features ``[B, out_channels, H / 4, W / 4]``, ``out_channels``, ``conv_strides``
+# (the canvas stride of each 3x3 conv's input, for its context padding) and, to be folded by
+# :func:`~polarstream.models.inference.inference_model`, ``inference_form(memory_format)``.
+BACKBONES: Dict[str, Callable[[int, ModelConfig], nn.Module]] = {
+    "rpn": lambda in_channels, config: RPNBackbone(in_channels, config.backbone,
+                                                   memory_fusion(config)),
+}
 
 # Sweeps per cloud a network reads by default: PolarStream's 10; STROBE reads one sweep per
 # cloud (its memory aggregates the past, paper §5.3).
@@ -73,3 +86,11 @@ def preset_defaults(name: str) -> Dict:
     """``context`` and ``nsweeps`` of the network ``name`` when a run leaves them open."""
     context = network(name).context
     return {"context": context.value, "nsweeps": default_nsweeps(network_config(name, 1, context))}
+
+
+def build_backbone(in_channels: int, config: ModelConfig) -> nn.Module:
+    """The backbone ``config.backbone.name`` for a canvas of ``in_channels``."""
+    name = config.backbone.name
+    if name not in BACKBONES:
+        raise ValueError(f"backbone must be one of {tuple(BACKBONES)}, got {name!r}")
+    return BACKBONES[name](in_channels, config)

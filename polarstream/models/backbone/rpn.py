@@ -5,28 +5,12 @@ from typing import List, Optional
 import torch
 from torch import nn
 
+from polarstream.models.backbone.conv_block import PaddedConvBlock
 from polarstream.models.backbone.memory import MemoryState
 from polarstream.models.backbone.padding import Padding
+from polarstream.models.backbone.rpn_inference import InferenceBackbone
 from polarstream.models.config import BackboneConfig
-
-
-class PaddedConvBlock(nn.Module):
-    """3x3 convs (the first with ``stride``), each fed by ``padding`` and followed by BN + ReLU."""
-
-    def __init__(self, in_channels: int, out_channels: int, num_convs: int, stride: int,
-                 eps: float, momentum: float):
-        super().__init__()
-        self.convs = nn.ModuleList(
-            nn.Conv2d(in_channels if i == 0 else out_channels, out_channels, 3,
-                      stride=stride if i == 0 else 1, padding=0, bias=False)
-            for i in range(num_convs))
-        self.norms = nn.ModuleList(nn.BatchNorm2d(out_channels, eps=eps, momentum=momentum)
-                                   for _ in range(num_convs))
-
-    def forward(self, x: torch.Tensor, padding: Padding, first_layer: int) -> torch.Tensor:
-        for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
-            x = torch.relu(norm(conv(padding(first_layer + i, x))))
-        return x
+from polarstream.nn.fold_chain import require_type
 
 
 def _conv_norm_relu(conv: nn.Module, channels: int, eps: float, momentum: float) -> nn.Module:
@@ -77,3 +61,10 @@ class RPNBackbone(nn.Module):
                 x = self.fusion(index, x, state)
             outputs.append(x)
         return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)
+
+    def inference_form(self, memory_format: torch.memory_format) -> InferenceBackbone:
+        """This backbone (eval mode, without memory fusion) with every batch norm folded into
+        its conv, laid out in ``memory_format``; raises ``TypeError`` for a subclass or a memory
+        fusion, which it does not cover."""
+        require_type(self, RPNBackbone, "backbone")
+        return InferenceBackbone(self, memory_format)

@@ -9,8 +9,7 @@ from torch import nn
 
 from polarstream.models.heads import DetectionHead, DetectionMaps, SegmentationHead
 from polarstream.models.heads.undistortion import FeatureUndistortion
-from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
-                                                 require_type)
+from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
 
 
 class PrecomputedUndistortion(nn.Module):

@@ -8,13 +8,13 @@ autocast), the conv stack in channels_last, and float32 head outputs for decodin
 import copy
 
 import torch
+from torch import nn
 
 from polarstream.models.config import ModelConfig
-from polarstream.models.inference.backbone import InferenceBackbone
 from polarstream.models.inference.heads import InferenceDetectionHead, InferenceSegmentationHead
-from polarstream.models.inference.layers import require_children, require_type
 from polarstream.models.inference.pillars import InferencePillarNet
 from polarstream.models.polarstream_model import PolarStreamModel, SectorNetwork
+from polarstream.nn.fold_chain import require_children, require_type
 
 PRECISIONS = {"fp64": torch.float64, "fp32": torch.float32, "bf16": torch.bfloat16,
               "fp16": torch.float16}
@@ -33,7 +33,7 @@ class InferencePolarStream(SectorNetwork):
     """
 
     def __init__(self, config: ModelConfig, pillar_net: InferencePillarNet,
-                 backbone: InferenceBackbone, detection_head: InferenceDetectionHead,
+                 backbone: nn.Module, detection_head: InferenceDetectionHead,
                  segmentation_head: InferenceSegmentationHead):
         super().__init__()
         self.config = config
@@ -83,7 +83,7 @@ def inference_model(model: PolarStreamModel, dtype: torch.dtype = torch.float32,
     output_dtype = torch.promote_types(dtype, torch.float32)
     result = InferencePolarStream(
         model.config, InferencePillarNet(source.pillar_net),
-        InferenceBackbone(source.backbone, memory_format),
+        backbone_inference_form(source.backbone, memory_format),
         InferenceDetectionHead(source.detection_head, output_dtype, memory_format),
         InferenceSegmentationHead(source.segmentation_head, output_dtype, memory_format))
     result = result.to(device=device, dtype=dtype).eval()
@@ -93,3 +93,12 @@ def inference_model(model: PolarStreamModel, dtype: torch.dtype = torch.float32,
     result.requires_grad_(False)
     return result
 
+
+def backbone_inference_form(backbone: nn.Module, memory_format: torch.memory_format) -> nn.Module:
+    """The backbone's own inference form: ``backbone.inference_form(memory_format)``, a module
+    with the backbone's ``forward(canvas, padding, state)``, ``out_channels`` and
+    ``conv_strides``. A backbone that declares none raises ``TypeError``."""
+    if not callable(getattr(backbone, "inference_form", None)):
+        raise TypeError(f"backbone {type(backbone).__name__} declares no inference_form; the "
+                        "inference form folds only backbones that do")
+    return backbone.inference_form(memory_format)

@@ -5,8 +5,7 @@ from typing import Optional
 import torch
 from torch import nn
 
-from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
-                                                 require_type)
+from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
 from polarstream.models.pillars import PillarFeatureNet, Pillars
 from polarstream.models.pillars.pillar_net import pillar_canvas
 from polarstream.ops import Grid

@@ -5,10 +5,9 @@ from typing import Any, Tuple
 import torch
 from torch import nn
 
-from polarstream.models.backbone import Padding, RPNBackbone
-from polarstream.models.backbone.rpn import PaddedConvBlock
-from polarstream.models.inference.layers import (fold_chain, parameter_dtype, require_children,
-                                                 require_type)
+from polarstream.models.backbone.conv_block import PaddedConvBlock
+from polarstream.models.backbone.padding import Padding
+from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
 
 
 class InferenceBackbone(nn.Module):
@@ -20,9 +19,8 @@ class InferenceBackbone(nn.Module):
     the canvas is cast to the weights' dtype and ``memory_format`` on entry.
     """
 
-    def __init__(self, backbone: RPNBackbone, memory_format: torch.memory_format):
+    def __init__(self, backbone: nn.Module, memory_format: torch.memory_format):
         super().__init__()
-        require_type(backbone, RPNBackbone, "backbone")
         if getattr(backbone, "fusion", None) is not None:
             raise TypeError(f"backbone has a memory fusion ({type(backbone.fusion).__name__}, a "
                             "streaming baseline's); the inference form supports the backbone "
