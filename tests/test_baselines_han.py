@@ -7,11 +7,10 @@ import pytest
 import torch
 
 from model_fixtures import canonical_sectors, lidar_points
-from polarstream.data.sectors import slice_points
+from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import (ContextMode, MemoryMode, PolarStreamModel, small_cartesian_config,
                                 small_config)
 from polarstream.models.backbone import SectorLSTMState, ZeroPadding, memory_state
-from polarstream.models.geometry import rotate_xy, sector_angle
 from polarstream.streaming import StreamingRuntime
 from model_fixtures import one_thread  # noqa: F401  (fixture)
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from model_fixtures import lidar_points, pose
-from polarstream.data.sectors import slice_points
+from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config
 from polarstream.models.backbone import memory_state
-from polarstream.models.geometry import grid_at_stride, rotate_xy, sector_angle
+from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import SweepDetections, decode_detections
 from polarstream.streaming import StreamingRuntime

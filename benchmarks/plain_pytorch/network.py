@@ -9,8 +9,9 @@ from plain_pytorch.heads import PlainDetectionHead, plain_segmentation
 from plain_pytorch.nms import PlainSweepNMS
 from plain_pytorch.padding import PlainStreamContext
 from plain_pytorch.pillars import plain_pillarize
+from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import PolarStreamModel
-from polarstream.models.geometry import grid_at_stride, rotate_xy, sector_angle
+from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import DetectionMaps
 from polarstream.models.postprocess import Detections, decode_detections
 from polarstream.streaming.runtime import ego_motion

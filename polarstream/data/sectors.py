@@ -9,15 +9,18 @@ Each sector is processed in the canonical frame of sector 0: x, y rotated by -i*
 velocity likewise, and theta_canonical = theta - i*D (not re-wrapped, so it always lies in sector
 0's azimuth range).
 """
+import math
 from dataclasses import dataclass
-from typing import List, Sequence
+from typing import List, Sequence, TypeVar
 
 import numpy as np
+import torch
 
 THETA_MIN = -3.1488
 THETA_RANGE = 6.2976
 SECTOR_COUNTS = (1, 2, 4, 8, 16, 32)
 FEATURES = ('r', 'theta', 'z', 'x', 'y', 'intensity', 'time_lag')
+ArrayOrTensor = TypeVar('ArrayOrTensor', np.ndarray, torch.Tensor)
 
 
 def sector_width(num_sectors: int) -> float:
@@ -33,10 +36,21 @@ def sector_of(theta: np.ndarray, num_sectors: int) -> np.ndarray:
     return np.clip(np.floor((np.asarray(theta, float) - THETA_MIN) / width), 0, num_sectors - 1).astype(np.int64)
 
 
-def rotate_xy(xy: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate (N, 2) points or vectors counter-clockwise by angle (rad)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]], axis=1).astype(xy.dtype)
+def sector_angle(sector: int, num_sectors: int) -> float:
+    """Rotation (rad, CCW) from the canonical frame of sector 0 to the frame of ``sector``."""
+    return sector * sector_width(num_sectors) if num_sectors > 1 else 0.0
+
+
+def rotate_xy(xy: ArrayOrTensor, angle: float) -> ArrayOrTensor:
+    """Rotates the (x, y) of the last dimension of ``xy [..., 2]`` (points or vectors, a numpy
+    array or a torch tensor) counter-clockwise by ``angle`` (rad); the result has ``xy``'s dtype.
+    An array is rotated in float64, a tensor in its own dtype."""
+    x, y = xy[..., 0], xy[..., 1]
+    if isinstance(xy, np.ndarray):
+        c, s = np.cos(angle), np.sin(angle)
+        return np.stack([c * x - s * y, s * x + c * y], axis=-1).astype(xy.dtype)
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.stack((c * x - s * y, s * x + c * y), dim=-1)
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:

@@ -1,12 +1,10 @@
-"""Cell geometry of pillar grids at any stride: cell centres, reference points, sector rotation."""
+"""Cell geometry of pillar grids at any stride: the grid of a feature map, cell centres."""
 
-import math
 from dataclasses import replace
 from typing import NamedTuple
 
 import torch
 
-from polarstream.data.sectors import sector_width
 from polarstream.ops import Grid
 
 
@@ -43,15 +41,3 @@ def cell_centres(grid: Grid, dtype=torch.float32, device=None) -> CellCentres:
         y = (grid.y_bounds[0] + row * dy).expand(rows, cols)
         r, theta = torch.hypot(x, y), torch.atan2(y, x)
     return CellCentres(*(t.to(dtype).contiguous() for t in (x, y, r, theta)))
-
-
-def sector_angle(sector: int, num_sectors: int) -> float:
-    """Rotation (rad, CCW) from the canonical frame of sector 0 to the frame of ``sector``."""
-    return sector * sector_width(num_sectors) if num_sectors > 1 else 0.0
-
-
-def rotate_xy(xy: torch.Tensor, angle: float) -> torch.Tensor:
-    """Rotates the last dimension (x, y) of ``xy [..., 2]`` counter-clockwise by ``angle``."""
-    c, s = math.cos(angle), math.sin(angle)
-    x, y = xy[..., 0], xy[..., 1]
-    return torch.stack((c * x - s * y, s * x + c * y), dim=-1)

@@ -29,9 +29,10 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 import torch
 
+from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
 from polarstream.models.backbone import memory_state
-from polarstream.models.geometry import grid_at_stride, rotate_xy, sector_angle
+from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,
                                             decode_detections, panoptic_ids)

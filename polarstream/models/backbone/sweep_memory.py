@@ -24,9 +24,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import torch
 from torch import nn
 
-from polarstream.data.sectors import THETA_MIN, sector_width
+from polarstream.data.sectors import THETA_MIN, rotate_xy, sector_width
 from polarstream.models.config import BackboneConfig, SweepMemoryConfig
-from polarstream.models.geometry import cell_centres, rotate_xy
+from polarstream.models.geometry import cell_centres
 from polarstream.ops import CartesianGrid
 
 SNAP = 1e-6  # cells

@@ -4,8 +4,9 @@ from typing import List, NamedTuple
 
 import torch
 
+from polarstream.data.sectors import rotate_xy
 from polarstream.models.config import PostprocessConfig
-from polarstream.models.geometry import cell_centres, rotate_xy
+from polarstream.models.geometry import cell_centres
 from polarstream.models.heads.detection import DetectionMaps
 from polarstream.ops import Grid
 
