@@ -72,7 +72,7 @@ def reference_segment_sum(feats, inverse, num_pillars):
 
 
 def reference_decorations(points, inverse, coords, grid: Grid):
-    """[N, 14 + E] float64 decorations (the layout documented in polarstream.ops.decorations)."""
+    """[N, 14 + E] float64 decorations (the layout documented in polarstream.ops.pillar_decorations)."""
     points = np.asarray(points, np.float64)
     n = len(points)
     x, y, z = points[:, 0], points[:, 1], points[:, 2]

@@ -89,7 +89,7 @@ def test_no_import_runs_up_the_layers():
 @pytest.mark.parametrize("module, expected", [
     ("polarstream.cli", COMMANDS), ("polarstream.streaming.cli", COMMANDS),
     ("polarstream.streaming.dataset_stream", "applications"),
-    ("polarstream.streaming.runtime", "streaming runtime"), ("polarstream.ops.nms", "ops"),
+    ("polarstream.streaming.runtime", "streaming runtime"), ("polarstream.ops.nms_bev", "ops"),
     ("polarstream", "ops")])
 def test_layer_of_a_module(module, expected):
     assert layer(module) == expected

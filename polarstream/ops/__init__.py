@@ -6,17 +6,17 @@ have autograd formulas; box IoU and the NMS ops have no gradient.
 """
 
 from polarstream.ops._library import cuda_kernels_built
-from polarstream.ops.boxes import box_iou_bev
-from polarstream.ops.canvas import scatter_to_canvas
+from polarstream.ops.box_iou_bev import box_iou_bev
 from polarstream.ops.context_pad import context_pad, warped_rows
-from polarstream.ops.decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
 from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
 from polarstream.ops.mmcv_compat import box_iou_rotated, nms_rotated
-from polarstream.ops.nms import nms_bev
+from polarstream.ops.nms_bev import nms_bev
+from polarstream.ops.pillar_decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
 from polarstream.ops.pillar_index import PillarIndex, pillar_index
 from polarstream.ops.range_stratified_norm import range_stratified_norm
+from polarstream.ops.scatter_to_canvas import scatter_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
                                          stateful_nms)
 

@@ -17,8 +17,8 @@ from typing import Optional, Tuple
 
 import torch
 
-from polarstream.ops.boxes import box_iou_bev
-from polarstream.ops.nms import nms_bev
+from polarstream.ops.box_iou_bev import box_iou_bev
+from polarstream.ops.nms_bev import nms_bev
 
 
 def _to_bev(boxes: torch.Tensor, clockwise: bool, name: str) -> torch.Tensor:

@@ -5,7 +5,7 @@ from typing import NamedTuple, Optional
 import torch
 
 from polarstream.ops._library import ops
-from polarstream.ops.nms import nms_bev
+from polarstream.ops.nms_bev import nms_bev
 
 MODES = ("union", "fixed", "sector")
 
