@@ -1,5 +1,6 @@
-"""Shared fixtures: a fresh random seed per test, or per module for module-scoped fixtures
-(printed, so a failure can be replayed with POLARSTREAM_SEED=<seed>), and the devices to run on."""
+"""Fixtures shared by every test group: a fresh random seed per test, or per module for
+module-scoped fixtures (printed, so a failure can be replayed with POLARSTREAM_SEED=<seed>); the
+tiny synthetic dataset (``data_fixtures``); one intra-op thread (``model_fixtures``)."""
 
 import os
 import random
@@ -8,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+from data_fixtures import cache_dir, tiny_dataroot, tiny_nusc  # noqa: F401  (fixtures)
+from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 
 def _fresh_seed() -> int:
@@ -32,6 +34,3 @@ def module_seed():
 @pytest.fixture
 def rng(seed):
     return np.random.default_rng(seed)
-
-
-requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")

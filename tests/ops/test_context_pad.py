@@ -1,0 +1,139 @@
+"""context_pad against slicing + torch.cat + F.pad; gradients, layouts, dtypes, compile, bad input."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from polarstream import ops
+from devices import DEVICES, requires_cuda
+
+DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
+
+
+def reference(x, trailing, leading, p, q):
+    """Independent reference: zero rows for missing sources, cat along H, zero-pad W."""
+    b, c, _, w = x.shape
+    zeros = x.new_zeros(b, c, p, w)
+    rows = [zeros if trailing is None else trailing, x, zeros if leading is None else leading]
+    return F.pad(torch.cat(rows, dim=2), (q, q))
+
+
+def make(shape, p, dtype, device, channels_last=False):
+    b, c, h, w = shape
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    x = torch.randn(b, c, h, w, device=device).to(dtype).contiguous(memory_format=fmt)
+    t = torch.randn(b, c, p, w, device=device).to(dtype).contiguous(memory_format=fmt)
+    l = torch.randn(b, c, p, w, device=device).to(dtype).contiguous(memory_format=fmt)
+    return x, t, l
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("sources", ["both", "trailing", "leading", "none"])
+def test_matches_reference(seed, device, dtype, channels_last, sources):
+    x, t, l = make((2, 8, 5, 7), 1, dtype, device, channels_last)
+    t = t if sources in ("both", "trailing") else None
+    l = l if sources in ("both", "leading") else None
+    out = ops.context_pad(x, t, l, 1, 1)
+    torch.testing.assert_close(out, reference(x, t, l, 1, 1), rtol=0, atol=0)
+    assert out.is_contiguous(memory_format=torch.channels_last if channels_last
+                             else torch.contiguous_format)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("pads", [(0, 0), (2, 0), (0, 3), (3, 2)])
+def test_other_pad_sizes(seed, device, pads):
+    p, q = pads
+    x, t, l = make((1, 3, 4, 6), p, torch.float32, device)
+    torch.testing.assert_close(ops.context_pad(x, t, l, p, q), reference(x, t, l, p, q),
+                               rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_self_padding_is_circular(seed, device):
+    # One sector holding the whole sweep: trailing = its last rows, leading = its first rows.
+    x = torch.randn(2, 4, 9, 6, device=device)
+    out = ops.context_pad(x, x[:, :, -2:], x[:, :, :2], 2, 1)
+    circular = F.pad(F.pad(x, (0, 0, 2, 2), mode="circular"), (1, 1))
+    torch.testing.assert_close(out, circular, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_non_contiguous_and_mixed_layout_sources(seed, device):
+    big = torch.randn(2, 6, 10, 14, device=device)
+    x = big[:, ::2, 1:6, ::2]                                   # strided view
+    t = torch.randn(2, 3, 1, 7, device=device).contiguous(memory_format=torch.channels_last)
+    l = torch.randn(2, 7, 1, 3, device=device).permute(0, 3, 2, 1)  # transposed strides
+    torch.testing.assert_close(ops.context_pad(x, t, l), reference(x, t, l, 1, 1), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_empty_and_nonfinite(device):
+    for shape in [(0, 3, 4, 5), (2, 0, 4, 5), (2, 3, 0, 5), (2, 3, 4, 0)]:
+        x = torch.randn(shape, device=device)
+        assert torch.equal(ops.context_pad(x), reference(x, None, None, 1, 1))
+    x = torch.tensor([float("nan"), float("inf"), -float("inf"), 1.0], device=device).view(1, 1, 2, 2)
+    t = torch.full((1, 1, 1, 2), float("nan"), device=device)
+    torch.testing.assert_close(ops.context_pad(x, t), reference(x, t, None, 1, 1), equal_nan=True,
+                               rtol=0, atol=0)
+
+
+def test_gradients_reach_every_source(seed):
+    x, t, l = make((2, 3, 4, 5), 2, torch.float64, "cpu")
+    for source in (x, t, l):
+        source.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, b, c: ops.context_pad(a, b, c, 2, 1), (x, t, l))
+    assert torch.autograd.gradcheck(lambda a, b: ops.context_pad(a, None, b, 2, 0), (x, l))
+
+
+def test_opcheck(seed):
+    x, t, l = make((2, 3, 4, 5), 1, torch.float32, "cpu")
+    for args in [(x, t, l, 1, 1), (x, None, l, 1, 2), (x, t, None, 1, 0)]:
+        torch.library.opcheck(torch.ops.polarstream.context_pad, args)
+    xc, tc, lc = make((2, 3, 4, 5), 1, torch.float32, "cpu", channels_last=True)
+    torch.library.opcheck(torch.ops.polarstream.context_pad, (xc.requires_grad_(), tc, lc, 1, 1))
+
+
+def test_compile_fullgraph(seed):
+    x, t, l = make((1, 4, 6, 8), 1, torch.float32, "cpu")
+    compiled = torch.compile(lambda a, b, c: ops.context_pad(a, b, c) * 2, fullgraph=True)
+    torch.testing.assert_close(compiled(x, t, l), reference(x, t, l, 1, 1) * 2)
+
+
+def test_bad_input_names_the_argument():
+    x = torch.randn(1, 2, 3, 4)
+    with pytest.raises(RuntimeError, match="trailing must be"):
+        ops.context_pad(x, torch.randn(1, 2, 2, 4))
+    with pytest.raises(RuntimeError, match="leading must be"):
+        ops.context_pad(x, None, torch.randn(1, 3, 1, 4))
+    with pytest.raises(RuntimeError, match="leading must be"):
+        ops.context_pad(x, None, torch.randn(1, 2, 1, 4, dtype=torch.float64))
+    with pytest.raises(RuntimeError, match="x must have 4"):
+        ops.context_pad(torch.randn(2, 3, 4))
+    with pytest.raises(RuntimeError, match="x must be a floating"):
+        ops.context_pad(torch.ones(1, 2, 3, 4, dtype=torch.long))
+    with pytest.raises(RuntimeError, match="pad_rows must be non-negative"):
+        ops.context_pad(x, pad_rows=-1)
+
+
+@requires_cuda
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("shape", [(2, 64, 16, 128), (1, 3, 5, 7), (1, 6, 2, 33)])
+def test_cuda_matches_cpu(seed, dtype, channels_last, shape):
+    x, t, l = make(shape, 1, dtype, "cpu", channels_last)
+    cpu = ops.context_pad(x, t, l)
+    gpu = ops.context_pad(x.cuda(), t.cuda(), l.cuda())
+    torch.testing.assert_close(gpu.cpu(), cpu, rtol=0, atol=0)
+    assert gpu.stride() == cpu.stride()
+
+
+@requires_cuda
+def test_cuda_gradients_and_misaligned_sources(seed):
+    x, t, l = make((2, 8, 4, 12), 1, torch.float64, "cuda")
+    for source in (x, t, l):
+        source.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, b, c: ops.context_pad(a, b, c), (x, t, l))
+    flat = torch.randn(1 + 2 * 8 * 12, device="cuda", dtype=torch.float64)[1:].view(2, 8, 1, 12)  # offset storage
+    torch.testing.assert_close(ops.context_pad(x.detach(), flat), reference(x.detach(), flat, None, 1, 1))

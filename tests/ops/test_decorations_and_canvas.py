@@ -1,0 +1,93 @@
+"""pillar_decorations and scatter_to_canvas against NumPy references, gradients, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from polarstream import ops
+from pillar_reference import random_cloud, reference_decorations
+from devices import DEVICES
+
+GRIDS = [ops.PAPER_POLAR_GRID, ops.PAPER_CARTESIAN_GRID, ops.PAPER_POLAR_GRID.sector(4, 3)]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("grid", GRIDS, ids=["polar", "cartesian", "sector"])
+@pytest.mark.parametrize("num_extra", [0, 2])
+def test_decorations_match_reference(rng, device, grid, num_extra):
+    points = torch.from_numpy(random_cloud(rng, 6000, num_extra)).double().to(device)
+    index = ops.pillar_index(points, grid)
+    got = ops.pillar_decorations(points, index, grid)
+    want = reference_decorations(points.cpu().numpy(), index.inverse.cpu().numpy(),
+                                 index.coords.cpu().numpy(), grid)
+    assert got.shape == (6000, 14 + num_extra)
+    np.testing.assert_allclose(got.cpu().numpy(), want, rtol=1e-9, atol=1e-9)
+    assert (index.inverse == -1).any() and (got[index.inverse == -1, 5 + num_extra:] == 0).all()
+
+
+def test_paper_layout_has_16_channels(rng):
+    points = torch.from_numpy(random_cloud(rng, 100, num_extra=2))
+    index = ops.pillar_index(points, ops.PAPER_POLAR_GRID)
+    feats = ops.pillar_decorations(points, index, ops.PAPER_POLAR_GRID)
+    assert feats.shape[1] == 16 == len(ops.RAW_CHANNELS) + 2 + len(ops.RELATIVE_CHANNELS)
+    assert feats.dtype == torch.float32
+
+
+@pytest.mark.parametrize("grid", GRIDS[:2], ids=["polar", "cartesian"])
+def test_decorations_gradcheck(rng, grid):
+    # A few tight clusters so that pillars hold several points.
+    centres = rng.uniform(-30, 30, (5, 3)) * [1, 1, 0.05]
+    points = np.concatenate([c + rng.normal(0, 0.02, (6, 3)) for c in centres])
+    points = np.column_stack([points, rng.random((len(points), 2))])
+    points = torch.from_numpy(points).requires_grad_()
+    index = ops.pillar_index(points.detach(), grid)
+    assert index.counts.max() > 1
+    assert torch.autograd.gradcheck(lambda p: ops.pillar_decorations(p, index, grid), (points,))
+
+
+def test_decorations_bad_input():
+    points = torch.zeros(3, 5)
+    index = ops.pillar_index(points, ops.PAPER_POLAR_GRID)
+    with pytest.raises(RuntimeError, match="inverse must have one entry per point"):
+        ops.pillar_decorations(points[:2], index, ops.PAPER_POLAR_GRID)
+    bad = index._replace(inverse=torch.tensor([0, 0, 0]))
+    with pytest.raises(RuntimeError, match="inverse must be -1 or in"):
+        ops.pillar_decorations(points, bad, ops.PAPER_POLAR_GRID)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.bfloat16, torch.float64])
+def test_canvas_matches_reference(rng, device, channels_last, dtype):
+    batch = rng.integers(0, 3, 8000)
+    points = torch.from_numpy(random_cloud(rng, 8000))
+    index = ops.pillar_index(points, ops.PAPER_POLAR_GRID, torch.from_numpy(batch))
+    feats = torch.randn(index.num_pillars, 40, dtype=dtype)
+    canvas = ops.scatter_to_canvas(feats.to(device), index.coords.to(device), 3, 512, 512,
+                                   channels_last)
+    want = np.zeros((3, 40, 512, 512))
+    c = index.coords.long().numpy()
+    want[c[:, 0], :, c[:, 1], c[:, 2]] = feats.double().numpy()
+    np.testing.assert_array_equal(canvas.cpu().double().numpy(), want)
+    assert canvas.is_contiguous(memory_format=torch.channels_last if channels_last
+                                else torch.contiguous_format)
+
+
+def test_canvas_gradcheck(rng):
+    coords = torch.tensor([[0, 1, 2], [1, 0, 0], [0, 3, 1]], dtype=torch.int32)
+    feats = torch.randn(3, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda f: ops.scatter_to_canvas(f, coords, 2, 4, 3), (feats,))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_canvas_bad_input(device):
+    feats = torch.zeros(2, 3, device=device)
+    coords = torch.tensor([[0, 0, 0], [0, 4, 0]], dtype=torch.int32, device=device)
+    with pytest.raises(RuntimeError, match="outside the canvas"):
+        ops.scatter_to_canvas(feats, coords, 1, 4, 4)
+    with pytest.raises(RuntimeError, match="same M"):
+        ops.scatter_to_canvas(feats[:1], coords, 1, 8, 8)
+    with pytest.raises(RuntimeError, match=r"coords must be \[M, 3\]"):
+        ops.scatter_to_canvas(feats, coords[:, :2], 1, 8, 8)
+    empty = ops.scatter_to_canvas(feats[:0], coords[:0], 2, 3, 3)
+    assert empty.shape == (2, 3, 3, 3) and empty.abs().sum() == 0

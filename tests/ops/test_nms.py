@@ -1,0 +1,167 @@
+"""nms_bev against the greedy Python reference, threshold edges, ties, class awareness, errors."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import box_reference as ref
+from devices import DEVICES, requires_cuda
+from polarstream.ops import box_iou_bev, nms_bev
+
+
+def unambiguous_case(rng, n, threshold, spread, num_labels=1, seven=False):
+    """Random boxes, scores and labels with no pair IoU within 1e-5 of the threshold."""
+    while True:
+        boxes = torch.from_numpy(ref.random_boxes(rng, n, spread, seven)).float()
+        iou = ref.iou_matrix(boxes.double(), boxes.double())
+        if ref.unambiguous(iou, threshold):
+            scores = torch.from_numpy(rng.uniform(0, 1, n)).float()
+            labels = torch.from_numpy(rng.integers(0, num_labels, n))
+            return boxes, scores, labels, iou
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("threshold", [0.01, 0.1, 0.5, 0.9])
+def test_agnostic_matches_greedy_reference(rng, device, threshold):
+    boxes, scores, _, iou = unambiguous_case(rng, 300, threshold, spread=15)
+    keep = nms_bev(boxes.to(device), scores.to(device), threshold)
+    assert keep.dtype == torch.long and keep.device.type == device
+    assert keep.tolist() == ref.greedy_nms(iou, scores.numpy(), threshold)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_class_aware_matches_reference_and_per_class_runs(rng, device):
+    boxes, scores, labels, iou = unambiguous_case(rng, 400, 0.1, spread=12, num_labels=4, seven=True)
+    keep = nms_bev(boxes.to(device), scores.to(device), 0.1, labels.to(device)).cpu()
+    assert keep.tolist() == ref.greedy_nms(iou, scores.numpy(), 0.1, labels.numpy())
+    # Equivalent to NMS of each class alone, merged by rank.
+    merged = []
+    for c in range(4):
+        idx = torch.nonzero(labels == c).flatten()
+        merged += idx[nms_bev(boxes[idx], scores[idx], 0.1)].tolist()
+    rank = {int(i): r for r, i in enumerate(ref.rank_order(scores.numpy()))}
+    assert keep.tolist() == sorted(merged, key=rank.__getitem__)
+    # int32 labels behave like int64.
+    assert nms_bev(boxes, scores, 0.1, labels.int()).tolist() == keep.tolist()
+
+
+def threshold_edge_case(rng, threshold, pairs=500):
+    """`pairs` pairs (A, B) far apart from other pairs; B overlaps A at IoU threshold +- 1e-5 in
+    float64, then the boxes are rounded to fp32 and the exact IoU of the rounded boxes decides."""
+    side = int(math.ceil(math.sqrt(pairs)))
+    cells = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:pairs]
+    centre = (cells - side / 2) * 12.0  # a pair lies within 5.6 m of its cell centre
+    length = rng.uniform(2.0, 4.0, pairs)
+    width = rng.uniform(0.8, 2.0, pairs)
+    yaw = rng.uniform(-np.pi, np.pi, pairs)
+    target = threshold + rng.choice([-1e-5, 1e-5], pairs)
+    along = rng.random(pairs) < 0.5  # shift along the heading or across it
+    extent = np.where(along, length, width)
+    shift = extent * (1 - target) / (1 + target)  # same-size boxes: IoU = (e - d) / (e + d)
+    direction = np.where(along, yaw, yaw + np.pi / 2)
+    a = np.stack([centre[:, 0], centre[:, 1], length, width, yaw], 1)
+    b = a.copy()
+    b[:, 0] += shift * np.cos(direction)
+    b[:, 1] += shift * np.sin(direction)
+    boxes = torch.from_numpy(np.concatenate([a, b])).float()
+    exact = ref.overlap_pairs(boxes[:pairs].double(), boxes[pairs:].double())
+    scores = torch.from_numpy(rng.uniform(0.5, 1.0, 2 * pairs)).float()
+    scores[pairs:] = scores[:pairs] * 0.9  # A outranks its B
+    return boxes, scores, exact
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("threshold", [0.1, 0.5])
+def test_threshold_plus_minus_1e5(rng, device, threshold):
+    pairs = 500
+    boxes, scores, exact = threshold_edge_case(rng, threshold, pairs)
+    decided = np.abs(exact - threshold) > 1e-6  # fp32 rounding of the inputs left a clear side
+    assert decided.mean() > 0.8
+    assert (exact[decided] > threshold).mean() > 0.3 and (exact[decided] < threshold).mean() > 0.3
+    keep = set(nms_bev(boxes.to(device), scores.to(device), threshold).tolist())
+    assert set(range(pairs)) <= keep
+    b_kept = np.array([pairs + i in keep for i in range(pairs)])
+    np.testing.assert_array_equal(b_kept[decided], exact[decided] < threshold)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_ties_are_stable_by_index(device):
+    boxes = torch.tensor([[0, 0, 2, 2, 0.0]] * 4 + [[10, 0, 2, 2, 0.0]] * 3)
+    scores = torch.tensor([0.5, 0.7, 0.7, 0.5, 0.7, 0.7, 0.1])
+    keep = nms_bev(boxes.to(device), scores.to(device), 0.5).tolist()
+    assert keep == [1, 4]
+    # -0.0 and +0.0 tie; NaN ranks last but its box still suppresses nothing above it.
+    scores = torch.tensor([-0.0, 0.0, math.nan, 0.2, -1.0, math.nan, -math.inf])
+    far = boxes.clone()
+    far[:, 0] = torch.arange(7) * 10.0
+    assert nms_bev(far.to(device), scores.to(device), 0.5).tolist() == [3, 0, 1, 4, 6, 2, 5]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_degenerate_boxes_and_sizes(device):
+    empty = torch.zeros(0, 5, device=device)
+    assert nms_bev(empty, torch.zeros(0, device=device), 0.1).shape == (0,)
+    one = torch.tensor([[1.0, 2, 3, 4, 5]], device=device)
+    assert nms_bev(one, torch.ones(1, device=device), 0.1).tolist() == [0]
+    # Non-finite or zero-size boxes overlap nothing: kept, and they suppress nothing.
+    boxes = torch.tensor([[math.nan, 0, 2, 2, 0], [0, 0, 2, 2, 0], [0, 0, 0, 2, 0],
+                          [0, 0, math.inf, 2, 0], [0, 0, 2, 2, 0]], device=device)
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.6, 0.5], device=device)
+    assert nms_bev(boxes, scores, 0.1).tolist() == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_tile_boundaries(rng, device):
+    # Sizes around the 64-box tiles of the CUDA masks, a dense cluster so suppression crosses tiles.
+    for n in (63, 64, 65, 128, 129):
+        boxes, scores, _, iou = unambiguous_case(rng, n, 0.3, spread=3)
+        assert nms_bev(boxes.to(device), scores.to(device), 0.3).tolist() == \
+            ref.greedy_nms(iou, scores.numpy(), 0.3)
+
+
+def test_bad_arguments_name_the_argument():
+    boxes, scores = torch.zeros(3, 5), torch.zeros(3)
+    with pytest.raises(RuntimeError, match="boxes must be"):
+        nms_bev(torch.zeros(3, 6), scores, 0.1)
+    with pytest.raises(RuntimeError, match="scores must have one entry per box"):
+        nms_bev(boxes, torch.zeros(4), 0.1)
+    with pytest.raises(RuntimeError, match="scores must have the dtype of boxes"):
+        nms_bev(boxes, scores.double(), 0.1)
+    with pytest.raises(RuntimeError, match="labels must be int64 or int32"):
+        nms_bev(boxes, scores, 0.1, torch.zeros(3))
+    with pytest.raises(RuntimeError, match="labels must have one entry per box"):
+        nms_bev(boxes, scores, 0.1, torch.zeros(2, dtype=torch.long))
+    with pytest.raises(RuntimeError, match="iou_threshold must be finite"):
+        nms_bev(boxes, scores, math.nan)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_opcheck_and_compile(rng, device):
+    boxes, scores, labels, _ = unambiguous_case(rng, 80, 0.2, spread=5, num_labels=3)
+    boxes, scores, labels = boxes.to(device), scores.to(device), labels.to(device)
+    op = torch.ops.polarstream.nms_bev.default
+    for args in [(boxes, scores, 0.2, None), (boxes, scores, 0.2, labels), (boxes[:0], scores[:0], 0.2, None)]:
+        torch.library.opcheck(op, args)
+
+    def kept_score(b, s, l):
+        return s[nms_bev(b, s, 0.2, l)].sum()
+
+    compiled = torch.compile(kept_score, fullgraph=True)
+    torch.testing.assert_close(compiled(boxes, scores, labels), kept_score(boxes, scores, labels))
+
+
+@requires_cuda
+def test_cuda_matches_cpu_large(rng):
+    # Enough boxes for the scan's non-prefetched path (more than 4096 later pairs per tile).
+    for n, labels in ((6000, 1), (3000, 10)):
+        while True:  # no pair so close to the threshold that fp32 FMA contraction could flip it
+            boxes = torch.from_numpy(ref.random_boxes(rng, n, spread=60)).float()
+            if not ((box_iou_bev(boxes.double(), boxes.double()) - 0.1).abs() < 1e-6).any():
+                break
+        scores = torch.from_numpy(rng.permutation(n) / n).float()  # distinct: no ties
+        lab = torch.from_numpy(rng.integers(0, labels, n))
+        cpu = nms_bev(boxes, scores, 0.1, lab)
+        gpu = nms_bev(boxes.cuda(), scores.cuda(), 0.1, lab.cuda()).cpu()
+        assert gpu.tolist() == cpu.tolist()

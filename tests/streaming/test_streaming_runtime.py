@@ -1,0 +1,170 @@
+"""Streaming runtime: n = 1 equals the plain forward, state handling, bad input, bounded memory."""
+
+import numpy as np
+import pytest
+import torch
+
+from model_fixtures import lidar_points
+from polarstream.data.sectors import slice_points
+from polarstream.models import ContextMode, PolarStreamModel, small_config
+from polarstream.models.heads.segmentation import point_cells, point_logits
+from polarstream.models.postprocess import SweepDetections, decode_detections
+from polarstream.models.geometry import grid_at_stride
+from polarstream.streaming import StreamingRuntime
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def stream(runtime, points, num_sectors, pose=None, skip=()):
+    pose = np.eye(4) if pose is None else pose
+    results = [runtime.process_sector(points[s.indices], s.sector, pose, indices=s.indices)
+               for s in slice_points(points, num_sectors) if s.sector not in skip]
+    return results, runtime.end_sweep()
+
+
+@pytest.mark.parametrize("context", list(ContextMode))
+def test_one_sector_stream_equals_the_plain_full_sweep_forward(rng, context):
+    config = small_config(1, context)
+    model = PolarStreamModel(config).eval()
+    points = lidar_points(rng, 6000)
+    _, sweep = stream(StreamingRuntime(model), points, 1)
+    with torch.no_grad():
+        tensor = torch.from_numpy(points)
+        out = model(tensor)
+        head_grid = grid_at_stride(config.sector_grid, config.head_stride)
+        candidates = decode_detections(out.detection, head_grid, config.postprocess, True)[0]
+        nms = SweepDetections(config.postprocess)
+        nms.update(candidates)
+        expected = nms.kept()
+        labels = point_logits(out.segmentation,
+                              point_cells(tensor, out.pillars.index, config.sector_grid)).argmax(1) + 1
+    for got, want in zip(sweep.detections, expected):
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+    assert torch.equal(sweep.labels, labels)
+    assert torch.equal(sweep.point_indices, torch.arange(len(points)))
+
+
+def test_sweep_result_covers_every_keyframe_point_in_order(rng):
+    num_sectors = 8
+    runtime = StreamingRuntime(PolarStreamModel(small_config(num_sectors)).eval())
+    points = lidar_points(rng, 5000)
+    keyframe_count = 3000
+    for s in slice_points(points, num_sectors):
+        result = runtime.process_sector(points[s.indices], s.sector, np.eye(4), indices=s.indices,
+                                        keyframe=s.indices < keyframe_count)
+        assert result.labels.shape == (len(s.indices),)
+        assert result.labels.min() >= 1 and result.labels.max() <= 16
+        assert result.timing.capture == pytest.approx(50.0 / num_sectors)
+        assert result.timing.end_to_end >= result.timing.runtime > 0
+    sweep = runtime.end_sweep()
+    assert torch.equal(sweep.point_indices, torch.arange(keyframe_count))
+    assert torch.equal(sweep.panoptic // 1000, sweep.labels)
+    assert len(sweep.detections.boxes) <= 83 * num_sectors
+    assert sweep.sectors == list(range(num_sectors))
+
+
+def test_second_sweep_uses_the_previous_one_and_reset_forgets_it(rng):
+    num_sectors = 4
+    runtime = StreamingRuntime(PolarStreamModel(small_config(num_sectors)).eval())
+    points = lidar_points(rng, 4000)
+    _, first = stream(runtime, points, num_sectors)
+    assert runtime.context.has_previous
+    _, second = stream(runtime, points, num_sectors)
+    runtime.reset()
+    _, after_reset = stream(runtime, points, num_sectors)
+    for a, b in zip(first.detections, after_reset.detections):
+        assert torch.equal(a, b)
+    assert torch.equal(first.labels, after_reset.labels)
+    assert not all(torch.equal(a, b) for a, b in zip(first.detections, second.detections)) or \
+        not torch.equal(first.labels, second.labels)
+
+
+def test_ego_motion_between_sweeps_is_used(rng):
+    num_sectors = 4
+    model = PolarStreamModel(small_config(num_sectors)).eval()
+    points = lidar_points(rng, 4000)
+    moved = np.eye(4)
+    moved[:3, 3] = [3.0, -1.0, 0.0]
+    results = []
+    for pose in (np.eye(4), moved):
+        runtime = StreamingRuntime(model)
+        stream(runtime, points, num_sectors)
+        _, sweep = stream(runtime, points, num_sectors, pose=pose)
+        results.append(sweep)
+        assert sweep.ego_motion[0].tolist() == pytest.approx([pose[0, 3], pose[1, 3], 0.0])
+    assert not torch.equal(results[0].detections.scores, results[1].detections.scores)
+
+
+def test_empty_sector_missing_sector_and_zero_point_cloud(rng):
+    num_sectors = 4
+    runtime = StreamingRuntime(PolarStreamModel(small_config(num_sectors)).eval())
+    empty = np.zeros((0, 5), np.float32)
+    result = runtime.process_sector(empty, 0, np.eye(4))
+    assert result.labels.shape == (0,)
+    assert torch.isfinite(result.added.boxes).all()
+    points = lidar_points(rng, 4000)
+    sectors = slice_points(points, num_sectors)
+    runtime.process_sector(points[sectors[2].indices], 2, np.eye(4), indices=sectors[2].indices)
+    sweep = runtime.end_sweep()
+    assert sweep.sectors == [0, 2]
+    assert torch.equal(sweep.point_indices, torch.from_numpy(np.sort(sectors[2].indices)))
+    # the rows of the missing sectors 1 and 3 are zeros in the previous-sweep maps
+    for kept in runtime.context.previous:
+        rows = kept.shape[2] // num_sectors
+        assert torch.count_nonzero(kept[:, :, rows:2 * rows]) == 0
+        assert torch.count_nonzero(kept[:, :, 3 * rows:]) == 0
+    for i in range(num_sectors):
+        runtime.process_sector(empty, i, np.eye(4))
+    sweep = runtime.end_sweep()
+    assert sweep.labels.shape == (0,) and sweep.panoptic.shape == (0,)
+
+
+def test_nan_points_get_a_defined_result(rng):
+    runtime = StreamingRuntime(PolarStreamModel(small_config(1)).eval())
+    points = lidar_points(rng, 2000)
+    points[::7, int(rng.integers(3))] = np.nan
+    points[::11, 0] = np.inf
+    result = runtime.process_sector(points, 0, np.eye(4))
+    assert result.labels.min() >= 1 and result.labels.max() <= 16
+    assert torch.isfinite(result.added.boxes).all()
+    sweep = runtime.end_sweep()
+    assert sweep.panoptic.shape == (len(points),)
+
+
+def test_bad_input_raises_clear_errors(rng):
+    runtime = StreamingRuntime(PolarStreamModel(small_config(4)).eval())
+    points = lidar_points(rng, 100)
+    with pytest.raises(ValueError, match=r"\[N, 5\]"):
+        runtime.process_sector(points[:, :3], 0, np.eye(4))
+    with pytest.raises(ValueError, match="outside"):
+        runtime.process_sector(points, 4, np.eye(4))
+    runtime.process_sector(points, 1, np.eye(4))
+    with pytest.raises(ValueError, match="increase"):
+        runtime.process_sector(points, 1, np.eye(4))
+    with pytest.raises(ValueError, match="increase"):
+        runtime.process_sector(points, 0, np.eye(4))
+    moved = np.eye(4)
+    moved[0, 3] = 1.0
+    with pytest.raises(ValueError, match="pose"):
+        runtime.process_sector(points, 2, moved)
+    with pytest.raises(ValueError, match="4x4"):
+        runtime.process_sector(points, 3, np.full((4, 4), np.nan))
+    runtime.end_sweep()
+    with pytest.raises(RuntimeError, match="without any sector"):
+        runtime.end_sweep()
+
+
+def test_two_hundred_sectors_keep_memory_flat(rng):
+    num_sectors = 8
+    runtime = StreamingRuntime(PolarStreamModel(small_config(num_sectors)).eval())
+    points = lidar_points(rng, 2000)
+    sizes = []
+    pose = np.eye(4)
+    for sweep in range(25):
+        pose = pose.copy()
+        pose[0, 3] += 0.5
+        for s in slice_points(points, num_sectors):
+            runtime.process_sector(points[s.indices], s.sector, pose, indices=s.indices)
+        runtime.end_sweep()
+        sizes.append(runtime.state_nbytes())
+    assert len(set(sizes[1:])) == 1, sizes

@@ -1,0 +1,99 @@
+"""Training end to end on the tiny synthetic set: a small model overfits, a resumed run continues
+exactly, checkpoints load as models, and bad options fail clearly."""
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from polarstream.data.dataset import LidarKeyframeDataset
+from polarstream.models import ContextMode, PolarStreamModel, small_config
+from polarstream.models.checkpoint import load_model
+from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
+from polarstream.train.csv_log import read_csv
+from polarstream.train.distributed import ProcessInfo
+from polarstream.train.trainer import Trainer, TrainOptions
+from model_fixtures import train_steps
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+CPU = ProcessInfo(rank=0, local_rank=0, world_size=1, device=torch.device("cpu"))
+
+
+def test_a_small_model_overfits_two_sweeps(tiny_dataroot, cache_dir, seed):
+    config = small_config(2, ContextMode.BIDIRECTIONAL)
+    dataset = LidarKeyframeDataset(tiny_dataroot, split="mini_train", nsweeps=1, cache_dir=cache_dir)
+    items = EpochAugmentedSectors(dataset, config.num_sectors, None, seed)
+    batch = TrainingCollate(config)([items[1], items[2]])
+    assert "prev_sectors" in batch and int(batch["targets"].mask.sum()) > 0
+    model = PolarStreamModel(config)
+    history = train_steps(model, batch, 40)
+    first, last = history[0], history[-1]
+    print(first, last)
+    assert last["total"] < first["total"] / 4
+    assert last["heatmap"] < first["heatmap"] / 8
+    assert last["segmentation"] < first["segmentation"] / 2
+    assert last["regression"] < first["regression"] / 2
+
+
+def _options(root, cache, out, **changes):
+    base = TrainOptions(dataroot=root, out=str(out), preset="small", sectors=2,
+                        context="bidirectional", epochs=2, batch_size=1, workers=0,
+                        eval_every=0, nsweeps=1, cache_dir=cache, seed=7)
+    return dataclasses.replace(base, **changes)
+
+
+def _losses(out):
+    return [(int(row["step"]), float(row["total"]), float(row["heatmap"]))
+            for row in read_csv(str(out / "train_log.csv"))]
+
+
+def test_resume_reproduces_the_next_steps(tiny_dataroot, cache_dir, tmp_path, seed):
+    # Three samples, one per step: the resumed run crosses the epoch boundary (new order,
+    # new augmentations, an epoch checkpoint).
+    first = _options(tiny_dataroot, cache_dir, tmp_path / "a", seed=seed, max_steps=2)
+    Trainer(first, CPU).run()
+    resumed = dataclasses.replace(first, out=str(tmp_path / "b"), max_steps=4,
+                                  resume=str(tmp_path / "a" / "last.pt"))
+    summary = Trainer(resumed, CPU).run()
+    assert summary["progress"] == {"epoch": 1, "batch_in_epoch": 1, "step": 4, "world_size": 1}
+    straight = dataclasses.replace(first, out=str(tmp_path / "c"), max_steps=4)
+    Trainer(straight, CPU).run()
+    uninterrupted = _losses(tmp_path / "c")
+    assert _losses(tmp_path / "a") == uninterrupted[:2]
+    assert _losses(tmp_path / "b") == uninterrupted[2:]
+    assert (tmp_path / "c" / "epoch_001.pt").exists()
+    # A training checkpoint is a model checkpoint too.
+    model = load_model(str(tmp_path / "c" / "last.pt"), small_config())
+    assert model.config == small_config(2, ContextMode.BIDIRECTIONAL)
+
+
+def test_resume_refuses_changed_settings_and_model_only_checkpoints(tiny_dataroot, cache_dir,
+                                                                    tmp_path):
+    options = _options(tiny_dataroot, cache_dir, tmp_path / "a", max_steps=1)
+    Trainer(options, CPU).run()
+    changed = dataclasses.replace(options, batch_size=2, resume=str(tmp_path / "a" / "last.pt"))
+    with pytest.raises(ValueError, match="batch_size differ"):
+        Trainer(changed, CPU)
+    plain = tmp_path / "model.pt"
+    torch.save({"config": small_config().to_dict(),
+                "model": PolarStreamModel(small_config()).state_dict()}, plain)
+    with pytest.raises(ValueError, match="not a training checkpoint"):
+        Trainer(dataclasses.replace(options, resume=str(plain)), CPU)
+    with pytest.raises(FileNotFoundError):
+        Trainer(dataclasses.replace(options, resume=str(tmp_path / "missing.pt")), CPU)
+
+
+def test_a_bf16_mixed_precision_step_trains(tiny_dataroot, cache_dir, tmp_path, seed):
+    options = _options(tiny_dataroot, cache_dir, tmp_path, amp=True, max_steps=2, seed=seed)
+    summary = Trainer(options, CPU).run()
+    assert summary["progress"]["step"] == 2
+    assert all(map(math.isfinite, summary["losses"].values()))
+
+
+def test_bad_options_fail_clearly(tiny_dataroot, cache_dir, tmp_path):
+    options = _options(tiny_dataroot, cache_dir, tmp_path)
+    with pytest.raises(ValueError, match="preset"):
+        Trainer(dataclasses.replace(options, preset="huge"), CPU)
+    with pytest.raises(ValueError, match="epochs and batch size"):
+        Trainer(dataclasses.replace(options, batch_size=0), CPU)
