@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from polarstream.data.augment import GlobalAugmentation
 from polarstream.data.dataset import LidarKeyframeDataset
+from polarstream.eval.evaluate import headline_metrics
 from polarstream.models import ContextMode, ModelConfig, PolarStreamModel
 from polarstream.models.registry import network_config, preset_defaults
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate, batch_to_device
@@ -22,7 +23,6 @@ from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segm
 from polarstream.train.csv_log import CsvLog
 from polarstream.train.distributed import (ProcessInfo, barrier, mean_over_processes,
                                            setup_processes, teardown)
-from polarstream.eval.evaluate import headline_metrics
 from polarstream.train.evaluation import SplitEvaluator
 from polarstream.train.optim import OptimConfig, build_optimizer, build_schedule, clip_gradients
 from polarstream.data.sampling import visible_box_classes
