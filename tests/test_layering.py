@@ -14,7 +14,8 @@ COMMANDS = "commands"  # any module named ``cli`` or ``__main__``, and ``polarst
 # Top to bottom, below the commands: (layer, module prefixes). A module belongs to the layer of
 # its longest matching prefix; ``polarstream`` itself matches only the package's ``__init__``.
 LAYERS = (
-    ("applications", ("polarstream.streaming.dataset_stream", "polarstream.train",
+    ("applications", ("polarstream.streaming.dataset_stream", "polarstream.streaming.folder_stream",
+                      "polarstream.train",
                       "polarstream.demo", "polarstream.export")),
     ("streaming runtime", ("polarstream.streaming",)),
     ("models", ("polarstream.models",)),

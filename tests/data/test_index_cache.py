@@ -6,7 +6,6 @@ import pickle
 
 import numpy as np
 
-from data_fixtures import tiny_dataroot, tiny_nusc  # noqa: F401
 from polarstream.data.index import build_index, load_index
 
 

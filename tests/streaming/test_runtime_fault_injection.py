@@ -14,7 +14,6 @@ from model_fixtures import lidar_points, pose
 from polarstream.data.sectors import slice_points
 from polarstream.models import PolarStreamModel, small_config
 from polarstream.streaming import StreamingRuntime
-from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -10,7 +10,6 @@ from polarstream.data.sectors import slice_points
 from polarstream.models import PolarStreamModel, small_config
 from polarstream.streaming import StreamingRuntime
 from polarstream.streaming import runtime as runtime_module
-from model_fixtures import one_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

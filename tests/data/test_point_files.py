@@ -6,7 +6,6 @@ import os
 import numpy as np
 import pytest
 
-from data_fixtures import tiny_dataroot  # noqa: F401
 from polarstream.data.point_files import (folder_layout, folder_sweep_records, read_point_file,
                                           read_poses, sweep_files)
 from polarstream.data.sweeps import load_lidar_file
