@@ -14,7 +14,7 @@ endif()
 find_package(Torch REQUIRED)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
-file(GLOB POLARSTREAM_SOURCES CONFIGURE_DEPENDS csrc/*.cpp csrc/cpu/*.cpp)
+file(GLOB POLARSTREAM_SOURCES CONFIGURE_DEPENDS csrc/*.cpp csrc/host/*.cpp csrc/cpu/*.cpp)
 list(REMOVE_ITEM POLARSTREAM_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/csrc/python_module.cpp)
 if(POLARSTREAM_WITH_CUDA)
   file(GLOB POLARSTREAM_CUDA_SOURCES CONFIGURE_DEPENDS csrc/cuda/*.cu)

@@ -46,7 +46,7 @@ def sources(pattern: str) -> list:
 
 
 def extension():
-    cpp = sources("csrc/*.cpp") + sources("csrc/cpu/*.cpp")
+    cpp = sources("csrc/*.cpp") + sources("csrc/host/*.cpp") + sources("csrc/cpu/*.cpp")
     cxx_flags = ["-O3", "-fdiagnostics-color=always"]
     if not want_cuda():
         return CppExtension("polarstream._C", cpp, extra_compile_args={"cxx": cxx_flags + ["-fopenmp"]},

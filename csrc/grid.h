@@ -1,12 +1,10 @@
-// Pillar grid description shared by the CPU and CUDA kernels.
+// Pillar grid description shared by the CPU and CUDA kernels (built by make_grid_spec in
+// csrc/host/checks.h).
 //
 // A grid has a column axis u (range r for polar grids, x for Cartesian ones), a row axis v
 // (azimuth theta = atan2(y, x) - azimuth_offset for polar grids, y for Cartesian ones) and a
 // z slab. A point is inside when low <= value < high on all three axes (NaN is outside).
 #pragma once
-
-#include <ATen/core/Tensor.h>
-#include <c10/util/ArrayRef.h>
 
 #include <cmath>
 #include <cstdint>
@@ -61,13 +59,5 @@ struct GridSpec {
     *v = low[1] + (static_cast<double>(row) + 0.5) * cell[1];
   }
 };
-
-// Builds a GridSpec from the schema arguments, checking them.
-GridSpec make_grid_spec(
-    bool polar,
-    c10::ArrayRef<double> low,
-    c10::ArrayRef<double> high,
-    c10::IntArrayRef shape,
-    double azimuth_offset);
 
 }  // namespace polarstream

@@ -1,6 +1,7 @@
 // Operator schemas of the polarstream library: the one place where every op is declared.
-// Backends register implementations in csrc/cpu/ and csrc/cuda/; Python registers fake
-// (meta) kernels and autograd formulas in polarstream/ops/.
+// Each op has one host function in csrc/host/ (argument checks and output allocation, shared by
+// the backends); the backends in csrc/cpu/ and csrc/cuda/ register it bound to their kernels.
+// Python registers fake (meta) kernels and autograd formulas in polarstream/ops/.
 #include <torch/library.h>
 
 TORCH_LIBRARY(polarstream, m) {

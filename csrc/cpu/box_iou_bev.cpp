@@ -2,10 +2,10 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../box_args.h"
+#include "../box_layout.h"
+#include "../host/box_iou_bev.h"
 
 namespace polarstream {
 namespace {
@@ -39,29 +39,16 @@ void iou_kernel(const at::Tensor& a, const at::Tensor& b, bool aligned, bool iof
   });
 }
 
-at::Tensor box_iou_bev_cpu(const at::Tensor& boxes1, const at::Tensor& boxes2, bool aligned,
-                           bool iof) {
-  check_boxes(boxes1, "boxes1");
-  check_boxes(boxes2, "boxes2");
-  check_same_device(boxes1, "boxes1", boxes2, "boxes2");
-  TORCH_CHECK(boxes1.scalar_type() == boxes2.scalar_type(),
-              "boxes1 and boxes2 must have the same dtype, got ", boxes1.scalar_type(), " and ",
-              boxes2.scalar_type());
-  TORCH_CHECK(!aligned || boxes1.size(0) == boxes2.size(0),
-              "aligned=True needs as many boxes1 as boxes2, got ", boxes1.size(0), " and ",
-              boxes2.size(0));
-  at::Tensor out = aligned ? at::empty({boxes1.size(0)}, boxes1.options())
-                           : at::empty({boxes1.size(0), boxes2.size(0)}, boxes1.options());
-  if (out.numel() == 0) return out;
+void iou_cpu(const at::Tensor& boxes1, const at::Tensor& boxes2, bool aligned, bool iof,
+             at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, boxes1.scalar_type(), "box_iou_bev",
                                   [&] { iou_kernel<scalar_t>(boxes1, boxes2, aligned, iof, out); });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("box_iou_bev", &box_iou_bev_cpu);
+  m.impl("box_iou_bev", with_kernel<box_iou_bev, iou_cpu>);
 }
 
 }  // namespace polarstream

@@ -2,12 +2,11 @@
 // the rows above it (trailing) and below it (leading), zeros elsewhere.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <algorithm>
 
-#include "../context_pad.h"
+#include "../host/context_pad.h"
 
 namespace polarstream {
 namespace {
@@ -95,24 +94,18 @@ void context_pad_kernel(const at::Tensor& x, const c10::optional<at::Tensor>& tr
   });
 }
 
-at::Tensor context_pad_cpu(const at::Tensor& x, const c10::optional<at::Tensor>& trailing,
-                           const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                           int64_t pad_cols) {
-  check_context_pad_args(x, trailing, leading, pad_rows, pad_cols);
-  at::Tensor out = at::empty(
-      {x.size(0), x.size(1), x.size(2) + 2 * pad_rows, x.size(3) + 2 * pad_cols},
-      x.options().memory_format(x.suggest_memory_format()));
-  if (out.numel() == 0) return out;
+void context_pad_cpu(const at::Tensor& x, const c10::optional<at::Tensor>& trailing,
+                     const c10::optional<at::Tensor>& leading, int64_t pad_rows, int64_t pad_cols,
+                     at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "context_pad", [&] {
     context_pad_kernel<scalar_t>(x, trailing, leading, pad_rows, pad_cols, out);
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("context_pad", &context_pad_cpu);
+  m.impl("context_pad", with_kernel<context_pad, context_pad_cpu>);
 }
 
 }  // namespace polarstream

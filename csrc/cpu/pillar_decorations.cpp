@@ -1,12 +1,12 @@
 // CPU kernel of polarstream::pillar_decorations: fused pillar means + per-point decorations.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <vector>
 
 #include "../decorations.h"
+#include "../host/pillar_decorations.h"
 #include "segments.h"
 
 namespace polarstream {
@@ -60,34 +60,26 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
   });
 }
 
-at::Tensor pillar_decorations_cpu(const at::Tensor& points, const at::Tensor& inverse_in,
-                                  const at::Tensor& coords_in, const at::Tensor& order,
-                                  const at::Tensor& offsets, bool polar, at::ArrayRef<double> low,
-                                  at::ArrayRef<double> high, at::IntArrayRef shape,
-                                  double azimuth_offset) {
-  check_decoration_args(points, inverse_in, coords_in, order, offsets, polar, azimuth_offset);
-  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
-  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
-  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
+void pillar_decorations_cpu(const GridSpec& g, const at::Tensor& points,
+                            const at::Tensor& inverse, const at::Tensor& coords,
+                            const at::Tensor& order, const at::Tensor& offsets, at::Tensor& out) {
   check_segments_cpu(order, offsets, points.size(0));
   const int64_t m = coords.size(0);
   const int64_t* inv = inverse.data_ptr<int64_t>();
   for (int64_t i = 0; i < inverse.size(0); ++i) {
     TORCH_CHECK(inv[i] >= -1 && inv[i] < m, "inverse must be -1 or in [0, ", m, "), got ", inv[i]);
   }
-  at::Tensor out = at::empty({points.size(0), points.size(1) + 11}, points.options());
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_decorations", [&] {
                                     decorations_kernel<scalar_t>(g, points, inverse, coords, order,
                                                                  offsets, out);
                                   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("pillar_decorations", &pillar_decorations_cpu);
+  m.impl("pillar_decorations", with_kernel<pillar_decorations, pillar_decorations_cpu>);
 }
 
 }  // namespace polarstream

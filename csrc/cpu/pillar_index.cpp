@@ -2,15 +2,13 @@
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <algorithm>
 #include <numeric>
 #include <vector>
 
-#include "../checks.h"
-#include "../grid.h"
+#include "../host/pillar_index.h"
 
 namespace polarstream {
 namespace {
@@ -88,29 +86,10 @@ SortedPillars sort_sparse(const std::vector<int64_t>& keys) {
   return s;
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_index_cpu(
-    const at::Tensor& points, const std::optional<at::Tensor>& batch_opt, bool polar,
-    at::ArrayRef<double> low, at::ArrayRef<double> high, at::IntArrayRef shape,
-    double azimuth_offset) {
-  const GridSpec g =
-      check_pillar_index_args(points, batch_opt, polar, low, high, shape, azimuth_offset);
+PillarIndexOutputs pillar_index_cpu(const at::Tensor& points, const at::Tensor& batch,
+                                    const GridSpec& g, int64_t batch_size) {
   const int64_t n = points.size(0);
-
-  at::Tensor batch;
-  int64_t batch_size = 1;
-  if (batch_opt.has_value()) {
-    batch = batch_opt->to(at::kLong).contiguous();
-    if (n > 0) {
-      const int64_t* b = batch.data_ptr<int64_t>();
-      const auto [mn, mx] = std::minmax_element(b, b + n);
-      TORCH_CHECK(*mn >= 0, "batch indices must be non-negative, got ", *mn);
-      batch_size = *mx + 1;
-    }
-  }
   const int64_t cells = g.rows * g.cols;
-  TORCH_CHECK(cells <= (int64_t(1) << 40) / batch_size, "grid too large: batch * rows * cols = ",
-              batch_size, " * ", cells, " exceeds 2^40 cells");
-
   std::vector<int64_t> keys;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(), "pillar_index",
                                   [&] { keys = point_keys<scalar_t>(points, batch, g); });
@@ -148,7 +127,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_in
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("pillar_index", &pillar_index_cpu);
+  m.impl("pillar_index", with_kernel<pillar_index, pillar_index_cpu>);
 }
 
 }  // namespace polarstream

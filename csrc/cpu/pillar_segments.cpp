@@ -1,25 +1,18 @@
 // CPU kernel of polarstream::pillar_segments: CSR view (order, offsets) of a point -> pillar map.
 #include <ATen/ops/empty.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <vector>
 
-#include "../checks.h"
+#include "../host/pillar_segments.h"
 
 namespace polarstream {
 namespace {
 
-std::tuple<at::Tensor, at::Tensor> pillar_segments_cpu(const at::Tensor& inverse_in,
-                                                       int64_t num_pillars) {
-  check_dim(inverse_in, 1, "inverse");
-  check_integral(inverse_in, "inverse");
-  TORCH_CHECK(num_pillars >= 0, "num_pillars must be non-negative, got ", num_pillars);
-  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
+at::Tensor pillar_segments_cpu(const at::Tensor& inverse, int64_t num_pillars,
+                               at::Tensor& offsets) {
   const int64_t n = inverse.size(0);
   const int64_t* inv = inverse.data_ptr<int64_t>();
-
-  at::Tensor offsets = at::zeros({num_pillars + 1}, inverse.options());
   int64_t* off = offsets.data_ptr<int64_t>();
   for (int64_t i = 0; i < n; ++i) {
     TORCH_CHECK(inv[i] >= -1 && inv[i] < num_pillars, "inverse must be -1 or in [0, num_pillars=",
@@ -33,13 +26,13 @@ std::tuple<at::Tensor, at::Tensor> pillar_segments_cpu(const at::Tensor& inverse
   for (int64_t i = 0; i < n; ++i) {
     if (inv[i] >= 0) ord[cursor[inv[i]]++] = i;
   }
-  return {order, offsets};
+  return order;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("pillar_segments", &pillar_segments_cpu);
+  m.impl("pillar_segments", with_kernel<pillar_segments, pillar_segments_cpu>);
 }
 
 }  // namespace polarstream

@@ -4,15 +4,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/ops/add.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <ATen/ops/rsqrt.h>
 #include <torch/library.h>
 
-#include <cmath>
-#include <tuple>
 #include <vector>
 
+#include "../host/range_stratified_norm.h"
 #include "stratified_norm_cpu.h"
 
 namespace polarstream {
@@ -72,50 +69,31 @@ void apply_kernel(const at::Tensor& x, const at::Tensor& mean, const at::Tensor&
   });
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> train_cpu(
-    const at::Tensor& x_in, const c10::optional<at::Tensor>& weight_in,
-    const c10::optional<at::Tensor>& bias_in, int64_t num_strata, int64_t num_groups,
-    bool per_sample, double eps, bool relu) {
-  const StrataGeometry g = strata_geometry(x_in, num_strata, num_groups, per_sample ? x_in.size(0) : 1);
-  TORCH_CHECK(eps >= 0, "eps must be non-negative, got ", eps);
-  const auto weight = affine_param(weight_in, "weight", g, x_in);
-  const auto bias = affine_param(bias_in, "bias", g, x_in);
-  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
-  const auto opts = x.options().dtype(stats_dtype(x.scalar_type()));
-  at::Tensor mean = at::empty({g.stat_batches, g.strata, g.groups}, opts);
-  at::Tensor var = at::empty_like(mean);
-  at::Tensor out = at::empty_like(x);
+void train_cpu(const at::Tensor& x, const c10::optional<at::Tensor>& weight,
+               const c10::optional<at::Tensor>& bias, const StrataGeometry& g, double eps,
+               bool relu, at::Tensor& out, at::Tensor& mean, at::Tensor& invstd, at::Tensor& var) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_train", [&] {
     stats_kernel<scalar_t>(x, g, mean, var);
   });
-  at::Tensor invstd = at::rsqrt(at::add(var, eps));
+  at::rsqrt_out(invstd, at::add(var, eps));
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_train", [&] {
     apply_kernel<scalar_t>(x, mean, invstd, weight, bias, g, relu, out);
   });
-  return {out, mean, invstd, var};
 }
 
-at::Tensor apply_cpu(const at::Tensor& x_in, const at::Tensor& mean_in, const at::Tensor& invstd_in,
-                     const c10::optional<at::Tensor>& weight_in,
-                     const c10::optional<at::Tensor>& bias_in, int64_t num_strata, bool relu) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  check_stats_like(invstd_in, "invstd", g, false, mean_in.scalar_type(), x_in);
-  const auto weight = affine_param(weight_in, "weight", g, x_in);
-  const auto bias = affine_param(bias_in, "bias", g, x_in);
-  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
-  const at::Tensor mean = mean_in.contiguous(), invstd = invstd_in.contiguous();
-  at::Tensor out = at::empty_like(x);
+void apply_cpu(const at::Tensor& x, const at::Tensor& mean, const at::Tensor& invstd,
+               const c10::optional<at::Tensor>& weight, const c10::optional<at::Tensor>& bias,
+               const StrataGeometry& g, bool relu, at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_apply", [&] {
     apply_kernel<scalar_t>(x, mean, invstd, weight, bias, g, relu, out);
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("range_stratified_norm_train", &train_cpu);
-  m.impl("range_stratified_norm_apply", &apply_cpu);
+  m.impl("range_stratified_norm_train", with_kernel<range_stratified_norm_train, train_cpu>);
+  m.impl("range_stratified_norm_apply", with_kernel<range_stratified_norm_apply, apply_cpu>);
 }
 
 }  // namespace polarstream

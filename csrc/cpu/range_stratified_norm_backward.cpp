@@ -4,12 +4,9 @@
 // With out (the forward output of a fused ReLU) given, dy is zero where out <= 0.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
-#include <tuple>
-
+#include "../host/range_stratified_norm_backward.h"
 #include "stratified_norm_cpu.h"
 
 namespace polarstream {
@@ -65,50 +62,30 @@ void apply_kernel(const at::Tensor& dy, const at::Tensor& x, const at::Tensor& m
   });
 }
 
-std::tuple<at::Tensor, at::Tensor> backward_reduce_cpu(const at::Tensor& grad_in,
-                                                       const at::Tensor& x_in,
-                                                       const at::Tensor& mean_in,
-                                                       const c10::optional<at::Tensor>& out_in,
-                                                       int64_t num_strata) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
-  const at::Tensor dy = like_x(grad_in, "grad_out", x);
-  c10::optional<at::Tensor> out;
-  if (out_in.has_value()) out = like_x(*out_in, "out", x);
-  const at::Tensor mean = mean_in.contiguous();
-  at::Tensor sum_dy = at::empty({g.stat_batches, g.strata, g.channels}, mean.options());
-  at::Tensor sum_dy_xmu = at::empty_like(sum_dy);
+void backward_reduce_cpu(const at::Tensor& dy, const at::Tensor& x, const at::Tensor& mean,
+                         const c10::optional<at::Tensor>& out, const StrataGeometry& g,
+                         at::Tensor& sum_dy, at::Tensor& sum_dy_xmu) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_backward_reduce", [&] {
     reduce_kernel<scalar_t>(dy, x, mean, out, g, sum_dy, sum_dy_xmu);
   });
-  return {sum_dy, sum_dy_xmu};
 }
 
-at::Tensor backward_apply_cpu(const at::Tensor& grad_in, const at::Tensor& x_in,
-                              const at::Tensor& mean_in, const c10::optional<at::Tensor>& out_in,
-                              const at::Tensor& k_dy, const at::Tensor& k_x, const at::Tensor& k_c,
-                              int64_t num_strata) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  check_stats_like(k_dy, "k_dy", g, true, mean_in.scalar_type(), x_in);
-  check_stats_like(k_x, "k_x", g, false, mean_in.scalar_type(), x_in);
-  check_stats_like(k_c, "k_c", g, false, mean_in.scalar_type(), x_in);
-  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
-  const at::Tensor dy = like_x(grad_in, "grad_out", x);
-  c10::optional<at::Tensor> out;
-  if (out_in.has_value()) out = like_x(*out_in, "out", x);
-  at::Tensor dx = at::empty_like(x);
+void backward_apply_cpu(const at::Tensor& dy, const at::Tensor& x, const at::Tensor& mean,
+                        const c10::optional<at::Tensor>& out, const at::Tensor& k_dy,
+                        const at::Tensor& k_x, const at::Tensor& k_c, const StrataGeometry& g,
+                        at::Tensor& dx) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_backward_apply", [&] {
-    apply_kernel<scalar_t>(dy, x, mean_in.contiguous(), out, k_dy.contiguous(), k_x.contiguous(),
-                           k_c.contiguous(), g, dx);
+    apply_kernel<scalar_t>(dy, x, mean, out, k_dy, k_x, k_c, g, dx);
   });
-  return dx;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("range_stratified_norm_backward_reduce", &backward_reduce_cpu);
-  m.impl("range_stratified_norm_backward_apply", &backward_apply_cpu);
+  m.impl("range_stratified_norm_backward_reduce",
+         with_kernel<range_stratified_norm_backward_reduce, backward_reduce_cpu>);
+  m.impl("range_stratified_norm_backward_apply",
+         with_kernel<range_stratified_norm_backward_apply, backward_apply_cpu>);
 }
 
 }  // namespace polarstream

@@ -1,10 +1,9 @@
 // CPU kernel of polarstream::scatter_to_canvas: pillar features -> dense [B, C, H, W] canvas.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../checks.h"
+#include "../host/scatter_to_canvas.h"
 
 namespace polarstream {
 
@@ -38,26 +37,17 @@ void scatter_kernel(const at::Tensor& feats, const at::Tensor& coords, at::Tenso
   });
 }
 
-at::Tensor scatter_to_canvas_cpu(const at::Tensor& feats_in, const at::Tensor& coords_in,
-                                 int64_t batch_size, int64_t height, int64_t width,
-                                 bool channels_last) {
-  check_canvas_args(feats_in, coords_in, batch_size, height, width);
-  const at::Tensor feats = feats_in.contiguous();
-  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
-  at::Tensor canvas =
-      at::empty({batch_size, feats.size(1), height, width}, feats.options(),
-                channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous)
-          .zero_();
+void scatter_to_canvas_cpu(const at::Tensor& feats, const at::Tensor& coords,
+                           at::Tensor& canvas) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
                                   "scatter_to_canvas",
                                   [&] { scatter_kernel<scalar_t>(feats, coords, canvas); });
-  return canvas;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("scatter_to_canvas", &scatter_to_canvas_cpu);
+  m.impl("scatter_to_canvas", with_kernel<scatter_to_canvas, scatter_to_canvas_cpu>);
 }
 
 }  // namespace polarstream

@@ -2,12 +2,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <type_traits>
 #include <vector>
 
+#include "../host/segment_max.h"
 #include "segments.h"
 
 namespace polarstream {
@@ -72,24 +72,17 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
   });
 }
 
-std::tuple<at::Tensor, at::Tensor> segment_max_cpu(const at::Tensor& feats_in,
-                                                   const at::Tensor& order,
-                                                   const at::Tensor& offsets) {
-  check_segment_reduce_args(feats_in, order, offsets);
-  const at::Tensor feats = feats_in.contiguous();
+void segment_max_cpu(const at::Tensor& feats, const at::Tensor& order,
+                     const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
   check_segments_cpu(order, offsets, feats.size(0));
-  const int64_t m = offsets.size(0) - 1;
-  at::Tensor out = at::empty({m, feats.size(1)}, feats.options());
-  at::Tensor argmax = at::empty({m, feats.size(1)}, feats.options().dtype(at::kLong));
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_max",
                                   [&] { segment_max_kernel<scalar_t>(feats, order, offsets, out, argmax); });
-  return {out, argmax};
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("segment_max", &segment_max_cpu);
+  m.impl("segment_max", with_kernel<segment_max, segment_max_cpu>);
 }
 
 }  // namespace polarstream

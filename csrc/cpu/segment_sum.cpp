@@ -3,11 +3,11 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <vector>
 
+#include "../host/segment_sum.h"
 #include "segments.h"
 
 namespace polarstream {
@@ -36,21 +36,17 @@ void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
   });
 }
 
-at::Tensor segment_sum_cpu(const at::Tensor& feats_in, const at::Tensor& order,
-                           const at::Tensor& offsets) {
-  check_segment_reduce_args(feats_in, order, offsets);
-  const at::Tensor feats = feats_in.contiguous();
+void segment_sum_cpu(const at::Tensor& feats, const at::Tensor& order,
+                     const at::Tensor& offsets, at::Tensor& out) {
   check_segments_cpu(order, offsets, feats.size(0));
-  at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_sum",
                                   [&] { segment_sum_kernel<scalar_t>(feats, order, offsets, out); });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("segment_sum", &segment_sum_cpu);
+  m.impl("segment_sum", with_kernel<segment_sum, segment_sum_cpu>);
 }
 
 }  // namespace polarstream

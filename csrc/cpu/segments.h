@@ -1,8 +1,11 @@
 // Value checks of CSR pillar segments on the CPU (cheap there: one pass over order/offsets);
-// callers have already run check_segments (shapes and dtypes).
+// the host function has already checked their shapes and dtypes.
 #pragma once
 
-#include "../checks.h"
+#include <ATen/core/Tensor.h>
+#include <c10/util/Exception.h>
+
+#include <cstdint>
 
 namespace polarstream {
 

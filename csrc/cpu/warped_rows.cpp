@@ -3,12 +3,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <limits>
 
-#include "../context_pad.h"
+#include "../host/warped_rows.h"
+#include "../warp_taps.h"
 
 namespace polarstream {
 namespace {
@@ -53,26 +53,18 @@ void warped_rows_kernel(const at::Tensor& map, const at::Tensor& rows, const at:
   });
 }
 
-at::Tensor warped_rows_cpu(const at::Tensor& prev_map, const at::Tensor& rows_in,
-                           const at::Tensor& ego_in, c10::ArrayRef<double> low,
-                           c10::ArrayRef<double> high, double azimuth_offset) {
-  check_warped_rows_args(prev_map, "prev_map", rows_in, ego_in, low, high);
-  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
-  at::Tensor out = at::empty({prev_map.size(0), prev_map.size(1), rows.size(0), prev_map.size(3)},
-                             prev_map.options().memory_format(prev_map.suggest_memory_format()));
-  if (out.numel() == 0) return out;
-  TORCH_CHECK(prev_map.size(2) > 0, "prev_map must have at least one row to sample from");
+void warped_rows_cpu(const at::Tensor& prev_map, const at::Tensor& rows, const at::Tensor& ego,
+                     c10::ArrayRef<double> low, c10::ArrayRef<double> high, double azimuth_offset,
+                     at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, prev_map.scalar_type(), "warped_rows", [&] {
-    const at::Tensor ego = ego_in.to(c10::CppTypeToScalarType<at::opmath_type<scalar_t>>::value).contiguous();
     warped_rows_kernel<scalar_t>(prev_map, rows, ego, low, high, azimuth_offset, out);
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("warped_rows", &warped_rows_cpu);
+  m.impl("warped_rows", with_kernel<warped_rows, warped_rows_cpu>);
 }
 
 }  // namespace polarstream

@@ -3,12 +3,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <vector>
 
-#include "../context_pad.h"
+#include "../host/warped_rows_backward.h"
+#include "../warp_taps.h"
 
 namespace polarstream {
 namespace {
@@ -63,31 +63,19 @@ void warped_rows_backward_kernel(const at::Tensor& grad, const at::Tensor& rows,
   });
 }
 
-at::Tensor warped_rows_backward_cpu(const at::Tensor& grad, const at::Tensor& rows_in,
-                                    const at::Tensor& ego_in, c10::ArrayRef<double> low,
-                                    c10::ArrayRef<double> high, double azimuth_offset,
-                                    int64_t height) {
-  check_warped_rows_args(grad, "grad", rows_in, ego_in, low, high);
-  TORCH_CHECK(grad.size(2) == rows_in.size(0), "grad must have one row per entry of rows, got ",
-              grad.size(2), " and ", rows_in.size(0));
-  TORCH_CHECK(height > 0, "height must be positive, got ", height);
-  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
-  const auto acc_type = grad.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
-  at::Tensor acc_map =
-      at::zeros({grad.size(0), grad.size(1), height, grad.size(3)}, grad.options().dtype(acc_type));
-  if (grad.numel() > 0) {
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, grad.scalar_type(), "warped_rows_backward", [&] {
-      const at::Tensor ego = ego_in.to(acc_type).contiguous();
-      warped_rows_backward_kernel<scalar_t>(grad, rows, ego, low, high, azimuth_offset, acc_map);
-    });
-  }
-  return acc_map.to(grad.scalar_type()).contiguous(grad.suggest_memory_format());
+void warped_rows_backward_cpu(const at::Tensor& grad, const at::Tensor& rows,
+                              const at::Tensor& ego, c10::ArrayRef<double> low,
+                              c10::ArrayRef<double> high, double azimuth_offset,
+                              at::Tensor& acc_map) {
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, grad.scalar_type(), "warped_rows_backward", [&] {
+    warped_rows_backward_kernel<scalar_t>(grad, rows, ego, low, high, azimuth_offset, acc_map);
+  });
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
-  m.impl("warped_rows_backward", &warped_rows_backward_cpu);
+  m.impl("warped_rows_backward", with_kernel<warped_rows_backward, warped_rows_backward_cpu>);
 }
 
 }  // namespace polarstream

@@ -3,10 +3,9 @@
 // Contiguous outputs store 16-byte vectors; channels_last outputs load and store 16-byte vectors of
 // channels when C allows it.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../context_pad.h"
+#include "../host/context_pad.h"
 #include "cuda_utils.cuh"
 #include "vec.cuh"
 
@@ -120,11 +119,9 @@ void launch(bool channels_last, const PadShape& s, const scalar_t* trailing, con
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
-at::Tensor context_pad_cuda(const at::Tensor& x_in, const c10::optional<at::Tensor>& trailing_in,
-                            const c10::optional<at::Tensor>& leading_in, int64_t pad_rows,
-                            int64_t pad_cols) {
-  check_context_pad_args(x_in, trailing_in, leading_in, pad_rows, pad_cols);
-  c10::cuda::CUDAGuard guard(x_in.device());
+void context_pad_cuda(const at::Tensor& x_in, const c10::optional<at::Tensor>& trailing_in,
+                      const c10::optional<at::Tensor>& leading_in, int64_t pad_rows,
+                      int64_t pad_cols, at::Tensor& out) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const auto fmt = x_in.suggest_memory_format();
   const bool channels_last = fmt == at::MemoryFormat::ChannelsLast;
@@ -134,10 +131,7 @@ at::Tensor context_pad_cuda(const at::Tensor& x_in, const c10::optional<at::Tens
   const at::Tensor leading = leading_in.has_value() ? leading_in->contiguous(fmt) : at::Tensor();
   const PadShape s{x.size(1), x.size(2), x.size(3), pad_rows, pad_cols,
                    x.size(2) + 2 * pad_rows, x.size(3) + 2 * pad_cols};
-  at::Tensor out = at::empty({x.size(0), x.size(1), s.out_height, s.out_width},
-                             x.options().memory_format(fmt));
   const int64_t numel = out.numel();
-  if (numel == 0) return out;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "context_pad", [&] {
     constexpr int kVec = vec_width<scalar_t>();
     const scalar_t* tp = trailing.defined() ? trailing.data_ptr<scalar_t>() : nullptr;
@@ -161,13 +155,12 @@ at::Tensor context_pad_cuda(const at::Tensor& x_in, const c10::optional<at::Tens
       launch<scalar_t, 1, int64_t>(channels_last, s, tp, xp, lp, op, numel, stream);
     }
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("context_pad", &context_pad_cuda);
+  m.impl("context_pad", with_kernel<context_pad, context_pad_cuda>);
 }
 
 }  // namespace polarstream

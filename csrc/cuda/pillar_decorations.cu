@@ -4,8 +4,8 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../checks.h"
 #include "../decorations.h"
+#include "../host/pillar_decorations.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -63,25 +63,15 @@ __global__ void point_decorations_kernel(const scalar_t* __restrict__ points, in
   }
 }
 
-at::Tensor pillar_decorations_cuda(const at::Tensor& points, const at::Tensor& inverse_in,
-                                   const at::Tensor& coords_in, const at::Tensor& order_in,
-                                   const at::Tensor& offsets_in, bool polar,
-                                   at::ArrayRef<double> low, at::ArrayRef<double> high,
-                                   at::IntArrayRef shape, double azimuth_offset) {
-  check_decoration_args(points, inverse_in, coords_in, order_in, offsets_in, polar,
-                        azimuth_offset);
-  const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
-  c10::cuda::CUDAGuard guard(points.device());
+void pillar_decorations_cuda(const GridSpec& g, const at::Tensor& points,
+                             const at::Tensor& inverse, const at::Tensor& coords,
+                             const at::Tensor& order, const at::Tensor& offsets,
+                             at::Tensor& out) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
-  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
-  const at::Tensor order = order_in.contiguous();
-  const at::Tensor offsets = offsets_in.contiguous();
   const int64_t n = points.size(0);
   const int64_t m = coords.size(0);
-  at::Tensor out = at::empty({n, points.size(1) + 11}, points.options());
+  if (n == 0) return;
   at::Tensor mean = at::empty({m, kPillarStats}, points.options().dtype(at::kDouble));
-  if (n == 0) return out;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_decorations", [&] {
     if (m > 0) {
@@ -97,13 +87,12 @@ at::Tensor pillar_decorations_cuda(const at::Tensor& points, const at::Tensor& i
         out.data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("pillar_decorations", &pillar_decorations_cuda);
+  m.impl("pillar_decorations", with_kernel<pillar_decorations, pillar_decorations_cuda>);
 }
 
 }  // namespace polarstream

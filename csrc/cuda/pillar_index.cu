@@ -1,16 +1,13 @@
 // CUDA kernel of polarstream::pillar_index: keys -> stable radix sort -> run heads -> CSR.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/aminmax.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/stack.h>
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
 
-#include "../checks.h"
-#include "../grid.h"
+#include "../host/pillar_index.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -75,40 +72,14 @@ __global__ void counts_kernel(const int64_t* __restrict__ offsets, int64_t m,
   PS_CUDA_LOOP(p, m) { counts[p] = static_cast<int32_t>(offsets[p + 1] - offsets[p]); }
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_index_cuda(
-    const at::Tensor& points, const std::optional<at::Tensor>& batch_opt, bool polar,
-    at::ArrayRef<double> low, at::ArrayRef<double> high, at::IntArrayRef shape,
-    double azimuth_offset) {
-  const GridSpec g =
-      check_pillar_index_args(points, batch_opt, polar, low, high, shape, azimuth_offset);
+PillarIndexOutputs pillar_index_cuda(const at::Tensor& points, const at::Tensor& batch,
+                                     const GridSpec& g, int64_t batch_size) {
   const int64_t n = points.size(0);
   TORCH_CHECK(n < (int64_t(1) << 31), "pillar_index supports fewer than 2^31 points");
-  c10::cuda::CUDAGuard guard(points.device());
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-
-  at::Tensor batch;
-  int64_t batch_size = 1;
-  if (batch_opt.has_value()) {
-    batch = batch_opt->to(at::kLong).contiguous();
-    if (n > 0) {
-      const auto [mn, mx] = at::aminmax(batch);
-      const at::Tensor range = at::stack({mn, mx}).cpu();  // one synchronisation
-      const int64_t lo = range.data_ptr<int64_t>()[0];
-      TORCH_CHECK(lo >= 0, "batch indices must be non-negative, got ", lo);
-      batch_size = range.data_ptr<int64_t>()[1] + 1;
-    }
-  }
   const int64_t cells = g.rows * g.cols;
-  TORCH_CHECK(cells <= (int64_t(1) << 40) / batch_size, "grid too large: batch * rows * cols = ",
-              batch_size, " * ", cells, " exceeds 2^40 cells");
-
   const auto long_opts = points.options().dtype(at::kLong);
   at::Tensor inverse = at::empty({n}, long_opts);
-  if (n == 0) {
-    return {at::empty({0, 3}, points.options().dtype(at::kInt)), inverse,
-            at::empty({0}, points.options().dtype(at::kInt)), at::empty({0}, long_opts),
-            at::zeros({1}, long_opts)};
-  }
   const uint64_t sentinel = static_cast<uint64_t>(batch_size * cells);
   at::Tensor keys_in = at::empty({n}, long_opts);
   at::Tensor keys_out = at::empty({n}, long_opts);
@@ -178,7 +149,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> pillar_in
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("pillar_index", &pillar_index_cuda);
+  m.impl("pillar_index", with_kernel<pillar_index, pillar_index_cuda>);
 }
 
 }  // namespace polarstream

@@ -5,7 +5,7 @@
 
 #include <cub/device/device_radix_sort.cuh>
 
-#include "../checks.h"
+#include "../host/pillar_segments.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -35,19 +35,12 @@ __global__ void lower_bounds_kernel(const int64_t* __restrict__ sorted, int64_t 
   }
 }
 
-std::tuple<at::Tensor, at::Tensor> pillar_segments_cuda(const at::Tensor& inverse_in,
-                                                        int64_t num_pillars) {
-  check_dim(inverse_in, 1, "inverse");
-  check_integral(inverse_in, "inverse");
-  TORCH_CHECK(num_pillars >= 0, "num_pillars must be non-negative, got ", num_pillars);
-  c10::cuda::CUDAGuard guard(inverse_in.device());
+at::Tensor pillar_segments_cuda(const at::Tensor& inverse, int64_t num_pillars,
+                                at::Tensor& offsets) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const at::Tensor inverse = inverse_in.to(at::kLong).contiguous();
   const int64_t n = inverse.size(0);
   TORCH_CHECK(n < (int64_t(1) << 31), "pillar_segments supports fewer than 2^31 points");
   const auto opts = inverse.options();
-  at::Tensor offsets = at::zeros({num_pillars + 1}, opts);
-  if (n == 0) return {at::empty({0}, opts), offsets};
 
   at::Tensor keys_in = at::empty({n}, opts), keys_out = at::empty({n}, opts);
   at::Tensor values_in = at::empty({n}, opts), order = at::empty({n}, opts);
@@ -79,13 +72,13 @@ std::tuple<at::Tensor, at::Tensor> pillar_segments_cuda(const at::Tensor& invers
   const at::Tensor host_info = info.cpu();  // one synchronisation: validation + output size
   TORCH_CHECK(host_info.data_ptr<int64_t>()[0] == 0,
               "inverse must be -1 or in [0, num_pillars=", num_pillars, ")");
-  return {order.narrow(0, 0, host_info.data_ptr<int64_t>()[1]), offsets};
+  return order.narrow(0, 0, host_info.data_ptr<int64_t>()[1]);
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("pillar_segments", &pillar_segments_cuda);
+  m.impl("pillar_segments", with_kernel<pillar_segments, pillar_segments_cuda>);
 }
 
 }  // namespace polarstream

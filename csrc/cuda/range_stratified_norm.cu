@@ -3,12 +3,9 @@
 // normalize + affine (+ ReLU) pass.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
-#include <tuple>
-
+#include "../host/range_stratified_norm.h"
 #include "stratified_norm.cuh"
 
 namespace polarstream {
@@ -82,28 +79,16 @@ void apply_launch(const at::Tensor& x, const at::Tensor& mean, const at::Tensor&
                                aligned, x.numel(), op, stream);
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> train_cuda(
-    const at::Tensor& x_in, const c10::optional<at::Tensor>& weight_in,
-    const c10::optional<at::Tensor>& bias_in, int64_t num_strata, int64_t num_groups,
-    bool per_sample, double eps, bool relu) {
-  const StrataGeometry g = strata_geometry(x_in, num_strata, num_groups, per_sample ? x_in.size(0) : 1);
-  TORCH_CHECK(eps >= 0, "eps must be non-negative, got ", eps);
-  c10::cuda::CUDAGuard guard(x_in.device());
+void train_cuda(const at::Tensor& x, const c10::optional<at::Tensor>& weight,
+                const c10::optional<at::Tensor>& bias, const StrataGeometry& g, double eps,
+                bool relu, at::Tensor& out, at::Tensor& mean, at::Tensor& invstd, at::Tensor& var) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const auto weight = affine_param(weight_in, "weight", g, x_in);
-  const auto bias = affine_param(bias_in, "bias", g, x_in);
-  const auto fmt = x_in.suggest_memory_format();
-  const at::Tensor x = x_in.contiguous(fmt);
-  const auto opts = x.options().dtype(stats_dtype(x.scalar_type()));
-  at::Tensor mean = at::empty({g.stat_batches, g.strata, g.groups}, opts);
-  at::Tensor invstd = at::empty_like(mean), var = at::empty_like(mean);
-  at::Tensor out = at::empty_like(x);
+  const bool channels_last = x.suggest_memory_format() == at::MemoryFormat::ChannelsLast;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_train", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     at::Tensor partials;
     const int64_t chunks = launch_partial_reduce<MeanM2<acc_t>>(
-        g, fmt == at::MemoryFormat::ChannelsLast, StatsVisit<scalar_t, acc_t>{x.data_ptr<scalar_t>()},
-        x, partials, stream);
+        g, channels_last, StatsVisit<scalar_t, acc_t>{x.data_ptr<scalar_t>()}, x, partials, stream);
     if (mean.numel() > 0) {
       finalize_stats_kernel<acc_t><<<blocks_for(mean.numel()), kThreads, 0, stream>>>(
           g, reinterpret_cast<const MeanM2<acc_t>*>(partials.data_ptr<uint8_t>()), chunks,
@@ -113,32 +98,22 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> train_cuda(
     }
     apply_launch<scalar_t>(x, mean, invstd, weight, bias, g, relu, out, stream);
   });
-  return {out, mean, invstd, var};
 }
 
-at::Tensor apply_cuda(const at::Tensor& x_in, const at::Tensor& mean_in, const at::Tensor& invstd_in,
-                      const c10::optional<at::Tensor>& weight_in,
-                      const c10::optional<at::Tensor>& bias_in, int64_t num_strata, bool relu) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  check_stats_like(invstd_in, "invstd", g, false, mean_in.scalar_type(), x_in);
-  c10::cuda::CUDAGuard guard(x_in.device());
+void apply_cuda(const at::Tensor& x, const at::Tensor& mean, const at::Tensor& invstd,
+                const c10::optional<at::Tensor>& weight, const c10::optional<at::Tensor>& bias,
+                const StrataGeometry& g, bool relu, at::Tensor& out) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const auto weight = affine_param(weight_in, "weight", g, x_in);
-  const auto bias = affine_param(bias_in, "bias", g, x_in);
-  const at::Tensor x = x_in.contiguous(x_in.suggest_memory_format());
-  const at::Tensor mean = mean_in.contiguous(), invstd = invstd_in.contiguous();
-  at::Tensor out = at::empty_like(x);
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_apply", [&] {
     apply_launch<scalar_t>(x, mean, invstd, weight, bias, g, relu, out, stream);
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("range_stratified_norm_train", &train_cuda);
-  m.impl("range_stratified_norm_apply", &apply_cuda);
+  m.impl("range_stratified_norm_train", with_kernel<range_stratified_norm_train, train_cuda>);
+  m.impl("range_stratified_norm_apply", with_kernel<range_stratified_norm_apply, apply_cuda>);
 }
 
 }  // namespace polarstream

@@ -3,12 +3,9 @@
 // dx = dy * k_dy + (x - mean) * k_x + k_c (dy zeroed where the ReLU output out <= 0).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
-#include <tuple>
-
+#include "../host/range_stratified_norm_backward.h"
 #include "stratified_norm.cuh"
 
 namespace polarstream {
@@ -72,29 +69,19 @@ struct BackwardOp {
   }
 };
 
-std::tuple<at::Tensor, at::Tensor> backward_reduce_cuda(const at::Tensor& grad_in,
-                                                        const at::Tensor& x_in,
-                                                        const at::Tensor& mean_in,
-                                                        const c10::optional<at::Tensor>& out_in,
-                                                        int64_t num_strata) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  c10::cuda::CUDAGuard guard(x_in.device());
+void backward_reduce_cuda(const at::Tensor& dy, const at::Tensor& x, const at::Tensor& mean,
+                          const c10::optional<at::Tensor>& out, const StrataGeometry& g,
+                          at::Tensor& sum_dy, at::Tensor& sum_dy_xmu) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const auto fmt = x_in.suggest_memory_format();
-  const at::Tensor x = x_in.contiguous(fmt);
-  const at::Tensor dy = like_x(grad_in, "grad_out", x);
-  const at::Tensor out = out_in.has_value() ? like_x(*out_in, "out", x) : at::Tensor();
-  const at::Tensor mean = mean_in.contiguous();
-  at::Tensor sum_dy = at::empty({g.stat_batches, g.strata, g.channels}, mean.options());
-  at::Tensor sum_dy_xmu = at::empty_like(sum_dy);
+  const bool channels_last = x.suggest_memory_format() == at::MemoryFormat::ChannelsLast;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_backward_reduce", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const GradVisit<scalar_t, acc_t> visit{dy.data_ptr<scalar_t>(), x.data_ptr<scalar_t>(),
-                                           out.defined() ? out.data_ptr<scalar_t>() : nullptr,
+                                           out.has_value() ? out->data_ptr<scalar_t>() : nullptr,
                                            mean.data_ptr<acc_t>(), g};
     at::Tensor partials;
-    const int64_t chunks = launch_partial_reduce<GradSums<acc_t>>(
-        g, fmt == at::MemoryFormat::ChannelsLast, visit, x, partials, stream);
+    const int64_t chunks =
+        launch_partial_reduce<GradSums<acc_t>>(g, channels_last, visit, x, partials, stream);
     if (sum_dy.numel() > 0) {
       finalize_sums_kernel<acc_t><<<blocks_for(sum_dy.numel()), kThreads, 0, stream>>>(
           sum_dy.numel(), reinterpret_cast<const GradSums<acc_t>*>(partials.data_ptr<uint8_t>()),
@@ -102,46 +89,35 @@ std::tuple<at::Tensor, at::Tensor> backward_reduce_cuda(const at::Tensor& grad_i
       C10_CUDA_KERNEL_LAUNCH_CHECK();
     }
   });
-  return {sum_dy, sum_dy_xmu};
 }
 
-at::Tensor backward_apply_cuda(const at::Tensor& grad_in, const at::Tensor& x_in,
-                               const at::Tensor& mean_in, const c10::optional<at::Tensor>& out_in,
-                               const at::Tensor& k_dy, const at::Tensor& k_x, const at::Tensor& k_c,
-                               int64_t num_strata) {
-  const StrataGeometry g = strata_geometry_from_stats(x_in, mean_in, num_strata);
-  check_stats_like(k_dy, "k_dy", g, true, mean_in.scalar_type(), x_in);
-  check_stats_like(k_x, "k_x", g, false, mean_in.scalar_type(), x_in);
-  check_stats_like(k_c, "k_c", g, false, mean_in.scalar_type(), x_in);
-  c10::cuda::CUDAGuard guard(x_in.device());
+void backward_apply_cuda(const at::Tensor& dy, const at::Tensor& x, const at::Tensor& mean,
+                         const c10::optional<at::Tensor>& out, const at::Tensor& k_dy,
+                         const at::Tensor& k_x, const at::Tensor& k_c, const StrataGeometry& g,
+                         at::Tensor& dx) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const auto fmt = x_in.suggest_memory_format();
-  const at::Tensor x = x_in.contiguous(fmt);
-  const at::Tensor dy = like_x(grad_in, "grad_out", x);
-  const at::Tensor out = out_in.has_value() ? like_x(*out_in, "out", x) : at::Tensor();
-  const at::Tensor mean = mean_in.contiguous(), kd = k_dy.contiguous(), kx = k_x.contiguous(),
-                   kc = k_c.contiguous();
-  at::Tensor dx = at::empty_like(x);
+  const bool channels_last = x.suggest_memory_format() == at::MemoryFormat::ChannelsLast;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_backward_apply", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const BackwardOp<scalar_t, acc_t> op{dy.data_ptr<scalar_t>(), x.data_ptr<scalar_t>(),
-                                         out.defined() ? out.data_ptr<scalar_t>() : nullptr,
+                                         out.has_value() ? out->data_ptr<scalar_t>() : nullptr,
                                          dx.data_ptr<scalar_t>(), mean.data_ptr<acc_t>(),
-                                         kd.data_ptr<acc_t>(), kx.data_ptr<acc_t>(),
-                                         kc.data_ptr<acc_t>(), g};
+                                         k_dy.data_ptr<acc_t>(), k_x.data_ptr<acc_t>(),
+                                         k_c.data_ptr<acc_t>(), g};
     constexpr int bytes = sizeof(scalar_t) * vec_width<scalar_t>();
     const bool aligned = is_aligned(op.dy, bytes) && is_aligned(op.x, bytes) &&
                          is_aligned(op.dx, bytes) && (op.out == nullptr || is_aligned(op.out, bytes));
-    launch_elementwise<scalar_t>(g, fmt == at::MemoryFormat::ChannelsLast, aligned, x.numel(), op, stream);
+    launch_elementwise<scalar_t>(g, channels_last, aligned, x.numel(), op, stream);
   });
-  return dx;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("range_stratified_norm_backward_reduce", &backward_reduce_cuda);
-  m.impl("range_stratified_norm_backward_apply", &backward_apply_cuda);
+  m.impl("range_stratified_norm_backward_reduce",
+         with_kernel<range_stratified_norm_backward_reduce, backward_reduce_cuda>);
+  m.impl("range_stratified_norm_backward_apply",
+         with_kernel<range_stratified_norm_backward_apply, backward_apply_cuda>);
 }
 
 }  // namespace polarstream

@@ -3,11 +3,10 @@
 // (pillars are sorted by (batch, row, col), so neighbouring pillars are neighbouring cells);
 // channels_last canvases take rows of C contiguous values directly.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
-#include "../checks.h"
+#include "../host/scatter_to_canvas.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -65,20 +64,14 @@ __global__ void scatter_nhwc_kernel(const scalar_t* __restrict__ feats,
   }
 }
 
-at::Tensor scatter_to_canvas_cuda(const at::Tensor& feats_in, const at::Tensor& coords_in,
-                                  int64_t batch_size, int64_t height, int64_t width,
-                                  bool channels_last) {
-  check_canvas_args(feats_in, coords_in, batch_size, height, width);
-  c10::cuda::CUDAGuard guard(feats_in.device());
+void scatter_to_canvas_cuda(const at::Tensor& feats, const at::Tensor& coords,
+                            at::Tensor& canvas) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const at::Tensor feats = feats_in.contiguous();
-  const at::Tensor coords = coords_in.to(at::kInt).contiguous();
   const int64_t m = feats.size(0), c = feats.size(1);
-  at::Tensor canvas =
-      at::empty({batch_size, c, height, width}, feats.options(),
-                channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous)
-          .zero_();
-  if (m == 0 || c == 0) return canvas;
+  const int64_t batch_size = canvas.size(0), height = canvas.size(2), width = canvas.size(3);
+  // Where both layouts coincide (C == 1 or H * W == 1) either kernel writes the same addresses.
+  const bool channels_last = canvas.is_contiguous(at::MemoryFormat::ChannelsLast);
+  if (m == 0 || c == 0) return;
   at::Tensor error = at::zeros({1}, feats.options().dtype(at::kInt));
   const CanvasShape s{batch_size, c, height, width};
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
@@ -100,13 +93,12 @@ at::Tensor scatter_to_canvas_cuda(const at::Tensor& feats_in, const at::Tensor& 
   TORCH_CHECK(error.item<int32_t>() == 0,
               "coords has entries outside the canvas (batch_size, height, width) = (", batch_size,
               ", ", height, ", ", width, ")");
-  return canvas;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("scatter_to_canvas", &scatter_to_canvas_cuda);
+  m.impl("scatter_to_canvas", with_kernel<scatter_to_canvas, scatter_to_canvas_cuda>);
 }
 
 }  // namespace polarstream

@@ -1,9 +1,8 @@
 // CUDA kernel of polarstream::segment_max: per-pillar max with the lowest-index argmax.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../checks.h"
+#include "../host/segment_max.h"
 #include "segment_reduce.cuh"
 
 namespace polarstream {
@@ -36,27 +35,19 @@ struct MaxReducer {
   }
 };
 
-std::tuple<at::Tensor, at::Tensor> segment_max_cuda(const at::Tensor& feats_in,
-                                                    const at::Tensor& order,
-                                                    const at::Tensor& offsets) {
-  check_segment_reduce_args(feats_in, order, offsets);
-  c10::cuda::CUDAGuard guard(feats_in.device());
-  const at::Tensor feats = feats_in.contiguous();
-  const int64_t m = offsets.size(0) - 1;
-  at::Tensor out = at::empty({m, feats.size(1)}, feats.options());
-  at::Tensor argmax = at::empty({m, feats.size(1)}, feats.options().dtype(at::kLong));
+void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order,
+                      const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_max", [&] {
     launch_segment_reduce(feats.data_ptr<scalar_t>(), order.contiguous(), offsets.contiguous(),
                           feats.size(0), feats.size(1),
                           MaxReducer<scalar_t>{out.data_ptr<scalar_t>(), argmax.data_ptr<int64_t>()});
   });
-  return {out, argmax};
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("segment_max", &segment_max_cuda);
+  m.impl("segment_max", with_kernel<segment_max, segment_max_cuda>);
 }
 
 }  // namespace polarstream

@@ -1,9 +1,8 @@
 // CUDA kernel of polarstream::segment_sum: per-pillar sums in ascending point order.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../checks.h"
+#include "../host/segment_sum.h"
 #include "segment_reduce.cuh"
 
 namespace polarstream {
@@ -22,23 +21,18 @@ struct SumReducer {
   __device__ void finish(const State& s, int64_t i) const { out[i] = static_cast<scalar_t>(s.sum); }
 };
 
-at::Tensor segment_sum_cuda(const at::Tensor& feats_in, const at::Tensor& order,
-                            const at::Tensor& offsets) {
-  check_segment_reduce_args(feats_in, order, offsets);
-  c10::cuda::CUDAGuard guard(feats_in.device());
-  const at::Tensor feats = feats_in.contiguous();
-  at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
+void segment_sum_cuda(const at::Tensor& feats, const at::Tensor& order,
+                      const at::Tensor& offsets, at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_sum", [&] {
     launch_segment_reduce(feats.data_ptr<scalar_t>(), order.contiguous(), offsets.contiguous(),
                           feats.size(0), feats.size(1), SumReducer<scalar_t>{out.data_ptr<scalar_t>()});
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("segment_sum", &segment_sum_cuda);
+  m.impl("segment_sum", with_kernel<segment_sum, segment_sum_cuda>);
 }
 
 }  // namespace polarstream

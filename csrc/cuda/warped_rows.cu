@@ -2,10 +2,10 @@
 // its cell computed with the same warp_taps as on the CPU.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
-#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
-#include "../context_pad.h"
+#include "../host/warped_rows.h"
+#include "../warp_taps.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -57,25 +57,17 @@ __global__ void warped_rows_kernel(WarpGeometry g, const scalar_t* __restrict__ 
   }
 }
 
-at::Tensor warped_rows_cuda(const at::Tensor& prev_map, const at::Tensor& rows_in,
-                            const at::Tensor& ego_in, c10::ArrayRef<double> low,
-                            c10::ArrayRef<double> high, double azimuth_offset) {
-  check_warped_rows_args(prev_map, "prev_map", rows_in, ego_in, low, high);
-  c10::cuda::CUDAGuard guard(prev_map.device());
+void warped_rows_cuda(const at::Tensor& prev_map, const at::Tensor& rows, const at::Tensor& ego,
+                      c10::ArrayRef<double> low, c10::ArrayRef<double> high,
+                      double azimuth_offset, at::Tensor& out) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
-  const auto fmt = prev_map.suggest_memory_format();
-  at::Tensor out = at::empty({prev_map.size(0), prev_map.size(1), rows.size(0), prev_map.size(3)},
-                             prev_map.options().memory_format(fmt));
-  if (out.numel() == 0) return out;
-  TORCH_CHECK(prev_map.size(2) > 0, "prev_map must have at least one row to sample from");
   const WarpGeometry g{prev_map.size(0), prev_map.size(1), prev_map.size(2), prev_map.size(3),
                        rows.size(0), prev_map.stride(0), prev_map.stride(1), prev_map.stride(2),
                        prev_map.stride(3), out.stride(0), out.stride(1), out.stride(2),
-                       out.stride(3), fmt == at::MemoryFormat::ChannelsLast};
+                       out.stride(3),
+                       prev_map.suggest_memory_format() == at::MemoryFormat::ChannelsLast};
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, prev_map.scalar_type(), "warped_rows", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const at::Tensor ego = ego_in.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
     const acc_t dr = (high[0] - low[0]) / g.width, dth = (high[1] - low[1]) / g.height;
     warped_rows_kernel<scalar_t, acc_t><<<blocks_for(out.numel()), kThreads, 0, stream>>>(
         g, prev_map.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(), ego.data_ptr<acc_t>(),
@@ -83,13 +75,12 @@ at::Tensor warped_rows_cuda(const at::Tensor& prev_map, const at::Tensor& rows_i
         out.data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
-  return out;
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("warped_rows", &warped_rows_cuda);
+  m.impl("warped_rows", with_kernel<warped_rows, warped_rows_cuda>);
 }
 
 }  // namespace polarstream

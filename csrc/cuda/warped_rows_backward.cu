@@ -2,10 +2,10 @@
 // contributions to a float accumulator map with atomics (fp64 for fp64 inputs).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
-#include "../context_pad.h"
+#include "../host/warped_rows_backward.h"
+#include "../warp_taps.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -44,41 +44,28 @@ __global__ void warped_rows_backward_kernel(GradGeometry g, const scalar_t* __re
   }
 }
 
-at::Tensor warped_rows_backward_cuda(const at::Tensor& grad, const at::Tensor& rows_in,
-                                     const at::Tensor& ego_in, c10::ArrayRef<double> low,
-                                     c10::ArrayRef<double> high, double azimuth_offset,
-                                     int64_t height) {
-  check_warped_rows_args(grad, "grad", rows_in, ego_in, low, high);
-  TORCH_CHECK(grad.size(2) == rows_in.size(0), "grad must have one row per entry of rows, got ",
-              grad.size(2), " and ", rows_in.size(0));
-  TORCH_CHECK(height > 0, "height must be positive, got ", height);
-  c10::cuda::CUDAGuard guard(grad.device());
+void warped_rows_backward_cuda(const at::Tensor& grad, const at::Tensor& rows,
+                               const at::Tensor& ego, c10::ArrayRef<double> low,
+                               c10::ArrayRef<double> high, double azimuth_offset,
+                               at::Tensor& acc_map) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
-  const at::Tensor rows = rows_in.to(at::kLong).contiguous();
-  const auto acc_type = grad.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
-  at::Tensor acc_map =
-      at::zeros({grad.size(0), grad.size(1), height, grad.size(3)}, grad.options().dtype(acc_type));
-  const GradGeometry g{grad.size(0), grad.size(1), height, grad.size(3), grad.size(2),
+  const GradGeometry g{grad.size(0), grad.size(1), acc_map.size(2), grad.size(3), grad.size(2),
                        grad.stride(0), grad.stride(1), grad.stride(2), grad.stride(3)};
-  if (grad.numel() > 0) {
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, grad.scalar_type(), "warped_rows_backward", [&] {
-      using acc_t = at::opmath_type<scalar_t>;
-      const at::Tensor ego = ego_in.to(acc_type).contiguous();
-      const acc_t dr = (high[0] - low[0]) / g.width, dth = (high[1] - low[1]) / g.height;
-      warped_rows_backward_kernel<scalar_t, acc_t><<<blocks_for(grad.numel()), kThreads, 0, stream>>>(
-          g, grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(), ego.data_ptr<acc_t>(),
-          static_cast<acc_t>(low[0]), dr, static_cast<acc_t>(low[1] + azimuth_offset), dth,
-          acc_map.data_ptr<acc_t>());
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  }
-  return acc_map.to(grad.scalar_type()).contiguous(grad.suggest_memory_format());
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, grad.scalar_type(), "warped_rows_backward", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    const acc_t dr = (high[0] - low[0]) / g.width, dth = (high[1] - low[1]) / g.height;
+    warped_rows_backward_kernel<scalar_t, acc_t><<<blocks_for(grad.numel()), kThreads, 0, stream>>>(
+        g, grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(), ego.data_ptr<acc_t>(),
+        static_cast<acc_t>(low[0]), dr, static_cast<acc_t>(low[1] + azimuth_offset), dth,
+        acc_map.data_ptr<acc_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
 }
 
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
-  m.impl("warped_rows_backward", &warped_rows_backward_cuda);
+  m.impl("warped_rows_backward", with_kernel<warped_rows_backward, warped_rows_backward_cuda>);
 }
 
 }  // namespace polarstream

@@ -1,15 +1,18 @@
-// CPU greedy rotated NMS: stable sort by score key, then one pass over the sorted boxes in which
-// every kept box suppresses the later boxes it overlaps (in parallel over those boxes).
-#include "nms_core.h"
-
+// CPU kernel of polarstream::nms_bev and polarstream::stateful_nms, greedy rotated NMS: stable
+// sort by score key, then one pass over the sorted boxes in which every kept box suppresses the
+// later boxes it overlaps (in parallel over those boxes).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>
+#include <torch/library.h>
 
 #include <algorithm>
 #include <numeric>
 #include <vector>
+
+#include "../host/nms.h"
+#include "../nms_order.h"
 
 namespace polarstream {
 namespace {
@@ -94,12 +97,10 @@ NmsOutputs run(const at::Tensor* box_sets[2], const at::Tensor* score_sets[2],
   return out;
 }
 
-}  // namespace
-
-NmsOutputs nms_core_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
-                        const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
-                        const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
-                        double iou_threshold, bool fixed, int64_t cap, bool split) {
+NmsOutputs nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                   const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
+                   const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
+                   double iou_threshold, bool fixed, int64_t cap, bool split) {
   const at::Tensor* box_sets[2] = {&kept_boxes, &boxes};
   const at::Tensor* score_sets[2] = {&kept_scores, &scores};
   const at::Tensor* label_sets[2] = {kept_labels.has_value() ? &*kept_labels : nullptr,
@@ -109,6 +110,13 @@ NmsOutputs nms_core_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_sco
     out = run<scalar_t>(box_sets, score_sets, label_sets, iou_threshold, fixed, cap, split);
   });
   return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
+  m.impl("nms_bev", with_kernel<nms_bev, nms_cpu>);
+  m.impl("stateful_nms", with_kernel<stateful_nms, nms_cpu>);
 }
 
 }  // namespace polarstream

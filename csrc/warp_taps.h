@@ -1,62 +1,13 @@
-// Shared by the CPU and CUDA backends of context_pad and warped_rows: argument checks and the
-// bilinear sampling position of a current-frame cell in the previous sweep's polar map.
+// Shared by the CPU and CUDA kernels of warped_rows and its backward: the bilinear sampling
+// position of a current-frame cell in the previous sweep's polar map.
 #pragma once
 
-#include <ATen/core/Tensor.h>
 #include <c10/macros/Macros.h>
-#include <c10/util/ArrayRef.h>
-#include <c10/util/Exception.h>
-#include <c10/util/Optional.h>
 
 #include <cmath>
-
-#include "checks.h"
+#include <cstdint>
 
 namespace polarstream {
-
-// Checks context_pad's arguments: x [B, C, H, W] and optional trailing / leading [B, C, pad_rows, W].
-inline void check_context_pad_args(const at::Tensor& x, const c10::optional<at::Tensor>& trailing,
-                                   const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                                   int64_t pad_cols) {
-  check_dim(x, 4, "x");
-  check_floating(x, "x");
-  TORCH_CHECK(pad_rows >= 0, "pad_rows must be non-negative, got ", pad_rows);
-  TORCH_CHECK(pad_cols >= 0, "pad_cols must be non-negative, got ", pad_cols);
-  const char* names[2] = {"trailing", "leading"};
-  const c10::optional<at::Tensor>* sources[2] = {&trailing, &leading};
-  for (int k = 0; k < 2; ++k) {
-    if (!sources[k]->has_value()) continue;
-    const at::Tensor& t = sources[k]->value();
-    check_dim(t, 4, names[k]);
-    check_dtype(t, x.scalar_type(), names[k]);
-    check_same_device(x, "x", t, names[k]);
-    TORCH_CHECK(t.size(0) == x.size(0) && t.size(1) == x.size(1) && t.size(2) == pad_rows &&
-                    t.size(3) == x.size(3),
-                names[k], " must be [B, C, pad_rows, W] = [", x.size(0), ", ", x.size(1), ", ",
-                pad_rows, ", ", x.size(3), "], got ", t.sizes());
-  }
-}
-
-// Checks warped_rows' arguments (and, with grad, those of its backward).
-inline void check_warped_rows_args(const at::Tensor& map, const char* map_name,
-                                   const at::Tensor& rows, const at::Tensor& ego,
-                                   c10::ArrayRef<double> low, c10::ArrayRef<double> high) {
-  check_dim(map, 4, map_name);
-  check_floating(map, map_name);
-  check_dim(rows, 1, "rows");
-  check_integral(rows, "rows");
-  check_dim(ego, 2, "ego");
-  check_floating(ego, "ego");
-  check_same_device(map, map_name, rows, "rows");
-  check_same_device(map, map_name, ego, "ego");
-  TORCH_CHECK(ego.size(0) == map.size(0) && ego.size(1) == 3,
-              "ego must be [B, 3] (dx, dy, dyaw) with B = ", map.size(0), ", got ", ego.sizes());
-  TORCH_CHECK(low.size() == 2 && high.size() == 2,
-              "low and high must be (range, azimuth) bounds of length 2, got ", low.size(), " and ",
-              high.size());
-  TORCH_CHECK(high[0] > low[0] && high[1] > low[1],
-              "the grid bounds must satisfy high > low, got low = ", low, ", high = ", high);
-}
 
 // The four bilinear taps of one sample: rows row0, row1 (already wrapped into [0, H)), columns
 // col0, col0 + 1 (either may lie outside [0, W): such a tap reads zero), and the fractions.

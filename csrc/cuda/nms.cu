@@ -1,4 +1,5 @@
-// CUDA greedy rotated NMS over (state, new) box sets, entirely on the device:
+// CUDA kernel of polarstream::nms_bev and polarstream::stateful_nms, greedy rotated NMS over
+// (state, new) box sets entirely on the device:
 //   1. rank_kernel:   rank of every candidate in the visiting order (descending score key, ties by
 //                     index) by counting, over a 2-D grid of (candidate, key tile) blocks;
 //   2. gather_kernel: the candidates in visiting order (boxes in the accumulation type, labels);
@@ -11,13 +12,14 @@
 //                     removed words (prefetched while the warp works). It then compacts the kept
 //                     indices (capped), the removed state and the added new candidates, and writes
 //                     their counts, which the host reads once.
-#include "nms_core.h"
-
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
+#include <torch/library.h>
 
+#include "../host/nms.h"
+#include "../nms_order.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -282,13 +284,11 @@ Sources<scalar_t> make_sources(const at::Tensor* boxes[2], const at::Tensor* sco
   return src;
 }
 
-}  // namespace
-
-NmsOutputs nms_core_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
-                         const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
-                         const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
-                         double iou_threshold, bool fixed, int64_t cap, bool split) {
-  c10::cuda::CUDAGuard guard(boxes.device());
+// Reads the output sizes back to the host once (the only synchronisation).
+NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
+                    const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
+                    double iou_threshold, bool fixed, int64_t cap, bool split) {
   const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
@@ -356,6 +356,13 @@ NmsOutputs nms_core_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_sc
     out.added = out.added.narrow(0, 0, num_kept - (first - num_removed));
   }
   return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
+  m.impl("nms_bev", with_kernel<nms_bev, nms_cuda>);
+  m.impl("stateful_nms", with_kernel<stateful_nms, nms_cuda>);
 }
 
 }  // namespace polarstream

@@ -1,0 +1,73 @@
+// Host functions of polarstream::nms_bev and polarstream::stateful_nms: argument checks, the empty
+// state of nms_bev and the cap on kept boxes.
+#include "nms.h"
+
+#include <ATen/ops/empty.h>
+#include <c10/core/DeviceGuard.h>
+#include <c10/util/Exception.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include "checks.h"
+
+namespace polarstream {
+namespace {
+
+// Validates the (state, new) arguments of stateful_nms (nms_bev passes an empty state).
+void check_nms_args(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
+                    const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
+                    double iou_threshold, c10::optional<int64_t> max_boxes) {
+  check_boxes(boxes, "boxes");
+  check_scores(scores, "scores", boxes, "boxes");
+  check_boxes(kept_boxes, "kept_boxes");
+  check_scores(kept_scores, "kept_scores", kept_boxes, "kept_boxes");
+  check_same_device(kept_boxes, "kept_boxes", boxes, "boxes");
+  TORCH_CHECK(kept_boxes.scalar_type() == boxes.scalar_type(),
+              "kept_boxes and boxes must have the same dtype, got ", kept_boxes.scalar_type(),
+              " and ", boxes.scalar_type());
+  TORCH_CHECK(kept_labels.has_value() == labels.has_value(),
+              "kept_labels and labels must both be given (class-aware) or both be None");
+  if (labels.has_value()) {
+    check_labels(*labels, "labels", boxes, "boxes");
+    check_labels(*kept_labels, "kept_labels", kept_boxes, "kept_boxes");
+  }
+  TORCH_CHECK(std::isfinite(iou_threshold), "iou_threshold must be finite, got ", iou_threshold);
+  TORCH_CHECK(!max_boxes.has_value() || *max_boxes >= 0, "max_boxes must be >= 0 or None, got ",
+              max_boxes.value_or(0));
+}
+
+}  // namespace
+
+at::Tensor nms_bev(NmsKernel kernel, const at::Tensor& boxes, const at::Tensor& scores,
+                   double iou_threshold, const c10::optional<at::Tensor>& labels) {
+  const c10::DeviceGuard guard(boxes.device());
+  const at::Tensor none_boxes =
+      at::empty({0, boxes.dim() == 2 ? boxes.size(1) : 5}, boxes.options());
+  const at::Tensor none_scores = at::empty({0}, scores.options());
+  c10::optional<at::Tensor> none_labels;
+  if (labels.has_value()) none_labels = at::empty({0}, labels->options());
+  check_nms_args(none_boxes, none_scores, none_labels, boxes, scores, labels, iou_threshold,
+                 c10::nullopt);
+  return kernel(none_boxes, none_scores, none_labels, boxes, scores, labels, iou_threshold, false,
+                boxes.size(0), false)
+      .keep;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
+    NmsKernel kernel, const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
+    const at::Tensor& scores, const c10::optional<at::Tensor>& labels, double iou_threshold,
+    bool fixed, c10::optional<int64_t> max_boxes) {
+  check_nms_args(kept_boxes, kept_scores, kept_labels, boxes, scores, labels, iou_threshold,
+                 max_boxes);
+  const c10::DeviceGuard guard(boxes.device());
+  const int64_t total = kept_boxes.size(0) + boxes.size(0);
+  const int64_t cap = max_boxes.has_value() ? std::min(*max_boxes, total) : total;
+  NmsOutputs out = kernel(kept_boxes, kept_scores, kept_labels, boxes, scores, labels,
+                          iou_threshold, fixed, cap, true);
+  return {out.keep, out.removed, out.added};
+}
+
+}  // namespace polarstream

@@ -1,0 +1,40 @@
+// nms_bev and stateful_nms: the host functions shared by the backends and the NMS kernel each
+// backend supplies (one kernel serves both ops; csrc/nms_order.h gives the visiting order).
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/Optional.h>
+
+#include <cstdint>
+#include <tuple>
+
+#include "bind.h"
+
+namespace polarstream {
+
+// Results of the NMS kernel (indices are int64):
+//   keep    [P] indices into the sequence (state then new), in visiting order, at most cap;
+//   removed [R] ascending indices into the state of the state boxes not in keep;
+//   added   [P - (K - R)] ascending indices into the new candidates of those in keep.
+struct NmsOutputs {
+  at::Tensor keep, removed, added;
+};
+
+// Greedy NMS over the (state, new) sets, arguments checked; `split` also computes removed and
+// added. At most `cap` boxes are kept.
+using NmsKernel = NmsOutputs (*)(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                                 const c10::optional<at::Tensor>& kept_labels,
+                                 const at::Tensor& boxes, const at::Tensor& scores,
+                                 const c10::optional<at::Tensor>& labels, double iou_threshold,
+                                 bool fixed, int64_t cap, bool split);
+
+at::Tensor nms_bev(NmsKernel kernel, const at::Tensor& boxes, const at::Tensor& scores,
+                   double iou_threshold, const c10::optional<at::Tensor>& labels);
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
+    NmsKernel kernel, const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
+    const at::Tensor& scores, const c10::optional<at::Tensor>& labels, double iou_threshold,
+    bool fixed, c10::optional<int64_t> max_boxes);
+
+}  // namespace polarstream

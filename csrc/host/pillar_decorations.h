@@ -1,0 +1,26 @@
+// pillar_decorations: the host function shared by the backends and the kernel each backend
+// supplies (csrc/decorations.h gives the channels).
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/ArrayRef.h>
+
+#include "../grid.h"
+#include "bind.h"
+
+namespace polarstream {
+
+// Writes the decorations of every point to out [N, 14 + E] (contiguous). inverse [N] is int64,
+// coords [M, 3] int32, order and offsets int64; all contiguous.
+using PillarDecorationsKernel = void (*)(const GridSpec& g, const at::Tensor& points,
+                                         const at::Tensor& inverse, const at::Tensor& coords,
+                                         const at::Tensor& order, const at::Tensor& offsets,
+                                         at::Tensor& out);
+
+at::Tensor pillar_decorations(PillarDecorationsKernel kernel, const at::Tensor& points,
+                              const at::Tensor& inverse, const at::Tensor& coords,
+                              const at::Tensor& order, const at::Tensor& offsets, bool polar,
+                              c10::ArrayRef<double> low, c10::ArrayRef<double> high,
+                              c10::IntArrayRef shape, double azimuth_offset);
+
+}  // namespace polarstream

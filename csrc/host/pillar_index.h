@@ -1,0 +1,31 @@
+// pillar_index: the host function shared by the backends and the kernel each backend supplies.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/ArrayRef.h>
+
+#include <cstdint>
+#include <optional>
+#include <tuple>
+
+#include "../grid.h"
+#include "bind.h"
+
+namespace polarstream {
+
+// (coords [M, 3] int32, inverse [N] int64, counts [M] int32, order [P] int64, offsets [M + 1]
+// int64), see polarstream/ops/pillar_index.py.
+using PillarIndexOutputs = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+
+// Assigns the points [N >= 1, 3+] to the pillars of grid g, batch by batch: batch is int64 and
+// contiguous with entries in [0, batch_size), or undefined (one batch); batch_size * rows * cols
+// is at most 2^40.
+using PillarIndexKernel = PillarIndexOutputs (*)(const at::Tensor& points, const at::Tensor& batch,
+                                                 const GridSpec& g, int64_t batch_size);
+
+PillarIndexOutputs pillar_index(PillarIndexKernel kernel, const at::Tensor& points,
+                                const std::optional<at::Tensor>& batch, bool polar,
+                                c10::ArrayRef<double> low, c10::ArrayRef<double> high,
+                                c10::IntArrayRef shape, double azimuth_offset);
+
+}  // namespace polarstream

@@ -1,0 +1,45 @@
+// Host function of polarstream::scatter_to_canvas: checks and the zero canvas.
+#include "scatter_to_canvas.h"
+
+#include <ATen/ops/empty.h>
+#include <c10/core/DeviceGuard.h>
+#include <c10/util/Exception.h>
+
+#include "checks.h"
+
+namespace polarstream {
+namespace {
+
+void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_t batch_size,
+                       int64_t height, int64_t width) {
+  check_dim(feats, 2, "pillar_feats");
+  check_floating(feats, "pillar_feats");
+  check_dim(coords, 2, "coords");
+  check_integral(coords, "coords");
+  check_same_device(feats, "pillar_feats", coords, "coords");
+  TORCH_CHECK(coords.size(1) == 3, "coords must be [M, 3] (batch, row, col), got ",
+              coords.sizes());
+  TORCH_CHECK(coords.size(0) == feats.size(0), "coords and pillar_feats must have the same M, got ",
+              coords.size(0), " and ", feats.size(0));
+  TORCH_CHECK(batch_size >= 0 && height >= 0 && width >= 0,
+              "batch_size, height and width must be non-negative, got ", batch_size, ", ", height,
+              ", ", width);
+}
+
+}  // namespace
+
+at::Tensor scatter_to_canvas(ScatterToCanvasKernel kernel, const at::Tensor& feats_in,
+                             const at::Tensor& coords_in, int64_t batch_size, int64_t height,
+                             int64_t width, bool channels_last) {
+  check_canvas_args(feats_in, coords_in, batch_size, height, width);
+  const c10::DeviceGuard guard(feats_in.device());
+  const at::Tensor feats = feats_in.contiguous();
+  at::Tensor canvas =
+      at::empty({batch_size, feats.size(1), height, width}, feats.options(),
+                channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous)
+          .zero_();
+  kernel(feats, coords_in.to(at::kInt).contiguous(), canvas);
+  return canvas;
+}
+
+}  // namespace polarstream

@@ -1,0 +1,21 @@
+// Host function of polarstream::segment_sum: checks and the sums output.
+#include "segment_sum.h"
+
+#include <ATen/ops/empty.h>
+#include <c10/core/DeviceGuard.h>
+
+#include "checks.h"
+
+namespace polarstream {
+
+at::Tensor segment_sum(SegmentSumKernel kernel, const at::Tensor& feats_in, const at::Tensor& order,
+                       const at::Tensor& offsets) {
+  check_segment_reduce_args(feats_in, order, offsets);
+  const c10::DeviceGuard guard(feats_in.device());
+  const at::Tensor feats = feats_in.contiguous();
+  at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
+  kernel(feats, order, offsets, out);
+  return out;
+}
+
+}  // namespace polarstream

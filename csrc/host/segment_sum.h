@@ -1,0 +1,18 @@
+// segment_sum: the host function shared by the backends and the kernel each backend supplies.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+
+#include "bind.h"
+
+namespace polarstream {
+
+// Per pillar p: out[p] = the sum of feats[order[j]] over j in [offsets[p], offsets[p + 1]), in
+// ascending j and the op-math type. feats is contiguous, out [M, C] contiguous.
+using SegmentSumKernel = void (*)(const at::Tensor& feats, const at::Tensor& order,
+                                  const at::Tensor& offsets, at::Tensor& out);
+
+at::Tensor segment_sum(SegmentSumKernel kernel, const at::Tensor& feats, const at::Tensor& order,
+                       const at::Tensor& offsets);
+
+}  // namespace polarstream
