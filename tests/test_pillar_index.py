@@ -162,3 +162,16 @@ def test_bad_input_raises_clear_errors():
         ops.pillar_index(points, ops.PolarGrid(range_bounds=(5.0, 1.0)))
     with pytest.raises(ValueError, match="divide"):
         grid.sector(3)
+
+
+def test_grid_whose_cell_count_overflows_int64_raises():
+    # rows * cols wraps to 0 in int64: the cell table was sized by the wrapped count (a segfault).
+    cell = 102.4 / 2**32
+    points = torch.tensor([[-51.2, -51.2 + 1.5 * cell, 0.0]], dtype=torch.float64)
+    for shape in [(2**32, 2**32), (2**62, 8), (3, 2**62)]:
+        grid = ops.CartesianGrid(shape=shape)
+        with pytest.raises(RuntimeError, match="grid too large: rows \\* cols"):
+            ops.pillar_index(points, grid)
+        index = ops.pillar_index(points, ops.CartesianGrid())
+        with pytest.raises(RuntimeError, match="grid too large: rows \\* cols"):
+            ops.pillar_decorations(points, index, grid)

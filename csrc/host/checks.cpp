@@ -1,6 +1,7 @@
 #include "checks.h"
 
 #include <c10/util/Exception.h>
+#include <c10/util/safe_numerics.h>
 
 #include <cmath>
 
@@ -153,6 +154,10 @@ GridSpec make_grid_spec(bool polar, c10::ArrayRef<double> low, c10::ArrayRef<dou
   TORCH_CHECK(high.size() == 3, "high must have 3 entries (u, v, z), got ", high.size());
   TORCH_CHECK(shape.size() == 2, "shape must have 2 entries (rows, cols), got ", shape.size());
   TORCH_CHECK(shape[0] > 0 && shape[1] > 0, "shape must be positive, got ", shape);
+  // Cell ids row * cols + col are int64 in every kernel.
+  int64_t cells = 0;
+  TORCH_CHECK(!c10::mul_overflows(shape[0], shape[1], &cells), "grid too large: rows * cols = ",
+              shape[0], " * ", shape[1], " overflows int64");
   TORCH_CHECK(std::isfinite(azimuth_offset), "azimuth_offset must be finite");
   GridSpec g{};
   g.polar = polar;

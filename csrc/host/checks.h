@@ -56,7 +56,8 @@ StrataGeometry strata_geometry_from_stats(const at::Tensor& x, const at::Tensor&
 void check_stats_like(const at::Tensor& t, const char* name, const StrataGeometry& g,
                       bool per_channel, at::ScalarType dtype, const at::Tensor& x);
 
-// The grid of the schema arguments (polar, low, high, shape, azimuth_offset), checked.
+// The grid of the schema arguments (polar, low, high, shape, azimuth_offset), checked; its cell
+// count rows * cols fits int64.
 GridSpec make_grid_spec(bool polar, c10::ArrayRef<double> low, c10::ArrayRef<double> high,
                         c10::IntArrayRef shape, double azimuth_offset);
 
