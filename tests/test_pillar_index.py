@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings, strategies as st
 
 from polarstream import ops
 from pillar_reference import random_cloud, reference_pillar_index
@@ -175,3 +176,65 @@ def test_grid_whose_cell_count_overflows_int64_raises():
         index = ops.pillar_index(points, ops.CartesianGrid())
         with pytest.raises(RuntimeError, match="grid too large: rows \\* cols"):
             ops.pillar_decorations(points, index, grid)
+
+
+def test_coordinates_that_do_not_fit_int32_raise():
+    # They came back truncated: batch 2^32 as batch 0, sharing the coords of batch 0's pillar.
+    points = torch.zeros(2, 3)
+    with pytest.raises(RuntimeError, match=r"batch indices must be at most 2\^31 - 1"):
+        ops.pillar_index(points, ops.CartesianGrid(shape=(4, 4)), torch.tensor([0, 2**32]))
+    with pytest.raises(RuntimeError, match=r"at most 2\^31 - 1 per side"):
+        ops.pillar_index(points, ops.CartesianGrid(shape=(2**33, 1)))
+    # The largest values that fit come back exact.
+    index = ops.pillar_index(points[:1], ops.CartesianGrid(shape=(4, 4)), torch.tensor([2**31 - 1]))
+    assert index.coords.tolist() == [[2**31 - 1, 2, 2]]
+    tall = ops.CartesianGrid(shape=(2**31 - 1, 1))
+    top = torch.tensor([[0.0, 51.2 - 0.5 * 102.4 / (2**31 - 1), 0.0]], dtype=torch.float64)
+    assert ops.pillar_index(top, tall).coords.tolist() == [[0, 2**31 - 2, 0]]
+
+
+INT32_MAX = 2**31 - 1
+SIDES = st.one_of(st.integers(1, 40), st.integers(INT32_MAX - 2, INT32_MAX + 2),
+                  st.integers(2**40, 2**63 - 1))
+TOP_BATCH = st.one_of(st.integers(0, 3), st.integers(INT32_MAX - 2, INT32_MAX + 2),
+                      st.integers(2**40, 2**62))
+SPECIAL = [0.0, -51.2, 51.2, 50.476, 0.3, 3.0, -5.0, 1e30, -1e30, math.inf, -math.inf, math.nan]
+
+
+def coordinate(lo, hi):
+    return st.one_of(st.floats(lo, hi), st.sampled_from(SPECIAL))
+
+
+def expected_error(rows, cols, top_batch):
+    """The documented limit the arguments break, as a message pattern, or None."""
+    if rows * cols >= 2**63:
+        return r"rows \* cols"
+    if max(rows, cols) > INT32_MAX:
+        return "per side"
+    if top_batch > INT32_MAX:
+        return "batch indices"
+    if (top_batch + 1) * rows * cols > 2**40:
+        return r"exceeds 2\^40"
+    return None
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=80, deadline=None, database=None)
+@given(polar=st.booleans(), rows=SIDES, cols=SIDES, top_batch=TOP_BATCH,
+       dtype=st.sampled_from([torch.float32, torch.float64]), data=st.data())
+def test_hostile_sizes_raise_clearly_or_match_reference(device, polar, rows, cols, top_batch, dtype,
+                                                         data):
+    grid = ops.PolarGrid(shape=(rows, cols)) if polar else ops.CartesianGrid(shape=(rows, cols))
+    n = data.draw(st.integers(1, 12))
+    xyz = st.tuples(coordinate(-60, 60), coordinate(-60, 60), coordinate(-6, 4))
+    points = np.array(data.draw(st.lists(xyz, min_size=n, max_size=n)), dtype=np.float64)
+    points = torch.from_numpy(points).to(dtype).numpy()
+    batch = np.array(data.draw(st.lists(st.integers(0, top_batch), min_size=n - 1, max_size=n - 1))
+                     + [top_batch], dtype=np.int64)
+    error = expected_error(rows, cols, top_batch)
+    if error is not None:
+        with pytest.raises(RuntimeError, match=error):
+            ops.pillar_index(torch.from_numpy(points).to(device), grid,
+                             torch.from_numpy(batch).to(device))
+        return
+    check_index(points, grid, batch, device)

@@ -75,7 +75,6 @@ __global__ void counts_kernel(const int64_t* __restrict__ offsets, int64_t m,
 PillarIndexOutputs pillar_index_cuda(const at::Tensor& points, const at::Tensor& batch,
                                      const GridSpec& g, int64_t batch_size) {
   const int64_t n = points.size(0);
-  TORCH_CHECK(n < (int64_t(1) << 31), "pillar_index supports fewer than 2^31 points");
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t cells = g.rows * g.cols;
   const auto long_opts = points.options().dtype(at::kLong);

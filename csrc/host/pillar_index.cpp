@@ -9,6 +9,9 @@
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
+#include <cstdint>
+#include <limits>
+
 #include "checks.h"
 
 namespace polarstream {
@@ -30,6 +33,8 @@ void check_pillar_index_args(const at::Tensor& points, const std::optional<at::T
   }
 }
 
+constexpr int64_t kInt32Max = std::numeric_limits<int32_t>::max();
+
 // 1 + the largest batch index (1 without batch indices); raises on a negative index.
 int64_t batch_size_of(const at::Tensor& batch) {
   if (!batch.defined() || batch.numel() == 0) return 1;
@@ -37,6 +42,8 @@ int64_t batch_size_of(const at::Tensor& batch) {
   const at::Tensor range = at::stack({lo, hi}).cpu();  // one synchronisation on CUDA
   const int64_t* r = range.data_ptr<int64_t>();
   TORCH_CHECK(r[0] >= 0, "batch indices must be non-negative, got ", r[0]);
+  TORCH_CHECK(r[1] <= kInt32Max, "batch indices must be at most 2^31 - 1 (coords are int32), got ",
+              r[1]);
   return r[1] + 1;
 }
 
@@ -48,6 +55,11 @@ PillarIndexOutputs pillar_index(PillarIndexKernel kernel, const at::Tensor& poin
                                 c10::IntArrayRef shape, double azimuth_offset) {
   check_pillar_index_args(points, batch_opt, polar, azimuth_offset);
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
+  TORCH_CHECK(g.rows <= kInt32Max && g.cols <= kInt32Max,
+              "the grid shape must be at most 2^31 - 1 per side (coords are int32), got ", shape);
+  const int64_t n = points.size(0);
+  TORCH_CHECK(n <= kInt32Max, "pillar_index takes at most 2^31 - 1 points (counts are int32), got ",
+              n);
   const c10::DeviceGuard guard(points.device());
   const at::Tensor batch =
       batch_opt.has_value() ? batch_opt->to(at::kLong).contiguous() : at::Tensor();
@@ -55,7 +67,6 @@ PillarIndexOutputs pillar_index(PillarIndexKernel kernel, const at::Tensor& poin
   const int64_t cells = g.rows * g.cols;
   TORCH_CHECK(cells <= (int64_t(1) << 40) / batch_size, "grid too large: batch * rows * cols = ",
               batch_size, " * ", cells, " exceeds 2^40 cells");
-  const int64_t n = points.size(0);
   if (n == 0) {
     const auto long_opts = points.options().dtype(at::kLong);
     const auto int_opts = points.options().dtype(at::kInt);

@@ -17,9 +17,9 @@ namespace polarstream {
 // int64), see polarstream/ops/pillar_index.py.
 using PillarIndexOutputs = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
 
-// Assigns the points [N >= 1, 3+] to the pillars of grid g, batch by batch: batch is int64 and
-// contiguous with entries in [0, batch_size), or undefined (one batch); batch_size * rows * cols
-// is at most 2^40.
+// Assigns the points [1 <= N < 2^31, 3+] to the pillars of grid g, batch by batch: batch is int64
+// and contiguous with entries in [0, batch_size), or undefined (one batch). batch_size, rows and
+// cols are at most 2^31 - 1 (so the coords fit int32) and batch_size * rows * cols at most 2^40.
 using PillarIndexKernel = PillarIndexOutputs (*)(const at::Tensor& points, const at::Tensor& batch,
                                                  const GridSpec& g, int64_t batch_size);
 

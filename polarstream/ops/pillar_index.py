@@ -38,6 +38,10 @@ def pillar_index(points: torch.Tensor, grid: Grid, batch: Optional[torch.Tensor]
     point lying within ~1e-15 rad of an azimuth cell boundary, where atan2 implementations differ).
     A point exactly on an upper bound is outside. On CUDA the output sizes are read back to the
     host once (one synchronisation).
+
+    ``coords`` and ``counts`` are int32, so the op raises (never truncates) unless both grid sides
+    and every batch index are at most ``2**31 - 1`` and there are at most ``2**31 - 1`` points;
+    it also raises when ``(largest batch index + 1) * rows * cols`` exceeds ``2**40``.
     """
     polar, low, high, shape, offset = grid.schema_args()
     return PillarIndex(*ops.pillar_index(points, batch, polar, low, high, shape, offset))
