@@ -1,6 +1,7 @@
 // CUDA kernels of polarstream::range_stratified_norm_train and range_stratified_norm_apply:
-// a two-level (count, mean, M2) reduction for the per-(n, s, g) statistics and one vectorised
-// normalize + affine (+ ReLU) pass.
+// a two-level (count, mean, M2) reduction for the per-(n, s, g) statistics, in float64 as on the
+// CPU (lidar features sit far from zero: an fp32 mean rounds off what the variance needs), and
+// one vectorised normalize + affine (+ ReLU) pass in the op-math type.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <torch/library.h>
@@ -21,18 +22,20 @@ struct StatsVisit {
   }
 };
 
-// One thread per (n, s, g): merges the partials of the group's channels and the chunks.
+// One thread per (n, s, g): merges the float64 partials of the group's channels and the chunks,
+// then rounds mean and variance to the op-math type as the CPU does (invstd from the rounded
+// variance, as the CPU's rsqrt(var + eps)).
 template <typename acc_t>
-__global__ void finalize_stats_kernel(StrataGeometry g, const MeanM2<acc_t>* __restrict__ partials,
+__global__ void finalize_stats_kernel(StrataGeometry g, const MeanM2<double>* __restrict__ partials,
                                       int64_t chunks, acc_t eps, acc_t* __restrict__ mean,
                                       acc_t* __restrict__ invstd, acc_t* __restrict__ var) {
   PS_CUDA_LOOP(k, g.stat_batches * g.strata * g.groups) {
     const int64_t gi = k % g.groups, ns = k / g.groups;
-    MeanM2<acc_t> acc{acc_t(0), acc_t(0), acc_t(0)};
+    MeanM2<double> acc{0.0, 0.0, 0.0};
     for (int64_t c = gi * g.group_size; c < (gi + 1) * g.group_size; ++c)
       for (int64_t ch = 0; ch < chunks; ++ch) acc.merge(partials[(ns * g.channels + c) * chunks + ch]);
-    const acc_t v = acc.n > acc_t(0) ? acc.m2 / acc.n : acc_t(0);
-    mean[k] = acc.mean;
+    const acc_t v = static_cast<acc_t>(acc.n > 0.0 ? acc.m2 / acc.n : 0.0);
+    mean[k] = static_cast<acc_t>(acc.mean);
     var[k] = v;
     invstd[k] = acc_t(1) / std::sqrt(v + eps);
   }
@@ -87,11 +90,11 @@ void train_cuda(const at::Tensor& x, const c10::optional<at::Tensor>& weight,
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "range_stratified_norm_train", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     at::Tensor partials;
-    const int64_t chunks = launch_partial_reduce<MeanM2<acc_t>>(
-        g, channels_last, StatsVisit<scalar_t, acc_t>{x.data_ptr<scalar_t>()}, x, partials, stream);
+    const int64_t chunks = launch_partial_reduce<MeanM2<double>>(
+        g, channels_last, StatsVisit<scalar_t, double>{x.data_ptr<scalar_t>()}, x, partials, stream);
     if (mean.numel() > 0) {
       finalize_stats_kernel<acc_t><<<blocks_for(mean.numel()), kThreads, 0, stream>>>(
-          g, reinterpret_cast<const MeanM2<acc_t>*>(partials.data_ptr<uint8_t>()), chunks,
+          g, reinterpret_cast<const MeanM2<double>*>(partials.data_ptr<uint8_t>()), chunks,
           static_cast<acc_t>(eps), mean.data_ptr<acc_t>(), invstd.data_ptr<acc_t>(),
           var.data_ptr<acc_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();

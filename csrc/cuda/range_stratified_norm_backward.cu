@@ -1,5 +1,6 @@
 // CUDA kernels of the fused range-stratified normalization backward: a two-level reduction of
-// sum(dy) and sum(dy * (x - mean)) per (n, s, c), and one vectorised pass for
+// sum(dy) and sum(dy * (x - mean)) per (n, s, c), in float64 as on the CPU, and one vectorised
+// pass for
 // dx = dy * k_dy + (x - mean) * k_x + k_c (dy zeroed where the ReLU output out <= 0).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
@@ -11,32 +12,33 @@
 namespace polarstream {
 namespace {
 
+// Sums in float64: ``mean`` (the op-math type) is read as the CPU reads it.
 template <typename scalar_t, typename acc_t>
 struct GradVisit {
   const scalar_t *dy, *x, *out;
   const acc_t* mean;
   StrataGeometry g;
-  __device__ GradSums<acc_t> identity() const { return {acc_t(0), acc_t(0)}; }
-  __device__ acc_t context(int64_t n, int64_t s, int64_t c) const {
-    return mean[(n * g.strata + s) * g.groups + c / g.group_size];
+  __device__ GradSums<double> identity() const { return {0.0, 0.0}; }
+  __device__ double context(int64_t n, int64_t s, int64_t c) const {
+    return static_cast<double>(mean[(n * g.strata + s) * g.groups + c / g.group_size]);
   }
-  __device__ void operator()(GradSums<acc_t>& a, int64_t off, acc_t mu) const {
-    if (out != nullptr && !(static_cast<acc_t>(out[off]) > acc_t(0))) return;
-    const acc_t d = static_cast<acc_t>(dy[off]);
+  __device__ void operator()(GradSums<double>& a, int64_t off, double mu) const {
+    if (out != nullptr && !(static_cast<double>(out[off]) > 0.0)) return;
+    const double d = static_cast<double>(dy[off]);
     a.dy += d;
-    a.dy_xmu += d * (static_cast<acc_t>(x[off]) - mu);
+    a.dy_xmu += d * (static_cast<double>(x[off]) - mu);
   }
 };
 
 template <typename acc_t>
-__global__ void finalize_sums_kernel(int64_t sets, const GradSums<acc_t>* __restrict__ partials,
+__global__ void finalize_sums_kernel(int64_t sets, const GradSums<double>* __restrict__ partials,
                                      int64_t chunks, acc_t* __restrict__ sum_dy,
                                      acc_t* __restrict__ sum_dy_xmu) {
   PS_CUDA_LOOP(k, sets) {
-    GradSums<acc_t> acc{acc_t(0), acc_t(0)};
+    GradSums<double> acc{0.0, 0.0};
     for (int64_t ch = 0; ch < chunks; ++ch) acc.merge(partials[k * chunks + ch]);
-    sum_dy[k] = acc.dy;
-    sum_dy_xmu[k] = acc.dy_xmu;
+    sum_dy[k] = static_cast<acc_t>(acc.dy);
+    sum_dy_xmu[k] = static_cast<acc_t>(acc.dy_xmu);
   }
 }
 
@@ -81,10 +83,10 @@ void backward_reduce_cuda(const at::Tensor& dy, const at::Tensor& x, const at::T
                                            mean.data_ptr<acc_t>(), g};
     at::Tensor partials;
     const int64_t chunks =
-        launch_partial_reduce<GradSums<acc_t>>(g, channels_last, visit, x, partials, stream);
+        launch_partial_reduce<GradSums<double>>(g, channels_last, visit, x, partials, stream);
     if (sum_dy.numel() > 0) {
       finalize_sums_kernel<acc_t><<<blocks_for(sum_dy.numel()), kThreads, 0, stream>>>(
-          sum_dy.numel(), reinterpret_cast<const GradSums<acc_t>*>(partials.data_ptr<uint8_t>()),
+          sum_dy.numel(), reinterpret_cast<const GradSums<double>*>(partials.data_ptr<uint8_t>()),
           chunks, sum_dy.data_ptr<acc_t>(), sum_dy_xmu.data_ptr<acc_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
     }

@@ -1,5 +1,6 @@
 // CUDA kernel of polarstream::warped_rows_backward: each gradient element adds its four bilinear
 // contributions to a float accumulator map with atomics (fp64 for fp64 inputs).
+#include <ATen/Context.h>
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <torch/library.h>
@@ -48,6 +49,9 @@ void warped_rows_backward_cuda(const at::Tensor& grad, const at::Tensor& rows,
                                const at::Tensor& ego, c10::ArrayRef<double> low,
                                c10::ArrayRef<double> high, double azimuth_offset,
                                at::Tensor& acc_map) {
+  // The atomics add in a nondeterministic order: torch.use_deterministic_algorithms(True)
+  // raises here (or warns with warn_only=True); the CPU backward is deterministic.
+  at::globalContext().alertNotDeterministic("polarstream::warped_rows_backward (CUDA)");
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const GradGeometry g{grad.size(0), grad.size(1), acc_map.size(2), grad.size(3), grad.size(2),
                        grad.stride(0), grad.stride(1), grad.stride(2), grad.stride(3)};

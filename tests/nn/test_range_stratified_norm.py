@@ -254,9 +254,10 @@ def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape, relu):
     within rounding of 0 may fall on either side of the kink, which flips their gradient."""
     s, c = 4, shape[1]
     fmt = torch.channels_last if channels_last else torch.contiguous_format
-    # A moderate offset: with 1e3 the fp32 rounding of the band mean (~ulp(1e3) = 6e-5) times a
-    # band's sum of dy (~3e3 here) already exceeds the tolerance of the weight gradient.
-    x = (torch.randn(shape) * 2 + 1.0).to(dtype).contiguous(memory_format=fmt)
+    # A realistic offset (lidar features sit far from zero): both backends reduce in float64 and
+    # round the band statistics alike, so even the weight gradient (a band's sum of dy times the
+    # mean's rounding) agrees.
+    x = (torch.randn(shape) * 2 + 1e3).to(dtype).contiguous(memory_format=fmt)
     w, b = torch.rand(s, c) + 0.5, torch.randn(s, c)
     groups = 2 if mode == "group" else 1
     results = []

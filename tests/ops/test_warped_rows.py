@@ -169,3 +169,28 @@ def test_cuda_matches_cpu(seed, dtype, channels_last):
     p_gpu = prev64.detach().cuda().requires_grad_(True)
     (g_gpu,) = torch.autograd.grad(ops.warped_rows(p_gpu, rows.cuda(), ego.cuda(), grid), p_gpu, grad.cuda())
     torch.testing.assert_close(g_gpu.cpu(), g_cpu, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_deterministic_mode_refuses_only_the_cuda_backward(seed, device):
+    """The CUDA backward adds with atomics in no fixed order: under
+    torch.use_deterministic_algorithms it raises; the CPU backward is deterministic and runs."""
+    grid = ops.PolarGrid(range_bounds=(0.3, 5.0), shape=(8, 6))
+    prev = torch.randn(2, 3, 8, 6, dtype=torch.float64, device=device, requires_grad=True)
+    rows = torch.tensor([7, 8, 2], device=device)
+    ego = random_ego(2, 0.5, 0.3).to(device)
+    out = ops.warped_rows(prev, rows, ego, grid)
+    previous = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True)
+    try:
+        if device == "cuda":
+            with pytest.raises(RuntimeError, match="warped_rows_backward"):
+                out.sum().backward()
+        else:
+            out.sum().backward()
+            first = prev.grad.clone()
+            prev.grad = None
+            ops.warped_rows(prev, rows, ego, grid).sum().backward()
+            assert torch.equal(prev.grad, first)
+    finally:
+        torch.use_deterministic_algorithms(previous)
