@@ -423,9 +423,9 @@ def test_spread_samples_takes_each_scenes_earliest_in_turn(rng):
         first = scenes.index(name)
         assert [i for i in chosen if scenes[i] == name] == list(range(first, first + n))
     partial = [taken[n] for n in taken if taken[n] < scenes.count(n)]  # scenes cut short
-    if partial:  # taken in turn: they differ by at most one, and no whole scene is longer
+    if partial:  # taken in turn: they differ by at most one, a whole scene by at most one more
         assert max(partial) - min(partial) <= 1
-        assert all(scenes.count(n) <= max(partial) for n in taken if taken[n] == scenes.count(n))
+        assert all(scenes.count(n) <= min(partial) + 1 for n in taken if taken[n] == scenes.count(n))
     assert spread_samples(dataset, None) == list(range(len(scenes)))
     assert spread_samples(dataset, len(scenes) + 3) == list(range(len(scenes)))
     with pytest.raises(ValueError):
