@@ -46,6 +46,28 @@ def unambiguous_sweep(rng, threshold, sectors=6, n=60):
             return cands
 
 
+def _oracle_coverage(sweep, threshold, mode, per_class, per_sector):
+    """(sectors that hit the box cap, boxes removed) when the oracle runs ``sweep``."""
+    boxes, scores, labels = torch.zeros(0, 5), torch.zeros(0), torch.zeros(0, dtype=torch.long)
+    capped = removed_total = 0
+    for sector, (b, s, c) in enumerate(sweep):
+        keep, removed, _, _ = oracle(boxes, scores, labels, b, s, c if per_class else None,
+                                     threshold, mode, per_sector * (sector + 1))
+        capped += len(keep) == per_sector * (sector + 1)
+        removed_total += len(removed)
+        boxes, scores, labels = (torch.cat(p)[keep] for p in ((boxes, b), (scores, s), (labels, c)))
+    return capped, removed_total
+
+
+def covering_sweep(rng, threshold, mode, per_class, per_sector):
+    """An unambiguous sweep whose run hits the box cap and, in union mode, removes kept boxes."""
+    while True:
+        sweep = unambiguous_sweep(rng, threshold)
+        capped, removed = _oracle_coverage(sweep, threshold, mode, per_class, per_sector)
+        if capped > 0 and (mode == "fixed" or removed > 0):
+            return sweep
+
+
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("mode", ["union", "fixed"])
 @pytest.mark.parametrize("per_class", [True, False])
@@ -55,7 +77,8 @@ def test_sweep_matches_oracle(rng, device, mode, per_class):
     state = dict(boxes=torch.zeros(0, 5), scores=torch.zeros(0), labels=torch.zeros(0, dtype=torch.long),
                  ids=torch.zeros(0, dtype=torch.long))
     seen, num_removed, capped = 0, 0, 0
-    for sector, (boxes, scores, labels) in enumerate(unambiguous_sweep(rng, threshold)):
+    sweep = covering_sweep(rng, threshold, mode, per_class, per_sector)
+    for sector, (boxes, scores, labels) in enumerate(sweep):
         result = nms.update(boxes.to(device), scores.to(device), labels.to(device))
         keep, removed, added, _ = oracle(state["boxes"], state["scores"], state["labels"], boxes,
                                          scores, labels if per_class else None, threshold, mode,
@@ -75,7 +98,7 @@ def test_sweep_matches_oracle(rng, device, mode, per_class):
             assert torch.equal(got.cpu(), state[name]), name
         seen += len(boxes)
     assert nms.num_sectors == 6
-    assert capped > 0 and (mode == "fixed" or num_removed > 0)  # the case exercises both
+    assert capped > 0 and (mode == "fixed" or num_removed > 0)  # as covering_sweep chose
     nms.reset()
     assert nms.boxes is None and nms.num_sectors == 0
 
