@@ -59,13 +59,37 @@ def _oracle_coverage(sweep, threshold, mode, per_class, per_sector):
     return capped, removed_total
 
 
-def covering_sweep(rng, threshold, mode, per_class, per_sector):
-    """An unambiguous sweep whose run hits the box cap and, in union mode, removes kept boxes."""
+def sweep_where(rng, threshold, covers):
+    """The first unambiguous sweep drawn for which ``covers(sweep)`` holds."""
     while True:
         sweep = unambiguous_sweep(rng, threshold)
-        capped, removed = _oracle_coverage(sweep, threshold, mode, per_class, per_sector)
-        if capped > 0 and (mode == "fixed" or removed > 0):
+        if covers(sweep):
             return sweep
+
+
+def covering_sweep(rng, threshold, mode, per_class, per_sector):
+    """An unambiguous sweep whose run hits the box cap and, in union mode, removes kept boxes."""
+    def covers(sweep):
+        capped, removed = _oracle_coverage(sweep, threshold, mode, per_class, per_sector)
+        return capped > 0 and (mode == "fixed" or removed > 0)
+    return sweep_where(rng, threshold, covers)
+
+
+def sector_survivors(sweep, threshold, per_class, per_sector):
+    """(boxes, labels) that each sector's own NMS keeps, sector after sector, in rank order."""
+    kept = [oracle(torch.zeros(0, 5), torch.zeros(0), torch.zeros(0, dtype=torch.long), b, s,
+                   c if per_class else None, threshold, "union", per_sector)[0]
+            for b, s, c in sweep]
+    return (torch.cat([b[k] for (b, _, _), k in zip(sweep, kept)]),
+            torch.cat([c[k] for (_, _, c), k in zip(sweep, kept)]))
+
+
+def overlapping_pairs(boxes, labels, threshold, per_class):
+    """Whether two of ``boxes`` (of one label when ``per_class``) overlap above ``threshold``."""
+    iou = ref.iou_matrix(boxes.double(), boxes.double())
+    np.fill_diagonal(iou, 0)
+    same = (labels[:, None] == labels[None]).numpy() if per_class else True
+    return bool((iou * same > threshold).any())
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -109,7 +133,9 @@ def test_sector_mode_is_each_sectors_nms_alone(rng, device, per_class):
     threshold, per_sector = 0.1, 12
     nms = StatefulNMS(threshold, per_class=per_class, mode="sector", max_boxes_per_sector=per_sector)
     expected_boxes, seen = [], 0
-    for boxes, scores, labels in unambiguous_sweep(rng, threshold):
+    sweep = sweep_where(rng, threshold, lambda sw: overlapping_pairs(
+        *sector_survivors(sw, threshold, per_class, per_sector), threshold, per_class))
+    for boxes, scores, labels in sweep:
         result = nms.update(boxes.to(device), scores.to(device), labels.to(device))
         keep, _, _, _ = oracle(torch.zeros(0, 5), torch.zeros(0), torch.zeros(0, dtype=torch.long),
                                boxes, scores, labels if per_class else None, threshold, "union",
@@ -121,11 +147,7 @@ def test_sector_mode_is_each_sectors_nms_alone(rng, device, per_class):
         assert torch.equal(nms.boxes.cpu(), torch.cat(expected_boxes))
         seen += len(boxes)
     # Overlapping boxes of neighbouring sectors both survive: nothing suppresses across sectors.
-    kept = nms.boxes.cpu().double()
-    iou = ref.iou_matrix(kept, kept)
-    np.fill_diagonal(iou, 0)
-    same = (nms.labels.cpu()[:, None] == nms.labels.cpu()[None]).numpy() if per_class else True
-    assert (iou * same > threshold).any()
+    assert overlapping_pairs(nms.boxes.cpu(), nms.labels.cpu(), threshold, per_class)
 
 
 @pytest.mark.parametrize("device", DEVICES)
