@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings, strategies as st
 
 from polarstream import ops
 from pillar_reference import random_cloud, reference_decorations
@@ -77,6 +78,49 @@ def test_canvas_gradcheck(rng):
     coords = torch.tensor([[0, 1, 2], [1, 0, 0], [0, 3, 1]], dtype=torch.int32)
     feats = torch.randn(3, 4, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda f: ops.scatter_to_canvas(f, coords, 2, 4, 3), (feats,))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_canvas_bounds_are_checked_before_coords_are_narrowed(device):
+    # int64 coords were cast to int32 first: 2^32 wrapped to 0 and landed in cell 0 silently.
+    feats = torch.ones(1, 2, device=device)
+    for bad in ([2**32, 0, 0], [0, 2**32 + 1, 0], [0, 0, -2**32 + 3], [0, 0, 2**63 - 1]):
+        coords = torch.tensor([bad], device=device)
+        with pytest.raises(RuntimeError, match=r"coords\[0\] = \(.*\) is outside the canvas"):
+            ops.scatter_to_canvas(feats, coords, 1, 4, 4)
+
+
+# Shifts that narrowing int64 coordinates to int32 would undo or fold back into the canvas.
+SHIFTS = [2**31, -2**31, 2**32, -2**32, 3 * 2**32, 2**62, -2**62]
+
+
+def maybe_outside(value, side):
+    """Usually the in-canvas coordinate itself, else one outside [0, side)."""
+    outside = [-1, side, -2**63, 2**63 - 1] + [value + shift for shift in SHIFTS]
+    return st.integers(0, 9).flatmap(lambda k: st.just(value) if k < 7 else st.sampled_from(outside))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=60, deadline=None, database=None)
+@given(size=st.tuples(st.integers(1, 3), st.integers(1, 5), st.integers(1, 5)), data=st.data(),
+       int32=st.booleans(), channels_last=st.booleans())
+def test_canvas_raises_iff_a_coordinate_is_outside(device, size, data, int32, channels_last):
+    cell = st.tuples(*[st.integers(0, side - 1) for side in size])
+    cells = data.draw(st.lists(cell, max_size=4, unique=True))
+    rows = [tuple(data.draw(maybe_outside(v, side)) for v, side in zip(c, size)) for c in cells]
+    if int32:
+        rows = [r for r in rows if all(-2**31 <= v < 2**31 for v in r)]
+    coords = torch.tensor(rows, dtype=torch.int32 if int32 else torch.int64).reshape(-1, 3)
+    feats = torch.randn(len(rows), 3, dtype=torch.float64)
+    args = (feats.to(device), coords.to(device), *size, channels_last)
+    if any(not 0 <= v < side for r in rows for v, side in zip(r, size)):
+        with pytest.raises(RuntimeError, match="is outside the canvas"):
+            ops.scatter_to_canvas(*args)
+        return
+    want = np.zeros((size[0], 3, size[1], size[2]))
+    for (b, row, col), f in zip(rows, feats.numpy()):
+        want[b, :, row, col] = f
+    np.testing.assert_array_equal(ops.scatter_to_canvas(*args).cpu().numpy(), want)
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -13,17 +13,8 @@ template <typename scalar_t>
 void scatter_kernel(const at::Tensor& feats, const at::Tensor& coords, at::Tensor& canvas) {
   const int64_t m = feats.size(0);
   const int64_t c = feats.size(1);
-  const int64_t b = canvas.size(0);
-  const int64_t h = canvas.size(2);
-  const int64_t w = canvas.size(3);
   const scalar_t* f = feats.data_ptr<scalar_t>();
   const int32_t* crd = coords.data_ptr<int32_t>();
-  for (int64_t p = 0; p < m; ++p) {
-    const int32_t* q = crd + 3 * p;
-    TORCH_CHECK(q[0] >= 0 && q[0] < b && q[1] >= 0 && q[1] < h && q[2] >= 0 && q[2] < w,
-                "coords[", p, "] = (", q[0], ", ", q[1], ", ", q[2],
-                ") is outside the canvas (batch_size, height, width) = (", b, ", ", h, ", ", w, ")");
-  }
   // Strides make one loop serve contiguous and channels_last canvases.
   const int64_t sb = canvas.stride(0), sc = canvas.stride(1), sh = canvas.stride(2),
                 sw = canvas.stride(3);

@@ -3,7 +3,6 @@
 // (pillars are sorted by (batch, row, col), so neighbouring pillars are neighbouring cells);
 // channels_last canvases take rows of C contiguous values directly.
 #include <ATen/Dispatch.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include "../host/scatter_to_canvas.h"
@@ -16,16 +15,13 @@ constexpr int kTile = 32;
 constexpr int kTileRows = 8;
 
 struct CanvasShape {
-  int64_t batch, channels, height, width;
-  __device__ bool contains(const int32_t* q) const {
-    return q[0] >= 0 && q[0] < batch && q[1] >= 0 && q[1] < height && q[2] >= 0 && q[2] < width;
-  }
+  int64_t channels, height, width;
 };
 
 template <typename scalar_t>
 __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
                                     const int32_t* __restrict__ coords, int64_t m, CanvasShape s,
-                                    scalar_t* __restrict__ canvas, int32_t* __restrict__ error) {
+                                    scalar_t* __restrict__ canvas) {
   __shared__ scalar_t tile[kTile][kTile + 1];
   const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kTile;
   const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kTile;
@@ -37,10 +33,6 @@ __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
   const int64_t p = pillar0 + threadIdx.x;
   if (p >= m) return;
   const int32_t* q = coords + 3 * p;
-  if (!s.contains(q)) {
-    *error = 1;
-    return;
-  }
   for (int r = threadIdx.y; r < kTile; r += kTileRows) {
     const int64_t c = channel0 + r;
     if (c < s.channels) {
@@ -52,14 +44,10 @@ __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
 template <typename scalar_t>
 __global__ void scatter_nhwc_kernel(const scalar_t* __restrict__ feats,
                                     const int32_t* __restrict__ coords, int64_t m, CanvasShape s,
-                                    scalar_t* __restrict__ canvas, int32_t* __restrict__ error) {
+                                    scalar_t* __restrict__ canvas) {
   PS_CUDA_LOOP(i, m * s.channels) {
     const int64_t p = i / s.channels, c = i % s.channels;
     const int32_t* q = coords + 3 * p;
-    if (!s.contains(q)) {
-      *error = 1;
-      continue;
-    }
     canvas[((q[0] * s.height + q[1]) * s.width + q[2]) * s.channels + c] = feats[i];
   }
 }
@@ -68,31 +56,25 @@ void scatter_to_canvas_cuda(const at::Tensor& feats, const at::Tensor& coords,
                             at::Tensor& canvas) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t m = feats.size(0), c = feats.size(1);
-  const int64_t batch_size = canvas.size(0), height = canvas.size(2), width = canvas.size(3);
   // Where both layouts coincide (C == 1 or H * W == 1) either kernel writes the same addresses.
   const bool channels_last = canvas.is_contiguous(at::MemoryFormat::ChannelsLast);
   if (m == 0 || c == 0) return;
-  at::Tensor error = at::zeros({1}, feats.options().dtype(at::kInt));
-  const CanvasShape s{batch_size, c, height, width};
+  const CanvasShape s{c, canvas.size(2), canvas.size(3)};
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
                                   "scatter_to_canvas", [&] {
     if (channels_last) {
       scatter_nhwc_kernel<scalar_t><<<blocks_for(m * c), kThreads, 0, stream>>>(
           feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
-          canvas.data_ptr<scalar_t>(), error.data_ptr<int32_t>());
+          canvas.data_ptr<scalar_t>());
     } else {
       const dim3 grid(static_cast<unsigned int>((m + kTile - 1) / kTile),
                       static_cast<unsigned int>((c + kTile - 1) / kTile));
       scatter_nchw_kernel<scalar_t><<<grid, dim3(kTile, kTileRows), 0, stream>>>(
           feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
-          canvas.data_ptr<scalar_t>(), error.data_ptr<int32_t>());
+          canvas.data_ptr<scalar_t>());
     }
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
-  // One synchronisation to report coordinates outside the canvas (those are skipped).
-  TORCH_CHECK(error.item<int32_t>() == 0,
-              "coords has entries outside the canvas (batch_size, height, width) = (", batch_size,
-              ", ", height, ", ", width, ")");
 }
 
 }  // namespace

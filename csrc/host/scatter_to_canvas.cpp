@@ -1,7 +1,10 @@
-// Host function of polarstream::scatter_to_canvas: checks and the zero canvas.
+// Host function of polarstream::scatter_to_canvas: checks (coords inside the canvas included)
+// and the zero canvas.
 #include "scatter_to_canvas.h"
 
+#include <ATen/ops/aminmax.h>
 #include <ATen/ops/empty.h>
+#include <ATen/ops/stack.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -26,6 +29,30 @@ void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_
               ", ", width);
 }
 
+// Raises unless every row (batch, row, col) of coords lies in the canvas. Checks the values as given
+// (int32 or int64), before the kernels narrow them to int32; one synchronisation on CUDA.
+void check_coords_inside(const at::Tensor& coords, int64_t batch_size, int64_t height,
+                         int64_t width) {
+  if (coords.size(0) == 0) return;
+  const auto [lo, hi] = at::aminmax(coords, 0);
+  const at::Tensor range = at::stack({lo, hi}).to(at::kCPU, at::kLong);  // [[min], [max]]
+  const int64_t* r = range.data_ptr<int64_t>();
+  const int64_t size[3] = {batch_size, height, width};
+  bool inside = true;
+  for (int k = 0; k < 3; ++k) inside = inside && r[k] >= 0 && r[3 + k] < size[k];
+  if (inside) return;
+  const at::Tensor all = coords.to(at::kCPU, at::kLong).contiguous();
+  const int64_t* c = all.data_ptr<int64_t>();
+  int64_t p = 0;
+  while (c[3 * p] >= 0 && c[3 * p] < size[0] && c[3 * p + 1] >= 0 && c[3 * p + 1] < size[1] &&
+         c[3 * p + 2] >= 0 && c[3 * p + 2] < size[2]) {
+    ++p;
+  }
+  TORCH_CHECK(false, "coords[", p, "] = (", c[3 * p], ", ", c[3 * p + 1], ", ", c[3 * p + 2],
+              ") is outside the canvas (batch_size, height, width) = (", batch_size, ", ", height,
+              ", ", width, ")");
+}
+
 }  // namespace
 
 at::Tensor scatter_to_canvas(ScatterToCanvasKernel kernel, const at::Tensor& feats_in,
@@ -33,6 +60,7 @@ at::Tensor scatter_to_canvas(ScatterToCanvasKernel kernel, const at::Tensor& fea
                              int64_t width, bool channels_last) {
   check_canvas_args(feats_in, coords_in, batch_size, height, width);
   const c10::DeviceGuard guard(feats_in.device());
+  check_coords_inside(coords_in, batch_size, height, width);
   const at::Tensor feats = feats_in.contiguous();
   at::Tensor canvas =
       at::empty({batch_size, feats.size(1), height, width}, feats.options(),

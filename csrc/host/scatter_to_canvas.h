@@ -11,7 +11,7 @@
 namespace polarstream {
 
 // Writes row p of feats [M, C] (contiguous) to the cell coords[p] = (batch, row, col) (int32,
-// contiguous) of canvas [B, C, H, W] (zeros, contiguous or channels_last).
+// contiguous, inside the canvas) of canvas [B, C, H, W] (zeros, contiguous or channels_last).
 using ScatterToCanvasKernel = void (*)(const at::Tensor& feats, const at::Tensor& coords,
                                        at::Tensor& canvas);
 

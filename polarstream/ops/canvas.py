@@ -11,7 +11,8 @@ def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_si
 
     Returns ``[batch_size, C, height, width]`` (in channels_last memory order when asked). Coords
     must be unique (as :func:`pillar_index` returns them) and inside the canvas; a coordinate
-    outside raises an error. Differentiable with respect to ``pillar_feats``.
+    outside raises an error (int32 and int64 coords alike, checked before any narrowing).
+    Differentiable with respect to ``pillar_feats``.
     """
     return ops.scatter_to_canvas(pillar_feats, coords, batch_size, height, width, channels_last)
 
