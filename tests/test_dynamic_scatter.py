@@ -1,8 +1,11 @@
 """dynamic_scatter (max / mean / sum) against the NumPy reference, gradients and bad input."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings, strategies as st
 
 from polarstream import ops
 from pillar_reference import reference_segment_max, reference_segment_sum
@@ -136,3 +139,78 @@ def test_bad_input_raises_clear_errors(device):
         ops.dynamic_scatter(feats, torch.zeros(4, device=device), 1)
     with pytest.raises(RuntimeError, match="num_pillars must be non-negative"):
         ops.dynamic_scatter(feats, torch.zeros(4, dtype=torch.long, device=device), -1)
+
+
+MALFORMED_SEGMENTS = {  # (order, offsets) for 3 points, and the error they raise
+    "offsets past order": ([0, 1], [0, 5], "offsets must start at 0 and end at order.size"),
+    "offsets not from 0": ([0, 1], [1, 2], "offsets must start at 0 and end at order.size"),
+    "decreasing offsets": ([0, 1, 2], [0, 2, 1, 3], "offsets must be non-decreasing"),
+    "order past the points": ([0, 7], [0, 2], r"order entries must be point indices in \[0, 3\)"),
+    "negative order": ([-1, 0], [0, 2], r"order entries must be point indices in \[0, 3\)"),
+}
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("case", sorted(MALFORMED_SEGMENTS))
+def test_malformed_segments_raise_on_every_backend(device, case):
+    # One check in the host function: CUDA read past order before, the CPU raised.
+    order, offsets, message = MALFORMED_SEGMENTS[case]
+    order = torch.tensor(order, device=device)
+    offsets = torch.tensor(offsets, device=device)
+    feats = torch.randn(3, 4, device=device)
+    for op in (torch.ops.polarstream.segment_max, torch.ops.polarstream.segment_sum):
+        with pytest.raises(RuntimeError, match=message):
+            op(feats, order, offsets)
+    points = torch.randn(3, 3, device=device)
+    coords = torch.zeros(len(offsets) - 1, 3, dtype=torch.int32, device=device)
+    inverse = torch.full((3,), -1, device=device)
+    polar, low, high, shape, offset = ops.PAPER_CARTESIAN_GRID.schema_args()
+    with pytest.raises(RuntimeError, match=message):
+        torch.ops.polarstream.pillar_decorations(points, inverse, coords, order, offsets, polar,
+                                                 low, high, shape, offset)
+
+
+def segment_reference(feats, order, offsets):
+    """(max, argmax, sum) of each segment, visiting order[offsets[p]:offsets[p + 1]] in turn."""
+    m, c = len(offsets) - 1, feats.shape[1]
+    out, argmax, total = np.zeros((m, c)), np.full((m, c), -1), np.zeros((m, c))
+    for p in range(m):
+        for k in range(c):
+            for i in order[offsets[p]:offsets[p + 1]]:
+                v = feats[i, k]
+                if argmax[p, k] < 0 or (not math.isnan(out[p, k]) and (math.isnan(v) or v > out[p, k])):
+                    out[p, k], argmax[p, k] = v, i
+                total[p, k] += v
+    return out, argmax, total
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=80, deadline=None, database=None)
+@given(data=st.data(), n=st.integers(0, 5))
+def test_segments_raise_iff_malformed_else_match_reference(device, data, n):
+    value = st.one_of(st.floats(-10, 10), st.just(math.nan), st.just(-math.inf))
+    feats = np.array(data.draw(st.lists(st.tuples(value, value), min_size=n, max_size=n)),
+                     np.float64).reshape(n, 2)
+    index = st.integers(0, 9).flatmap(lambda k: st.integers(0, max(n - 1, 0)) if k < 8
+                                      else st.integers(-2, n + 2))
+    order = data.draw(st.lists(index, max_size=6))
+    ends = sorted(data.draw(st.lists(st.integers(0, len(order)), max_size=4)))
+    offsets = [0] + ends + [len(order)]
+    if data.draw(st.booleans()):  # break the offsets now and then
+        offsets[data.draw(st.integers(0, len(offsets) - 1))] += data.draw(st.sampled_from([-2, -1, 1, 3]))
+    well_formed = (offsets[0] == 0 and offsets[-1] == len(order)
+                   and all(a <= b for a, b in zip(offsets, offsets[1:]))
+                   and all(0 <= i < n for i in order))
+    args = (torch.from_numpy(feats).to(device), torch.tensor(order, dtype=torch.long, device=device),
+            torch.tensor(offsets, dtype=torch.long, device=device))
+    if not well_formed:
+        with pytest.raises(RuntimeError, match="offsets must|order entries must"):
+            torch.ops.polarstream.segment_max(*args)
+        with pytest.raises(RuntimeError, match="offsets must|order entries must"):
+            torch.ops.polarstream.segment_sum(*args)
+        return
+    out, argmax = torch.ops.polarstream.segment_max(*args)
+    want, want_arg, want_sum = segment_reference(feats, order, offsets)
+    np.testing.assert_array_equal(out.cpu().numpy(), want)
+    np.testing.assert_array_equal(argmax.cpu().numpy(), want_arg)
+    np.testing.assert_array_equal(torch.ops.polarstream.segment_sum(*args).cpu().numpy(), want_sum)

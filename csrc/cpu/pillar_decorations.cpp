@@ -7,7 +7,6 @@
 
 #include "../decorations.h"
 #include "../host/pillar_decorations.h"
-#include "segments.h"
 
 namespace polarstream {
 namespace {
@@ -63,12 +62,6 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
 void pillar_decorations_cpu(const GridSpec& g, const at::Tensor& points,
                             const at::Tensor& inverse, const at::Tensor& coords,
                             const at::Tensor& order, const at::Tensor& offsets, at::Tensor& out) {
-  check_segments_cpu(order, offsets, points.size(0));
-  const int64_t m = coords.size(0);
-  const int64_t* inv = inverse.data_ptr<int64_t>();
-  for (int64_t i = 0; i < inverse.size(0); ++i) {
-    TORCH_CHECK(inv[i] >= -1 && inv[i] < m, "inverse must be -1 or in [0, ", m, "), got ", inv[i]);
-  }
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_decorations", [&] {
                                     decorations_kernel<scalar_t>(g, points, inverse, coords, order,

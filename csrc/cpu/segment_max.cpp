@@ -8,7 +8,6 @@
 #include <vector>
 
 #include "../host/segment_max.h"
-#include "segments.h"
 
 namespace polarstream {
 namespace {
@@ -74,7 +73,6 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
 
 void segment_max_cpu(const at::Tensor& feats, const at::Tensor& order,
                      const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
-  check_segments_cpu(order, offsets, feats.size(0));
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_max",
                                   [&] { segment_max_kernel<scalar_t>(feats, order, offsets, out, argmax); });
 }

@@ -8,7 +8,6 @@
 #include <vector>
 
 #include "../host/segment_sum.h"
-#include "segments.h"
 
 namespace polarstream {
 namespace {
@@ -38,7 +37,6 @@ void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
 
 void segment_sum_cpu(const at::Tensor& feats, const at::Tensor& order,
                      const at::Tensor& offsets, at::Tensor& out) {
-  check_segments_cpu(order, offsets, feats.size(0));
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_sum",
                                   [&] { segment_sum_kernel<scalar_t>(feats, order, offsets, out); });
 }

@@ -2,7 +2,8 @@
 //
 // Warp w reduces pillar w: lane l handles channels l, l + 32, ... (kSlots per pass, coalesced
 // row reads), visiting the pillar's points in ascending index, so results are deterministic and
-// equal to the CPU kernels' (same order, same accumulation type).
+// equal to the CPU kernels' (same order, same accumulation type). The host function has checked
+// the segments (check_segment_values), so every read is in bounds.
 #pragma once
 
 #include <ATen/OpMathType.h>
@@ -20,7 +21,7 @@ template <typename Reducer, typename scalar_t>
 __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
                                       const int64_t* __restrict__ order,
                                       const int64_t* __restrict__ offsets, int64_t num_pillars,
-                                      int64_t num_points, int64_t channels, Reducer reducer) {
+                                      int64_t channels, Reducer reducer) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t pillar = (static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x) / 32;
   const int lane = threadIdx.x % 32;
@@ -34,7 +35,6 @@ __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
 #pragma unroll 4
     for (int64_t j = start; j < end; ++j) {
       const int64_t point = order[j];
-      if (point < 0 || point >= num_points) continue;  // malformed segments: never read outside
       const scalar_t* row = feats + point * channels;
 #pragma unroll
       for (int k = 0; k < kSlots; ++k) {
@@ -52,16 +52,15 @@ __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
 
 template <typename Reducer, typename scalar_t>
 void launch_segment_reduce(const scalar_t* feats, const at::Tensor& order,
-                           const at::Tensor& offsets, int64_t num_points, int64_t channels,
-                           const Reducer& reducer) {
+                           const at::Tensor& offsets, int64_t channels, const Reducer& reducer) {
   const int64_t num_pillars = offsets.size(0) - 1;
   if (num_pillars == 0 || channels == 0) return;
   const int64_t blocks = (num_pillars + kWarpsPerBlock - 1) / kWarpsPerBlock;
   TORCH_CHECK(blocks < (int64_t(1) << 31), "too many pillars");
   segment_reduce_kernel<Reducer, scalar_t>
       <<<static_cast<unsigned int>(blocks), kThreads, 0, c10::cuda::getCurrentCUDAStream()>>>(
-          feats, order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), num_pillars, num_points,
-          channels, reducer);
+          feats, order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), num_pillars, channels,
+          reducer);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 

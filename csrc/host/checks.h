@@ -23,6 +23,12 @@ void check_same_device(const at::Tensor& a, const char* a_name, const at::Tensor
 // Shapes and dtypes of the CSR pillar segments (order [P], offsets [M + 1], int64).
 void check_segments(const at::Tensor& order, const at::Tensor& offsets);
 
+// Values of the segments, checked on any device with one read-back (so that no kernel reads out
+// of bounds): offsets start at 0, end at order.size(0) and never decrease, order holds point
+// indices in [0, num_points) and inverse, when defined, -1 or pillar indices in [0, M).
+void check_segment_values(const at::Tensor& order, const at::Tensor& offsets, int64_t num_points,
+                          const at::Tensor& inverse = at::Tensor());
+
 // Arguments of segment_max / segment_sum: feats [N, C] (floating) and the segments.
 void check_segment_reduce_args(const at::Tensor& feats, const at::Tensor& order,
                                const at::Tensor& offsets);

@@ -43,6 +43,7 @@ at::Tensor pillar_decorations(PillarDecorationsKernel kernel, const at::Tensor& 
   check_decoration_args(points, inverse, coords, order, offsets, polar, azimuth_offset);
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   const c10::DeviceGuard guard(points.device());
+  check_segment_values(order, offsets, points.size(0), inverse);
   at::Tensor out = at::empty({points.size(0), points.size(1) + 11}, points.options());
   kernel(g, points, inverse.to(at::kLong).contiguous(), coords.to(at::kInt).contiguous(),
          order.contiguous(), offsets.contiguous(), out);

@@ -11,7 +11,8 @@
 namespace polarstream {
 
 // Writes the decorations of every point to out [N, 14 + E] (contiguous). inverse [N] is int64,
-// coords [M, 3] int32, order and offsets int64; all contiguous.
+// coords [M, 3] int32, order and offsets int64; all contiguous, with values checked by
+// check_segment_values.
 using PillarDecorationsKernel = void (*)(const GridSpec& g, const at::Tensor& points,
                                          const at::Tensor& inverse, const at::Tensor& coords,
                                          const at::Tensor& order, const at::Tensor& offsets,

@@ -1,4 +1,5 @@
-// Host function of polarstream::segment_max: checks and the max / argmax outputs.
+// Host function of polarstream::segment_max: checks (segment values included) and the max /
+// argmax outputs.
 #include "segment_max.h"
 
 #include <ATen/ops/empty.h>
@@ -12,11 +13,12 @@ std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at
                                                const at::Tensor& order, const at::Tensor& offsets) {
   check_segment_reduce_args(feats_in, order, offsets);
   const c10::DeviceGuard guard(feats_in.device());
+  check_segment_values(order, offsets, feats_in.size(0));
   const at::Tensor feats = feats_in.contiguous();
   const int64_t m = offsets.size(0) - 1;
   at::Tensor out = at::empty({m, feats.size(1)}, feats.options());
   at::Tensor argmax = at::empty({m, feats.size(1)}, feats.options().dtype(at::kLong));
-  kernel(feats, order, offsets, out, argmax);
+  kernel(feats, order.contiguous(), offsets.contiguous(), out, argmax);
   return {out, argmax};
 }
 

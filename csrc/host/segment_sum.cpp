@@ -1,4 +1,4 @@
-// Host function of polarstream::segment_sum: checks and the sums output.
+// Host function of polarstream::segment_sum: checks (segment values included) and the sums.
 #include "segment_sum.h"
 
 #include <ATen/ops/empty.h>
@@ -12,9 +12,10 @@ at::Tensor segment_sum(SegmentSumKernel kernel, const at::Tensor& feats_in, cons
                        const at::Tensor& offsets) {
   check_segment_reduce_args(feats_in, order, offsets);
   const c10::DeviceGuard guard(feats_in.device());
+  check_segment_values(order, offsets, feats_in.size(0));
   const at::Tensor feats = feats_in.contiguous();
   at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
-  kernel(feats, order, offsets, out);
+  kernel(feats, order.contiguous(), offsets.contiguous(), out);
   return out;
 }
 

@@ -8,7 +8,8 @@
 namespace polarstream {
 
 // Per pillar p: out[p] = the sum of feats[order[j]] over j in [offsets[p], offsets[p + 1]), in
-// ascending j and the op-math type. feats is contiguous, out [M, C] contiguous.
+// ascending j and the op-math type. feats, order and offsets (checked by check_segment_values)
+// are contiguous, as is out [M, C].
 using SegmentSumKernel = void (*)(const at::Tensor& feats, const at::Tensor& order,
                                   const at::Tensor& offsets, at::Tensor& out);
 

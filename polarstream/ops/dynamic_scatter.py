@@ -33,7 +33,9 @@ def dynamic_scatter(
     reduce="mean" / "sum" return ``out``; the gradient of mean is divided by the pillar's count.
     NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
     ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`)
-    skips recomputing the CSR form of ``inverse``; it must describe the same map.
+    skips recomputing the CSR form of ``inverse``; it must describe the same map. Malformed
+    segments (offsets not from 0 to ``len(order)``, decreasing, or order entries outside
+    ``[0, N)``) raise an error on every backend (a read-back of a few values on CUDA).
     Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types.
     """
     if reduce not in ("max", "mean", "sum"):
