@@ -5,7 +5,7 @@
 //    r - mean_r, theta - mean_theta, r - centre_r, theta - centre_theta]
 // theta is measured in the grid frame (atan2(y, x) - azimuth_offset); x, y stay in the points'
 // frame and the Cartesian pillar centre is expressed there too. The nine pillar-relative channels
-// are 0 for points outside the grid.
+// are 0 for points outside the grid. The means of a pillar that lists no point are 0.
 #pragma once
 
 #include "grid.h"

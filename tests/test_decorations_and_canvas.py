@@ -1,5 +1,7 @@
 """pillar_decorations and scatter_to_canvas against NumPy references, gradients, bad input."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -54,6 +56,22 @@ def test_decorations_bad_input():
     bad = index._replace(inverse=torch.tensor([0, 0, 0]))
     with pytest.raises(RuntimeError, match="inverse must be -1 or in"):
         ops.pillar_decorations(points, bad, ops.PAPER_POLAR_GRID)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_empty_pillar_mean_is_zero(device):
+    # Point 1 refers to pillar 1, which lists no point: its mean was NaN on the CPU, 0 on CUDA.
+    grid = ops.PAPER_CARTESIAN_GRID
+    points = torch.tensor([[1.0, 2.0, 0.5], [3.0, -4.0, -1.0]], dtype=torch.float64, device=device)
+    index = ops.PillarIndex(coords=torch.tensor([[0, 1, 1], [0, 2, 2]], dtype=torch.int32),
+                            inverse=torch.tensor([0, 1]), counts=torch.tensor([1, 0]),
+                            order=torch.tensor([0]), offsets=torch.tensor([0, 1, 1]))
+    index = ops.PillarIndex(*(t.to(device) for t in index))
+    out = ops.pillar_decorations(points, index, grid)
+    x, y, z = points[1].tolist()
+    relative = out[1, 5:].tolist()
+    mean_channels = [relative[k] for k in (0, 1, 2, 5, 6)]
+    assert mean_channels == [x, y, z, math.hypot(x, y), math.atan2(y, x)]
 
 
 @pytest.mark.parametrize("device", DEVICES)

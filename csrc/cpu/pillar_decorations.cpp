@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <vector>
 
 #include "../decorations.h"
@@ -39,7 +40,8 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
         s[3] += r;
         s[4] += theta;
       }
-      const double count = static_cast<double>(off[q + 1] - off[q]);
+      // An empty pillar's mean is 0, as on CUDA.
+      const double count = static_cast<double>(std::max<int64_t>(off[q + 1] - off[q], 1));
       for (int k = 0; k < kPillarStats; ++k) mean[q * kPillarStats + k] = s[k] / count;
     }
   });

@@ -18,7 +18,8 @@ def pillar_decorations(points: torch.Tensor, index: PillarIndex, grid: Grid) -> 
     Channels: ``RAW_CHANNELS``, the E extra columns, then ``RELATIVE_CHANNELS`` (DESIGN.md §2.5):
     offsets from the pillar means of (x, y, z) and (r, theta) and from the pillar centre in
     Cartesian and polar coordinates. theta is in the grid frame (atan2(y, x) - azimuth_offset),
-    x and y stay in the points' frame. Relative channels are 0 for points outside the grid.
+    x and y stay in the points' frame. Relative channels are 0 for points outside the grid; the
+    means of a pillar whose segment lists no point are 0 (on every backend).
     With the sector features (x, y, z, intensity, time_lag) this gives the paper's 16 channels.
     Differentiable with respect to ``points`` (the gradient at r = 0 treats r and theta as
     constant).
