@@ -1,5 +1,6 @@
 """The ``polarstream`` command line: one subcommand per module, wired here explicitly."""
 import argparse
+import re
 import sys
 from typing import List, Optional
 
@@ -23,11 +24,16 @@ SUBCOMMANDS = (
 )
 
 
+def terminal_text(docstring: str) -> str:
+    """A module docstring as a terminal description: its reStructuredText literals as plain text."""
+    return re.sub(r'``([^`]+)``', r'\1', docstring)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='polarstream', description='PolarStream: streaming lidar perception.')
     commands = parser.add_subparsers(dest='command', required=True)
     for name, module, summary in SUBCOMMANDS:
-        command = commands.add_parser(name, help=summary, description=module.__doc__)
+        command = commands.add_parser(name, help=summary, description=terminal_text(module.__doc__))
         module.add_arguments(command)
         command.set_defaults(run=module.main)
     return parser
@@ -35,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, 'device', '') is None:
+        import torch
+        args.device = 'cuda' if torch.cuda.is_available() else 'cpu'
     try:
         return args.run(args)
     except (ValueError, FileNotFoundError, FileExistsError) as error:

@@ -154,6 +154,14 @@ def default_cache_dir() -> str:
     return os.path.join(os.environ.get('XDG_CACHE_HOME', os.path.expanduser('~/.cache')), 'polarstream')
 
 
+def require_tables(dataroot: str, version: str) -> None:
+    """Raises FileNotFoundError (naming ``--dataroot``) unless ``dataroot`` holds the tables of
+    ``version``."""
+    if not os.path.isfile(os.path.join(dataroot, version, 'sample.json')):
+        raise FileNotFoundError(f'--dataroot {dataroot!r}: no nuScenes {version} tables there '
+                                '(make a dataset with polarstream synth)')
+
+
 def load_index(dataroot: str, version: str, split: str, nsweeps: int = 10, cache_dir: Optional[str] = None,
                nusc: Optional[NuScenes] = None) -> Dict:
     """The cached index of (dataroot, version, split, nsweeps); built (and cached) when missing or stale.
@@ -161,8 +169,7 @@ def load_index(dataroot: str, version: str, split: str, nsweeps: int = 10, cache
     The cache key covers the dataroot path and the size and modification time of its tables; a
     cache file that is not valid JSON of that key is rebuilt.
     """
-    if not os.path.isdir(os.path.join(dataroot, version)):
-        raise FileNotFoundError(f'no nuScenes tables at {os.path.join(dataroot, version)}')
+    require_tables(dataroot, version)
     key = _fingerprint(dataroot, version, split, nsweeps)
     path = os.path.join(cache_dir or default_cache_dir(), 'index', f'{version}_{split}_{key[:16]}.json')
     cached = _read_cache(path, key) if os.path.exists(path) else None

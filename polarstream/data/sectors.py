@@ -16,9 +16,10 @@ from typing import List, Sequence, TypeVar
 import numpy as np
 import torch
 
+from polarstream.data.sector_counts import SECTOR_COUNTS
+
 THETA_MIN = -3.1488
 THETA_RANGE = 6.2976
-SECTOR_COUNTS = (1, 2, 4, 8, 16, 32)
 FEATURES = ('r', 'theta', 'z', 'x', 'y', 'intensity', 'time_lag')
 ArrayOrTensor = TypeVar('ArrayOrTensor', np.ndarray, torch.Tensor)
 

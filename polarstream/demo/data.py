@@ -4,7 +4,8 @@ import json
 import os
 from typing import Dict, Optional
 
-from polarstream.data.synthetic.generate import DATASET_SIZES, SynthConfig, generate_dataset
+from polarstream.data.synthetic.generate import generate_dataset
+from polarstream.data.synthetic.settings import DATASET_SIZES, SynthConfig
 
 GENERATOR = 'polarstream synth'
 SYNTHETIC_RECORD = 'synthetic.json'  # written by the generator into its dataroot

@@ -1,11 +1,13 @@
 """Which key frames of a split the demo and the exporter stream and score (with
-``polarstream.streaming.dataset_stream.stream_and_score``)."""
+``polarstream.streaming.dataset_stream.stream_and_score``), and the demo's defaults."""
 
 import itertools
 from typing import Dict, List, Optional
 
 # Key frames the demo streams by default (a few minutes of a 2-core CPU with the paper network).
 DEMO_SAMPLES = 24
+# Sectors of the untrained network of ``polarstream demo --random-init``.
+RANDOM_INIT_SECTORS = 4
 
 
 def spread_samples(dataset, max_samples: Optional[int]) -> List[int]:

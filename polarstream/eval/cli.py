@@ -1,8 +1,9 @@
 """``polarstream eval``: score a results folder with the devkit's evaluators."""
 import argparse
 import json
+import os
 
-from polarstream.eval.evaluate import TASKS, evaluate_all, format_summary
+from polarstream.eval.tasks import TASKS
 
 
 def add_arguments(parser: argparse.ArgumentParser):
@@ -22,6 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
+
+    from polarstream.data.index import require_tables
+    from polarstream.eval.evaluate import evaluate_all, format_summary
+    require_tables(args.dataroot, args.version)
+    if not args.ground_truth and not os.path.isdir(args.results):
+        raise FileNotFoundError(f'--results {args.results!r}: no such folder')
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     if args.ground_truth:
         from polarstream.data.dataset import LidarKeyframeDataset

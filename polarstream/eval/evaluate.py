@@ -13,7 +13,8 @@ from nuscenes.eval.detection.evaluate import DetectionEval
 from nuscenes.eval.lidarseg.evaluate import LidarSegEval
 from nuscenes.eval.panoptic.evaluate import NuScenesPanopticEval
 
-TASKS = ('detection', 'lidarseg', 'panoptic')
+from polarstream.eval.tasks import TASKS
+
 DETECTION_RESULTS_NAME = 'detection_results.json'
 PANOPTIC_MIN_POINTS = 15  # the devkit's default minimum instance size
 

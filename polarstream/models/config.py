@@ -14,15 +14,8 @@ from typing import Dict, Tuple
 
 from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.models.cartesian_sectors import cartesian_sector_grid
+from polarstream.models.choices import ContextMode
 from polarstream.ops.grids import CartesianGrid, Grid, PolarGrid
-
-
-class ContextMode(str, enum.Enum):
-    """Azimuth padding of every backbone 3x3 conv of a sector (DESIGN.md §3)."""
-
-    NONE = "none"                    # zero padding
-    TRAILING = "trailing"            # CPx1: preceding sector of the current sweep
-    BIDIRECTIONAL = "bidirectional"  # CPx2: CPx1 + following sector of the previous sweep
 
 
 class NormMode(str, enum.Enum):

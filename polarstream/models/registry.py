@@ -12,6 +12,8 @@ from typing import Callable, Dict, NamedTuple, Optional
 from torch import nn
 
 from polarstream.models.backbone import RPNBackbone, memory_fusion
+from polarstream.models.choices import (DEFAULT_NSWEEPS, PRESET_SUMMARIES,
+                                        SWEEP_MEMORY_NSWEEPS)
 from polarstream.models.config import (ContextMode, MemoryMode, ModelConfig, cartesian_config,
                                        han_config, paper_config, small_cartesian_config,
                                        small_config, strobe_config)
@@ -25,11 +27,6 @@ BACKBONES: Dict[str, Callable[[int, ModelConfig], nn.Module]] = {
                                                    memory_fusion(config)),
 }
 
-# Sweeps per cloud a network reads by default: PolarStream's 10; STROBE reads one sweep per
-# cloud (its memory aggregates the past, paper §5.3).
-DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
-
-
 class Network(NamedTuple):
     """``build(num_sectors, context)``: the config; ``context``: the default context mode (none:
     the network has no context padding); ``small``: the name of its narrow version."""
@@ -41,22 +38,19 @@ class Network(NamedTuple):
 
 
 POLAR, NONE = ContextMode.BIDIRECTIONAL, ContextMode.NONE
-NETWORKS: Dict[str, Network] = {
-    "paper": Network(paper_config, POLAR, "small", "PolarStream (the paper's network)"),
-    "small": Network(small_config, POLAR, "small", "a narrow PolarStream on a coarse grid"),
-    "cartesian": Network(lambda n, context: cartesian_config(n), NONE, "small-cartesian",
-                         "the paper's baseline on Cartesian pillars, sectors alone"),
-    "han": Network(lambda n, context: han_config(n), NONE, "small-han",
-                   "Han et al.: Cartesian pillars, an LSTM across the sectors of a sweep"),
-    "strobe": Network(lambda n, context: strobe_config(n), NONE, "small-strobe",
-                      "STROBE: Cartesian pillars, a memory of the previous sweep"),
-    "small-cartesian": Network(lambda n, context: small_cartesian_config(n), NONE,
-                               "small-cartesian", "a narrow cartesian"),
-    "small-han": Network(lambda n, context: small_cartesian_config(n, MemoryMode.SECTOR_LSTM),
-                         NONE, "small-han", "a narrow han"),
-    "small-strobe": Network(lambda n, context: small_cartesian_config(n, MemoryMode.SWEEP_MEMORY),
-                            NONE, "small-strobe", "a narrow strobe"),
-}
+NETWORKS: Dict[str, Network] = {name: Network(build, context, small, PRESET_SUMMARIES[name])
+                                 for name, (build, context, small) in {
+    "paper": (paper_config, POLAR, "small"),
+    "small": (small_config, POLAR, "small"),
+    "cartesian": (lambda n, context: cartesian_config(n), NONE, "small-cartesian"),
+    "han": (lambda n, context: han_config(n), NONE, "small-han"),
+    "strobe": (lambda n, context: strobe_config(n), NONE, "small-strobe"),
+    "small-cartesian": (lambda n, context: small_cartesian_config(n), NONE, "small-cartesian"),
+    "small-han": (lambda n, context: small_cartesian_config(n, MemoryMode.SECTOR_LSTM), NONE,
+                  "small-han"),
+    "small-strobe": (lambda n, context: small_cartesian_config(n, MemoryMode.SWEEP_MEMORY),
+                     NONE, "small-strobe"),
+}.items()}
 
 
 def network(name: str) -> Network:

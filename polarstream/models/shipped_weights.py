@@ -16,6 +16,7 @@ format or a training / model checkpoint (:mod:`polarstream.models.checkpoint`);
 
 import json
 import os
+import pickle
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import torch
@@ -26,9 +27,6 @@ from polarstream.models.polarstream_model import PolarStreamModel
 WEIGHTS_FORMAT = "polarstream-weights"
 WEIGHTS_VERSION = 1
 FLOAT16_MAX = torch.finfo(torch.float16).max
-# Where the trained weights ship inside the package (installed with it).
-SHIPPED_WEIGHTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                               "weights", "polarstream_paper_n4.pt")
 
 
 class ShippedWeights(NamedTuple):
@@ -128,7 +126,13 @@ def read_model_file(path: str) -> Dict:
     """The contents of a weights file or checkpoint (CPU tensors, ``weights_only`` loading)."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such weights file or checkpoint")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        contents = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError):
+        contents = None  # not a file torch wrote, or one holding more than plain data
+    if not isinstance(contents, dict):
+        raise ValueError(f"{path}: not a polarstream checkpoint or weights file")
+    return contents
 
 
 def load_weights(path: str) -> ShippedWeights:

@@ -3,20 +3,14 @@ write devkit-format results and per-sector latencies, print the devkit scores an
 
 import argparse
 
-import torch
-
-from polarstream.data.sectors import SECTOR_COUNTS
-from polarstream.models import ContextMode, MemoryMode, PolarStreamModel, paper_config
-from polarstream.models.inference import PRECISIONS, inference_model
-from polarstream.models.registry import DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS
-from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
-from polarstream.streaming.dataset_stream import (check_device, stream_and_score, stream_nsweeps,
-                                                  streaming_dataset, with_streaming)
-from polarstream.streaming.latency import format_latency
+from polarstream.data.sector_counts import SECTOR_COUNTS
+from polarstream.models.choices import (DEFAULT_NSWEEPS, PRECISION_NAMES, SWEEP_MEMORY_NSWEEPS,
+                                        ContextMode)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataroot", required=True, help="nuScenes dataroot")
+    parser.add_argument("--dataroot", default="data/synthetic",
+                        help="nuScenes dataroot (default: %(default)s)")
     parser.add_argument("--version", default="v1.0-mini", help="dataset version (default: %(default)s)")
     parser.add_argument("--split", default="mini_val", help="devkit split (default: %(default)s)")
     parser.add_argument("--checkpoint", help="training or model checkpoint, or exported weights; "
@@ -26,14 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--context", choices=[m.value for m in ContextMode],
                         help="context padding (default: the checkpoint's own; bidirectional "
                              "without one)")
-    parser.add_argument("--precision", choices=sorted(PRECISIONS),
+    parser.add_argument("--precision", choices=sorted(PRECISION_NAMES),
                         help="run the inference form (folded norms, stored undistortion, "
                              "channels_last on CUDA) in this precision; default: the network as "
                              "trained, float32. Not for the baselines with a memory (han, strobe): "
                              "the inference form does not cover it")
     parser.add_argument("--out", required=True, help="results folder")
-    parser.add_argument("--device", choices=("cuda", "cpu"),
-                        default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--device", choices=("cuda", "cpu"))
     parser.add_argument("--nsweeps", type=int,
                         help="sweeps per cloud (default: the checkpoint's training value; "
                              f"without one, {SWEEP_MEMORY_NSWEEPS} for STROBE's sweep memory and "
@@ -43,11 +36,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import torch
     from nuscenes import NuScenes
 
+    from polarstream.data.index import require_tables
     from polarstream.eval.evaluate import format_summary
+    from polarstream.models import ContextMode, MemoryMode, PolarStreamModel, paper_config
+    from polarstream.models.inference import PRECISIONS, inference_model
+    from polarstream.models.shipped_weights import (model_from_contents, read_model_file,
+                                                    training_options)
+    from polarstream.streaming.dataset_stream import (check_device, stream_and_score,
+                                                      stream_nsweeps, streaming_dataset,
+                                                      with_streaming)
+    from polarstream.streaming.latency import format_latency
 
     check_device(args.device)
+    require_tables(args.dataroot, args.version)
     torch.manual_seed(args.seed)
     if args.checkpoint is None:
         model, options = PolarStreamModel(paper_config(

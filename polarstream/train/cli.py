@@ -6,12 +6,9 @@ Run it as is for one GPU or the CPU, or under ``torchrun --nproc_per_node N`` fo
 import argparse
 import json
 
-import torch
-
-from polarstream.data.sectors import SECTOR_COUNTS
-from polarstream.models import ContextMode
-from polarstream.models.registry import NETWORKS
-from polarstream.train.trainer import TrainOptions, train
+from polarstream.data.sector_counts import SECTOR_COUNTS
+from polarstream.models.choices import PRESET_SUMMARIES, ContextMode
+from polarstream.train.options import TrainOptions
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,9 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--split', default=defaults.split, help='devkit training split (default: %(default)s)')
     parser.add_argument('--val-split', default=defaults.val_split,
                         help='devkit split evaluated after epochs (default: %(default)s)')
-    parser.add_argument('--preset', choices=tuple(NETWORKS), default=defaults.preset,
-                        help='network: ' + '; '.join(f'{name}: {network.summary}'
-                                                     for name, network in NETWORKS.items())
+    parser.add_argument('--preset', choices=tuple(PRESET_SUMMARIES), default=defaults.preset,
+                        help='network: ' + '; '.join(f'{name}: {summary}'
+                                                     for name, summary in PRESET_SUMMARIES.items())
                              + ' (the small ones on a coarse grid, for smoke tests) '
                                '(default: %(default)s)')
     parser.add_argument('--sectors', type=int, choices=SECTOR_COUNTS, default=defaults.sectors,
@@ -45,12 +42,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--workers', type=int, default=defaults.workers,
                         help='DataLoader workers per process (default: %(default)s)')
     parser.add_argument('--device', choices=('cuda', 'cpu'),
-                        default='cuda' if torch.cuda.is_available() else 'cpu',
                         help='device (default: cuda when available); under torchrun each process '
                              'takes cuda:LOCAL_RANK')
     parser.add_argument('--out', required=True,
                         help='run folder: checkpoints, train_log.csv, eval_log.csv, eval/')
     parser.add_argument('--resume', help='training checkpoint to continue exactly (e.g. OUT/last.pt)')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace a previous run in --out (its checkpoints, logs and eval/); '
+                             'without it or --resume, a folder holding one is refused')
     parser.add_argument('--eval-every', type=int, default=defaults.eval_every,
                         help='evaluate --val-split with the devkit every N epochs, 0 = never '
                              '(default: %(default)s)')
@@ -79,13 +78,14 @@ def options_from_args(args: argparse.Namespace) -> TrainOptions:
         val_split=args.val_split, preset=args.preset, sectors=args.sectors, context=args.context,
         epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, workers=args.workers,
-        device=args.device, resume=args.resume, eval_every=args.eval_every, seed=args.seed,
+        device=args.device, resume=args.resume, overwrite=args.overwrite, eval_every=args.eval_every, seed=args.seed,
         max_steps=args.max_steps, amp=args.device == 'cuda' if args.amp is None else args.amp,
         sync_bn=args.sync_bn, nsweeps=args.nsweeps, augment=args.augment,
         class_balanced=args.class_balanced, cache_dir=args.cache_dir)
 
 
 def main(args: argparse.Namespace) -> int:
+    from polarstream.train.trainer import train
     summary = train(options_from_args(args))
     print(json.dumps(summary, indent=2))
     return 0

@@ -1,22 +1,8 @@
 """AdamW with a one-cycle schedule (DESIGN.md §2.13) and gradient clipping."""
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
-
-@dataclass(frozen=True)
-class OptimConfig:
-    """lr: peak learning rate; div_factor: initial lr = lr / div_factor; momentum: AdamW beta1
-    cycles from ``max_momentum`` down to ``base_momentum`` and back; pct_start: warm-up share."""
-
-    lr: float = 0.01
-    weight_decay: float = 0.01
-    div_factor: float = 10.0
-    pct_start: float = 0.4
-    base_momentum: float = 0.85
-    max_momentum: float = 0.95
-    grad_clip: float = 35.0
+from polarstream.train.options import OptimConfig
 
 
 def build_optimizer(model: nn.Module, config: OptimConfig) -> torch.optim.AdamW:

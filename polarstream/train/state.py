@@ -11,6 +11,7 @@ import torch
 
 from polarstream.models.checkpoint import save_checkpoint
 from polarstream.models.polarstream_model import PolarStreamModel
+from polarstream.models.shipped_weights import read_model_file
 
 TRAINING_KEYS = ('config', 'model', 'optimizer', 'schedule', 'progress', 'class_weights', 'options')
 
@@ -29,10 +30,8 @@ def save_training_state(path: str, model: PolarStreamModel, optimizer: torch.opt
 
 def load_training_state(path: str) -> Dict:
     """A training checkpoint's contents; clear errors for a missing file or a model-only one."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f'{path}: no such checkpoint')
-    state = torch.load(path, map_location='cpu', weights_only=True)
-    missing = [key for key in TRAINING_KEYS if not isinstance(state, dict) or key not in state]
+    state = read_model_file(path)
+    missing = [key for key in TRAINING_KEYS if key not in state]
     if missing:
         raise ValueError(f'{path}: not a training checkpoint (missing {missing}); a model-only '
                          'checkpoint cannot be resumed')

@@ -4,7 +4,6 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
 from typing import Dict, Optional
 
 import torch
@@ -24,8 +23,11 @@ from polarstream.train.csv_log import CsvLog
 from polarstream.train.distributed import (ProcessInfo, barrier, mean_over_processes,
                                            setup_processes, teardown)
 from polarstream.train.evaluation import SplitEvaluator
-from polarstream.train.optim import OptimConfig, build_optimizer, build_schedule, clip_gradients
+from polarstream.train.optim import build_optimizer, build_schedule, clip_gradients
+from polarstream.train.options import TrainOptions
 from polarstream.data.sampling import visible_box_classes
+from polarstream.train.run_folder import (EVAL_DIR, EVAL_LOG, LAST_CHECKPOINT, SUMMARY, TRAIN_LOG,
+                                          clear_previous_run, epoch_checkpoint, previous_run)
 from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size
 from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
@@ -33,39 +35,6 @@ from polarstream.train.sweep_loss import SweepLoss
 LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
 STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds')
 EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
-LAST_CHECKPOINT = 'last.pt'
-
-
-@dataclass(frozen=True, kw_only=True)
-class TrainOptions(OptimConfig):
-    """Everything a run needs (the CLI fills it): the optimiser's fields (:class:`OptimConfig`)
-    and these. ``preset`` names a network of :data:`~polarstream.models.registry.NETWORKS`;
-    ``batch_size`` is per process; ``max_steps`` stops early (smoke tests) without changing the
-    schedule; ``eval_every`` 0 never evaluates. ``context`` and ``nsweeps`` None take the
-    preset's defaults (:func:`~polarstream.models.registry.preset_defaults`)."""
-
-    dataroot: str
-    out: str
-    version: str = 'v1.0-mini'
-    split: str = 'mini_train'
-    val_split: str = 'mini_val'
-    preset: str = 'paper'
-    sectors: int = 1
-    context: Optional[str] = None
-    epochs: int = 20
-    batch_size: int = 4
-    workers: int = 2
-    device: str = 'cpu'
-    resume: Optional[str] = None
-    eval_every: int = 1
-    seed: int = 0
-    max_steps: Optional[int] = None
-    amp: bool = False
-    sync_bn: bool = False
-    nsweeps: Optional[int] = None
-    augment: bool = True
-    class_balanced: bool = False
-    cache_dir: Optional[str] = None
 
 
 def with_preset_defaults(options: TrainOptions) -> TrainOptions:
@@ -82,12 +51,26 @@ def model_config(options: TrainOptions) -> ModelConfig:
 
 
 def _check(options: TrainOptions, info: ProcessInfo) -> None:
-    if options.epochs < 1 or options.batch_size < 1 or options.workers < 0:
-        raise ValueError('epochs and batch size must be >= 1 and workers >= 0')
-    if options.max_steps is not None and options.max_steps < 1:
-        raise ValueError('max_steps must be >= 1')
+    """Each message names the ``polarstream train`` option at fault."""
+    for flag, value, least in (('--epochs', options.epochs, 1), ('--batch-size', options.batch_size, 1),
+                               ('--workers', options.workers, 0), ('--max-steps', options.max_steps, 1)):
+        if value is not None and value < least:
+            raise ValueError(f'{flag} must be >= {least}, got {value}')
     if options.sync_bn and info.device.type != 'cuda':
-        raise ValueError('SyncBatchNorm needs CUDA devices')
+        raise ValueError('--sync-bn: SyncBatchNorm needs CUDA devices')
+    if options.resume and options.overwrite:
+        raise ValueError('--resume and --overwrite exclude each other')
+
+
+def _check_out(options: TrainOptions) -> None:
+    """A new run (no ``resume``) starts in a folder without a previous run, or clears it
+    (``overwrite``)."""
+    found = [] if options.resume else previous_run(options.out)
+    if found and not options.overwrite:
+        raise FileExistsError(f'--out {options.out!r} holds a previous run '
+                              f'({", ".join(os.path.basename(p) for p in found)}); pass --resume '
+                              f'{os.path.join(options.out, LAST_CHECKPOINT)} to continue it or '
+                              '--overwrite to replace it')
 
 
 def _check_config(config: ModelConfig, options: TrainOptions) -> None:
@@ -208,9 +191,9 @@ class Trainer:
                                                 self.model.config.uses_previous_sweep,
                                                 self.options.cache_dir, self.options.workers)
             summary = self.evaluator.evaluate(self.model, os.path.join(
-                self.options.out, 'eval', f'epoch_{epoch + 1:03d}'), self.info.device)
+                self.options.out, EVAL_DIR, f'epoch_{epoch + 1:03d}'), self.info.device)
             metrics = headline_metrics(summary)
-            CsvLog(os.path.join(self.options.out, 'eval_log.csv'), EVAL_COLUMNS).write(
+            CsvLog(os.path.join(self.options.out, EVAL_LOG), EVAL_COLUMNS).write(
                 {'epoch': epoch + 1, 'step': self.progress['step'], **metrics})
             tqdm.write(f'epoch {epoch + 1} ' + '  '.join(f'{k} {v:.4f}' for k, v in metrics.items()))
         barrier(self.info)
@@ -219,8 +202,8 @@ class Trainer:
     def run(self) -> Dict:
         options, info = self.options, self.info
         os.makedirs(options.out, exist_ok=True)
-        log = CsvLog(os.path.join(options.out, 'train_log.csv'), STEP_COLUMNS) if info.is_main else None
-        last_losses, metrics = None, None
+        log = CsvLog(os.path.join(options.out, TRAIN_LOG), STEP_COLUMNS) if info.is_main else None
+        last_losses, metrics, last_epoch = None, None, None
         stop = options.max_steps is not None and self.progress['step'] >= options.max_steps
         while self.progress['epoch'] < options.epochs and not stop:
             epoch = self.progress['epoch']
@@ -229,7 +212,7 @@ class Trainer:
                        dynamic_ncols=True)
             for batch in self._loader(epoch, self.progress['batch_in_epoch']):
                 started = time.perf_counter()
-                last_losses = self.step(batch)
+                last_losses, last_epoch = self.step(batch), epoch + 1
                 self.progress['step'] += 1
                 self.progress['batch_in_epoch'] += 1
                 group = self.optimizer.param_groups[0]
@@ -245,12 +228,13 @@ class Trainer:
             bar.close()
             if not stop:
                 self.progress.update(epoch=epoch + 1, batch_in_epoch=0)
-                self.save(f'epoch_{epoch + 1:03d}.pt')
+                self.save(epoch_checkpoint(epoch + 1))
                 if options.eval_every and (epoch + 1) % options.eval_every == 0:
                     metrics = self.evaluate(epoch)
             self.save(LAST_CHECKPOINT)
             barrier(info)
-        return {'progress': dict(self.progress), 'losses': last_losses, 'metrics': metrics,
+        return {'epoch': last_epoch, 'epochs_completed': self.progress['epoch'],
+                'step': self.progress['step'], 'losses': last_losses, 'metrics': metrics,
                 'checkpoint': os.path.join(options.out, LAST_CHECKPOINT)}
 
 
@@ -260,11 +244,15 @@ def train(options: TrainOptions, config: Optional[ModelConfig] = None) -> Dict:
     ``config`` trains that network instead of ``options.preset``'s (ablations); its sector count
     and context must be ``options``'. A resumed run keeps the network of its checkpoint.
     """
+    _check_out(options)
     info = setup_processes(options.device)
     try:
+        if info.is_main and options.overwrite:
+            clear_previous_run(options.out)
+        barrier(info)
         summary = Trainer(options, info, config).run()
         if info.is_main:
-            with open(os.path.join(options.out, 'summary.json'), 'w') as f:
+            with open(os.path.join(options.out, SUMMARY), 'w') as f:
                 json.dump(summary, f, indent=2)
         return summary
     finally:

@@ -14,7 +14,7 @@ from PIL import Image
 
 from polarstream.cli import build_parser, main
 from polarstream.data.dataset import LidarKeyframeDataset
-from polarstream.demo import cli as demo_cli
+from polarstream.demo import run as demo_run
 from polarstream.demo.animation import SweepRecorder, box_outline, grid_reach
 from polarstream.demo.scoring import spread_samples
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
@@ -253,16 +253,16 @@ def test_demo_prints_scores_and_latency_and_draws_every_sector(exported, tiny_da
     assert code == 0
     for text in ("mAP", "NDS", "mIoU", "PQ", "latency per sector", "sweep runtime", "recorded"):
         assert text in printed
-    gif = Image.open(out / demo_cli.GIF_NAME)
+    gif = Image.open(out / demo_run.GIF_NAME)
     assert gif.n_frames == SECTORS
-    assert os.path.getsize(out / demo_cli.GIF_NAME) < 2e6
-    png = Image.open(out / demo_cli.PNG_NAME)
+    assert os.path.getsize(out / demo_run.GIF_NAME) < 2e6
+    png = Image.open(out / demo_run.PNG_NAME)
     assert png.size[0] > png.size[1] > 300
-    summary = json.load(open(out / demo_cli.SUMMARY_NAME))
+    summary = json.load(open(out / demo_run.SUMMARY_NAME))
     recorded = json.load(open(exported["record"]))["evaluation"]["scores"]
     assert summary["scores"] == pytest.approx(recorded, rel=1e-9, abs=1e-12)
     assert summary["samples"] == 1 and summary["sectors"] == SECTORS
-    results = json.load(open(out / demo_cli.RESULTS_DIR / DETECTION_RESULTS_NAME))["results"]
+    results = json.load(open(out / demo_run.RESULTS_DIR / DETECTION_RESULTS_NAME))["results"]
     assert list(results) == [summary["animated_sample"]]
 
 
@@ -287,11 +287,11 @@ def test_demo_streams_a_strobe_checkpoint_with_its_memory_and_draws_it(
     code, printed, _ = _demo(["--checkpoint", exported_strobe["weights"], "--dataroot",
                               tiny_dataroot, "--out", str(out), "--cache-dir", cache_dir], capsys)
     assert code == 0
-    assert Image.open(out / demo_cli.GIF_NAME).n_frames == SECTORS
-    assert Image.open(out / demo_cli.PNG_NAME).size[0] > 300
-    summary = json.load(open(out / demo_cli.SUMMARY_NAME))
+    assert Image.open(out / demo_run.GIF_NAME).n_frames == SECTORS
+    assert Image.open(out / demo_run.PNG_NAME).size[0] > 300
+    summary = json.load(open(out / demo_run.SUMMARY_NAME))
     assert (summary["context"], summary["nsweeps"]) == ("none", STROBE_NSWEEPS)
-    latency = json.load(open(out / demo_cli.RESULTS_DIR / LATENCY_NAME))
+    latency = json.load(open(out / demo_run.RESULTS_DIR / LATENCY_NAME))
     assert (latency["context"], latency["nsweeps"]) == ("none", STROBE_NSWEEPS)
     [sample] = probe.items
     assert sample["token"] == summary["animated_sample"]
@@ -318,14 +318,14 @@ def test_demo_generates_the_recorded_validation_scenes_when_absent(exported, tin
         match, mismatch, errors = filecmp.cmpfiles(fresh / folder, os.path.join(tiny_dataroot, folder),
                                                    names, shallow=False)
         assert not mismatch and not errors
-    summary = json.load(open(tmp_path / "demo" / demo_cli.SUMMARY_NAME))
+    summary = json.load(open(tmp_path / "demo" / demo_run.SUMMARY_NAME))
     recorded = json.load(open(exported["record"]))["evaluation"]["scores"]
     assert summary["scores"] == pytest.approx(recorded, rel=1e-9, abs=1e-12)
 
 
 def test_demo_names_the_missing_weights_and_the_training_command(tmp_path, monkeypatch, capsys):
     absent = str(tmp_path / "weights" / "absent.pt")
-    monkeypatch.setattr(demo_cli, "SHIPPED_WEIGHTS", absent)
+    monkeypatch.setattr(demo_run, "SHIPPED_WEIGHTS", absent)
     code, _, err = _demo(["--dataroot", str(tmp_path / "data"), "--out", str(tmp_path / "o")], capsys)
     assert code == 2
     assert absent in err and "polarstream train" in err and "polarstream export" in err
@@ -341,7 +341,7 @@ def test_demo_random_init_says_its_scores_are_meaningless(tiny_dataroot, cache_d
                               cache_dir], capsys)
     assert code == 0
     assert printed.count("UNTRAINED") == 2 and "meaningless" in printed
-    assert Image.open(out / demo_cli.GIF_NAME).n_frames == 1
+    assert Image.open(out / demo_run.GIF_NAME).n_frames == 1
 
 
 def test_sector_latency_table_means_per_sector(rng):
@@ -350,7 +350,7 @@ def test_sector_latency_table_means_per_sector(rng):
                                                  ("pillarization", "backbone", "heads",
                                                   "postprocess", "runtime", "end_to_end")}}
                for _ in range(sweeps) for k in range(sectors)]
-    lines = demo_cli.sector_latency_table(records, sectors).splitlines()
+    lines = demo_run.sector_latency_table(records, sectors).splitlines()
     assert f"mean over {sweeps} sweeps" in lines[0] and "12.50 ms" in lines[0]
     for k in range(sectors):
         row = [float(v) for v in lines[2 + k].split()]

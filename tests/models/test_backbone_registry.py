@@ -87,7 +87,7 @@ def test_a_registered_backbone_trains_streams_and_folds(tiny_dataroot, cache_dir
     assert isinstance(trainer.model.backbone, ToyBackbone)
     before = [p.detach().clone() for p in trainer.model.backbone.parameters()]
     summary = trainer.run()
-    assert summary["progress"]["step"] == 2
+    assert summary["step"] == 2
     assert all(not torch.equal(b, p) for b, p in zip(before, trainer.model.backbone.parameters()))
 
     model = trainer.model.double().eval()

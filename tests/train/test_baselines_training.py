@@ -67,7 +67,7 @@ def test_a_strobe_run_checkpoints_evaluates_and_streams(tiny_dataroot, cache_dir
                            sectors=2, epochs=1, batch_size=2, workers=0, eval_every=1,
                            cache_dir=cache_dir, seed=seed)
     summary = Trainer(options, CPU).run()
-    assert summary["progress"]["step"] == 2
+    assert summary["step"] == 2
     for metric in ("mAP", "NDS", "mIoU", "PQ"):
         assert 0.0 <= summary["metrics"][metric] <= 1.0
     state = torch.load(summary["checkpoint"], weights_only=True)
@@ -78,7 +78,7 @@ def test_a_strobe_run_checkpoints_evaluates_and_streams(tiny_dataroot, cache_dir
     # resuming with the same options (defaults resolved again) is accepted
     resumed = dataclasses.replace(options, out=str(tmp_path / "again"), epochs=1,
                                   resume=summary["checkpoint"])
-    assert Trainer(resumed, CPU).run()["progress"]["step"] == 2
+    assert Trainer(resumed, CPU).run()["step"] == 2
     # the checkpoint streams with ``polarstream stream`` at another sector count
     out = tmp_path / "stream"
     assert main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",

@@ -18,14 +18,14 @@ def test_every_option_reaches_the_training_options(tmp_path):
             "--val-split", "val", "--preset", "small", "--sectors", "8", "--context", "trailing",
             "--epochs", "3", "--batch-size", "5", "--lr", "0.002", "--weight-decay", "0.03",
             "--grad-clip", "10", "--workers", "4", "--device", "cpu", "--out", str(tmp_path),
-            "--resume", "ckpt.pt", "--eval-every", "2", "--seed", "11", "--max-steps", "9",
+            "--resume", "ckpt.pt", "--overwrite", "--eval-every", "2", "--seed", "11", "--max-steps", "9",
             "--no-amp", "--sync-bn", "--nsweeps", "3", "--no-augment", "--class-balanced",
             "--cache-dir", "cache"]
     expected = TrainOptions(dataroot="root", out=str(tmp_path), version="v1.0-trainval",
                             split="train", val_split="val", preset="small", sectors=8,
                             context="trailing", epochs=3, batch_size=5, lr=0.002,
                             weight_decay=0.03, grad_clip=10.0, workers=4, device="cpu",
-                            resume="ckpt.pt", eval_every=2, seed=11, max_steps=9, amp=False,
+                            resume="ckpt.pt", overwrite=True, eval_every=2, seed=11, max_steps=9, amp=False,
                             sync_bn=True, nsweeps=3, augment=False, class_balanced=True,
                             cache_dir="cache")
     assert _parse(argv) == expected
@@ -49,6 +49,6 @@ def test_defaults_are_the_paper_schedule_and_amp_follows_the_device(tmp_path):
 
 def test_bad_options_exit_with_a_message(tmp_path, capsys):
     assert main(["train", "--out", str(tmp_path), "--device", "cpu", "--sync-bn"]) == 2
-    assert "SyncBatchNorm needs CUDA" in capsys.readouterr().err
+    assert "--sync-bn: SyncBatchNorm needs CUDA" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--out", str(tmp_path), "--sectors", "3"])

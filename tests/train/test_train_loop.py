@@ -13,6 +13,7 @@ from polarstream.models.checkpoint import load_model
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
 from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
+from polarstream.train.state import load_training_state
 from polarstream.train.trainer import Trainer, TrainOptions
 from model_fixtures import train_steps
 
@@ -56,7 +57,12 @@ def test_resume_reproduces_the_next_steps(tiny_dataroot, cache_dir, tmp_path, se
     resumed = dataclasses.replace(first, out=str(tmp_path / "b"), max_steps=4,
                                   resume=str(tmp_path / "a" / "last.pt"))
     summary = Trainer(resumed, CPU).run()
-    assert summary["progress"] == {"epoch": 1, "batch_in_epoch": 1, "step": 4, "world_size": 1}
+    # The summary counts epochs as train_log.csv does (the 4th step is epoch 2's first); the
+    # checkpoint's progress counts the completed ones.
+    assert (summary["epoch"], summary["epochs_completed"], summary["step"]) == (2, 1, 4)
+    assert load_training_state(summary["checkpoint"])["progress"] == {
+        "epoch": 1, "batch_in_epoch": 1, "step": 4, "world_size": 1}
+    assert [row["epoch"] for row in read_csv(str(tmp_path / "b" / "train_log.csv"))] == ["1", "2"]
     straight = dataclasses.replace(first, out=str(tmp_path / "c"), max_steps=4)
     Trainer(straight, CPU).run()
     uninterrupted = _losses(tmp_path / "c")
@@ -87,7 +93,7 @@ def test_resume_refuses_changed_settings_and_model_only_checkpoints(tiny_dataroo
 def test_a_bf16_mixed_precision_step_trains(tiny_dataroot, cache_dir, tmp_path, seed):
     options = _options(tiny_dataroot, cache_dir, tmp_path, amp=True, max_steps=2, seed=seed)
     summary = Trainer(options, CPU).run()
-    assert summary["progress"]["step"] == 2
+    assert summary["step"] == 2
     assert all(map(math.isfinite, summary["losses"].values()))
 
 
@@ -95,5 +101,5 @@ def test_bad_options_fail_clearly(tiny_dataroot, cache_dir, tmp_path):
     options = _options(tiny_dataroot, cache_dir, tmp_path)
     with pytest.raises(ValueError, match="preset"):
         Trainer(dataclasses.replace(options, preset="huge"), CPU)
-    with pytest.raises(ValueError, match="epochs and batch size"):
+    with pytest.raises(ValueError, match="--batch-size must be >= 1, got 0"):
         Trainer(dataclasses.replace(options, batch_size=0), CPU)

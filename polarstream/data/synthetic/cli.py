@@ -3,7 +3,7 @@ import argparse
 import json
 import os
 
-from polarstream.data.synthetic.generate import DATASET_SIZES, SynthConfig, generate_dataset
+from polarstream.data.synthetic.settings import DATASET_SIZES, SynthConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser):
@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 
 def main(args: argparse.Namespace) -> int:
+    from polarstream.data.synthetic.generate import generate_dataset
+
     if not args.preview_only:
         train, val, keyframes = DATASET_SIZES[args.size]
         config = SynthConfig(

@@ -22,6 +22,7 @@ from PIL import Image
 from pyquaternion import Quaternion
 
 from polarstream.data.attributes import attribute_from_speed
+from polarstream.data.synthetic.settings import SynthConfig
 from polarstream.data.synthetic.sensor import LIDAR_TOP_ROTATION, LIDAR_TOP_TRANSLATION, LidarSpec
 from polarstream.data.synthetic.tables import (LIDAR_CHANNEL, VERSION, attribute_records, category_records,
                                                make_token, sensor_record, visibility_records, visibility_token)
@@ -31,43 +32,11 @@ SWEEP_HZ = 20
 SWEEPS_PER_KEYFRAME = 10
 LEAD_IN_SWEEPS = 10
 # Dataset sizes of ``polarstream synth --size``: (train scenes, val scenes, key frames per scene).
-DATASET_SIZES = {'tiny': (1, 2, 3), 'small': (2, 2, 10), 'train': (8, 2, 40)}
 _TABLES = ('category', 'attribute', 'visibility', 'instance', 'sensor', 'calibrated_sensor', 'ego_pose',
            'log', 'scene', 'sample', 'sample_data', 'sample_annotation', 'map', 'lidarseg', 'panoptic')
 _SCENE_TABLES = ('log', 'calibrated_sensor', 'scene', 'sample', 'sample_data', 'ego_pose',
                  'sample_annotation', 'instance', 'lidarseg', 'panoptic')
 _OUTPUT_DIRS = (VERSION, 'samples', 'sweeps', 'lidarseg', 'panoptic', 'maps')
-
-
-@dataclass(frozen=True)
-class SynthConfig:
-    """What to generate.
-
-    train_scenes: 0..8 (mini_train names); val_scenes: 0 or 2 (mini_val names; the devkit's
-    segmentation evaluators need both val scenes); keyframes: key frames per scene (>= 2);
-    azimuth_steps: lidar firings per revolution (1084 is nuScenes-like; fewer = smaller files).
-    """
-    dataroot: str
-    train_scenes: int = 8
-    val_scenes: int = 2
-    keyframes: int = 40
-    seed: int = 0
-    workers: int = 1
-    azimuth_steps: int = 1084
-    overwrite: bool = False
-
-    def validate(self):
-        if not 0 <= self.train_scenes <= len(mini_train):
-            raise ValueError(f'train_scenes must be in 0..{len(mini_train)} (the devkit mini_train split)')
-        if self.val_scenes not in (0, len(mini_val)):
-            raise ValueError(f'val_scenes must be 0 or {len(mini_val)}: the devkit evaluators read every '
-                             'scene of mini_val')
-        if self.train_scenes + self.val_scenes == 0:
-            raise ValueError('nothing to generate: train_scenes + val_scenes is 0')
-        if self.keyframes < 2:
-            raise ValueError('keyframes must be >= 2 (velocities need two annotations per object)')
-        if self.workers < 1:
-            raise ValueError('workers must be >= 1')
 
 
 @dataclass(frozen=True)
@@ -123,7 +92,7 @@ def generate_dataset(config: SynthConfig) -> Dict:
 def _prepare_dataroot(config: SynthConfig):
     existing = [d for d in _OUTPUT_DIRS if os.path.exists(os.path.join(config.dataroot, d))]
     if existing and not config.overwrite:
-        raise FileExistsError(f'{config.dataroot} already holds {existing}; pass overwrite to replace them')
+        raise FileExistsError(f'{config.dataroot} already holds {existing}; pass --overwrite to replace them')
     for d in existing:
         shutil.rmtree(os.path.join(config.dataroot, d))
     for d in (VERSION, f'samples/{LIDAR_CHANNEL}', f'sweeps/{LIDAR_CHANNEL}', f'lidarseg/{VERSION}',

@@ -10,14 +10,15 @@ import copy
 import torch
 from torch import nn
 
+from polarstream.models.choices import PRECISION_NAMES
 from polarstream.models.config import ModelConfig
 from polarstream.models.inference.heads import InferenceDetectionHead, InferenceSegmentationHead
 from polarstream.models.inference.pillars import InferencePillarNet
 from polarstream.models.polarstream_model import PolarStreamModel, SectorNetwork
 from polarstream.nn.fold_chain import require_children, require_type
 
-PRECISIONS = {"fp64": torch.float64, "fp32": torch.float32, "bf16": torch.bfloat16,
-              "fp16": torch.float16}
+PRECISIONS = dict(zip(PRECISION_NAMES, (torch.float64, torch.float32, torch.bfloat16,
+                                        torch.float16)))
 
 
 class InferencePolarStream(SectorNetwork):

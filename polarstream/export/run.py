@@ -1,0 +1,135 @@
+"""What ``polarstream export`` does (``polarstream.export.cli`` holds its options): the weights
+file, the scores of its float32 restoration on the split (and on the demo's key frames, and with
+other sector counts), and the record."""
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+
+import torch
+
+from polarstream.data.index import require_tables
+from polarstream.demo.data import dataset_recipe
+from polarstream.demo.scoring import spread_samples
+from polarstream.eval.evaluate import headline_metrics
+from polarstream.export.record import missing_fields, write_record
+from polarstream.models.shipped_weights import (is_weights_file, model_from_contents,
+                                                plain_metadata, read_model_file,
+                                                training_options, weights_contents, write_weights)
+from polarstream.streaming.dataset_stream import (check_device, sample_tokens, stream_and_score,
+                                                  stream_nsweeps, streaming_dataset,
+                                                  with_streaming)
+from polarstream.streaming.latency import format_latency
+
+
+def export_weights(args: argparse.Namespace) -> int:
+    from nuscenes import NuScenes
+
+    from polarstream.eval.evaluate import format_summary
+
+    check_device(args.device)
+    if args.demo_samples < 0:
+        raise ValueError('--demo-samples must be >= 0')
+    record_path = args.record or os.path.splitext(args.out)[0] + '.json'
+    for path in (args.out, record_path):
+        if os.path.exists(path) and not args.overwrite:
+            raise FileExistsError(f'{path} exists; pass --overwrite to replace it')
+    require_tables(args.dataroot, args.version)
+    contents = read_model_file(args.checkpoint)
+    if is_weights_file(contents):
+        raise ValueError(f'{args.checkpoint} is already an exported weights file')
+    weights = weights_contents(model_from_contents(contents, args.checkpoint).model)
+    device = torch.device(args.device)
+    shipped = model_from_contents(weights, args.out).model.to(device)  # what users will load
+    config = shipped.config
+    options = training_options(contents)
+    nsweeps = stream_nsweeps(args.nsweeps, config, options)
+
+    nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+    dataset = streaming_dataset(args.dataroot, args.version, args.split, config, nsweeps,
+                                args.cache_dir, nusc)
+
+    def evaluate(indices, out):
+        started = time.perf_counter()
+        scores = stream_and_score(shipped, nusc, dataset, indices, out, device)
+        entry = {'split': args.split, 'samples': len(indices), 'split_samples': len(dataset),
+                 'sample_tokens': sample_tokens(dataset, indices), 'sectors': config.num_sectors,
+                 'context': config.context.value, 'nsweeps': nsweeps, 'device': args.device,
+                 'device_name': device_name(device),
+                 'seconds': round(time.perf_counter() - started, 1),
+                 'scores': headline_metrics(scores.metrics), 'metrics': scores.metrics,
+                 'latency': scores.latency}
+        return entry, scores
+
+    split_indices = spread_samples(dataset, args.max_samples)
+    demo_indices = spread_samples(dataset, args.demo_samples) if args.demo_samples else None
+    with tempfile.TemporaryDirectory() as scratch:
+        evaluation, scores = evaluate(split_indices, args.results or os.path.join(scratch, 'split'))
+        demo = None
+        if demo_indices is not None:
+            demo = (evaluation if demo_indices == split_indices
+                    else evaluate(demo_indices, os.path.join(scratch, 'demo'))[0])
+        by_sectors = [evaluate_with_sectors(shipped, n, nusc, dataset, split_indices,
+                                            os.path.join(scratch, f'n{n}'), device)
+                      for n in args.sector_counts]
+
+    metadata = plain_metadata({
+        'command': args.train_command, 'card': args.card, 'duration_s': args.duration_s,
+        'data': dataset_recipe(args.dataroot, args.version),
+        'training': {'seed': options.get('seed'), 'checkpoint': args.checkpoint,
+                     'options': options, 'progress': contents.get('progress')},
+        'model': {'sectors': config.num_sectors, 'context': config.context.value,
+                  'parameters': sum(p.numel() for p in shipped.parameters())},
+        'evaluation': evaluation, 'demo_evaluation': demo, 'evaluation_by_sectors': by_sectors,
+        'export_command': command_line('export', args)})
+    weights['metadata'] = metadata
+    write_weights(args.out, weights)
+    write_record(record_path, metadata, args.out, weights['float32_keys'])
+
+    print(format_summary(scores.metrics))
+    print(format_latency(scores.latency))
+    for entry in by_sectors:
+        print(f"n={entry['sectors']:2d}  " + '  '.join(f'{k} {v:.4f}' for k, v in entry['scores'].items())
+              + f"  {entry['latency']['sector_runtime_ms']:.2f} ms per sector")
+    print(f'wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB, float16) and {record_path}')
+    missing = missing_fields(metadata)
+    if missing:
+        print(f'note: the record has no {", ".join(missing)}; pass '
+              + ' '.join(f'--{m.replace("_", "-")}' for m in missing), file=sys.stderr)
+    return 0
+
+
+def evaluate_with_sectors(model, num_sectors: int, nusc, dataset, indices, out: str,
+                          device: torch.device) -> dict:
+    """Scores of ``model``'s weights streamed with ``num_sectors`` sectors (same context)."""
+    streamed = with_streaming(model, num_sectors, model.config.context).to(device).eval()
+    started = time.perf_counter()
+    scores = stream_and_score(streamed, nusc, dataset, indices, out, device)
+    return {'sectors': num_sectors, 'seconds': round(time.perf_counter() - started, 1),
+            'scores': headline_metrics(scores.metrics), 'latency': scores.latency}
+
+
+def device_name(device: torch.device) -> str:
+    if device.type == 'cuda':
+        return torch.cuda.get_device_name(device)
+    return f'{platform.processor() or platform.machine()} CPU, {torch.get_num_threads()} threads'
+
+
+def command_line(command: str, args: argparse.Namespace) -> str:
+    """``polarstream <command>`` with the parsed options (what reproduces this run)."""
+    words = ['polarstream', command]
+    for key, value in vars(args).items():
+        if key in ('run', 'command') or value is None or value is False or value == []:
+            continue
+        flag = '--' + {'train_command': 'command'}.get(key, key).replace('_', '-')
+        if value is True:
+            words.append(flag)
+        elif isinstance(value, list):
+            words += [flag, *map(str, value)]
+        else:
+            words += [flag, str(value)]
+    return shlex.join(words)
