@@ -32,9 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--device', choices=('cuda', 'cpu'),
                         help='device (default: cuda when available)')
     parser.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
-    parser.add_argument('--max-samples', type=int, default=DEMO_SAMPLES,
+    parser.add_argument('--max-samples', type=int,
                         help='stream and score this many key frames, taken in turn from the '
-                             'validation scenes; 0 = the whole split (default: %(default)s)')
+                             'validation scenes; 0 = the whole split (default: '
+                             + ', '.join(f'{n} on {device}' for device, n in DEMO_SAMPLES.items())
+                             + ')')
     parser.add_argument('--sweep-index', type=int, default=0,
                         help='which streamed key frame (0-based, in streaming order) is animated '
                              '(default: %(default)s)')

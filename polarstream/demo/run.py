@@ -14,7 +14,7 @@ import torch
 from polarstream.demo.animation import (SweepRecorder, SweepTruth, grid_reach, write_sweep_gif,
                                         write_sweep_png)
 from polarstream.demo.data import generate_validation_scenes, has_dataset, mismatch, validation_settings
-from polarstream.demo.scoring import RANDOM_INIT_SECTORS, spread_samples
+from polarstream.demo.scoring import DEMO_SAMPLES, RANDOM_INIT_SECTORS, spread_samples
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
 from polarstream.models.choices import SHIPPED_WEIGHTS
 from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
@@ -115,7 +115,7 @@ def recorded_evaluations(metadata: Dict, tokens: List[str], config,
         return ((entry['sectors'], entry['context'], entry['nsweeps'], entry['sample_tokens'])
                 == (config.num_sectors, config.context.value, nsweeps, tokens))
 
-    entries = [metadata.get('evaluation'), metadata.get('demo_evaluation')]
+    entries = [metadata.get('evaluation'), *metadata.get('demo_evaluations', [])]
     found = [('recorded, same key frames', e) for e in entries if e and same_setup(e)][:1]
     whole = metadata.get('evaluation')
     if whole and whole['samples'] == whole['split_samples'] and whole['sample_tokens'] != tokens:
@@ -139,14 +139,15 @@ def run_demo(args: argparse.Namespace) -> int:
     model, metadata, options, source = load_demo_model(args)
     config = model.config
     device = torch.device(args.device)
-    if args.max_samples < 0:
+    max_samples = DEMO_SAMPLES[args.device] if args.max_samples is None else args.max_samples
+    if max_samples < 0:
         raise ValueError('--max-samples must be >= 0 (0 = the whole split)')
     nsweeps = stream_nsweeps(args.nsweeps, config, options)
     ensure_dataset(args.dataroot, metadata.get('data'), args.workers)
     nusc = NuScenes(version=VERSION, dataroot=args.dataroot, verbose=False)
     dataset = streaming_dataset(args.dataroot, VERSION, SPLIT, config, nsweeps, args.cache_dir,
                                 nusc)
-    indices = spread_samples(dataset, args.max_samples or None)
+    indices = spread_samples(dataset, max_samples or None)
     if not 0 <= args.sweep_index < len(indices):
         raise ValueError(f'--sweep-index {args.sweep_index} is outside the {len(indices)} streamed '
                          'key frames')
@@ -154,22 +155,28 @@ def run_demo(args: argparse.Namespace) -> int:
           f'{nsweeps} sweeps per cloud, {args.device}; {len(indices)} of {len(dataset)} {SPLIT} '
           'key frames', flush=True)
 
-    animated, seen = indices[args.sweep_index], {}
+    animated, pictures = indices[args.sweep_index], []
+    scene = dataset.samples[animated]['scene_name']
+    name = f'{scene} key frame {sum(s["scene_name"] == scene for s in dataset.samples[:animated])}'
 
     def on_item(index: int, item: Dict):
+        """The animated sweep's recorder; its pictures are written after its last sector, so
+        that an interrupted run still leaves them."""
         if index != animated:
             return None
-        seen['item'] = item
-        seen['recorder'] = SweepRecorder(item['points'], item['num_keyframe_points'])
-        return seen['recorder']
+        recorder = SweepRecorder(item['points'], item['num_keyframe_points'])
+
+        def on_sector(indices, result):
+            recorder(indices, result)
+            if result.sector == config.num_sectors - 1:
+                pictures.extend(write_pictures(args, config, name, item, recorder))
+                print(f'wrote {pictures[0]} and {pictures[1]}', flush=True)
+        return on_sector
 
     os.makedirs(args.out, exist_ok=True)
     scores = stream_and_score(model.to(device).eval(), nusc, dataset, indices,
                               os.path.join(args.out, RESULTS_DIR), device, on_item)
-    scene = dataset.samples[animated]['scene_name']
-    number = sum(s['scene_name'] == scene for s in dataset.samples[:animated])
-    gif, png = write_pictures(args, config, f'{scene} key frame {number}', seen['item'],
-                              seen['recorder'])
+    gif, png = pictures
 
     print(format_summary(scores.metrics))
     print(sector_latency_table(scores.records, config.num_sectors))
@@ -189,7 +196,7 @@ def run_demo(args: argparse.Namespace) -> int:
                'gif': gif, 'png': png, 'seconds': round(seconds, 1)}
     with open(os.path.join(args.out, SUMMARY_NAME), 'w') as f:
         json.dump(summary, f, indent=2)
-    print(f'wrote {gif}, {png}, {os.path.join(args.out, SUMMARY_NAME)} and the devkit results in '
+    print(f'wrote {os.path.join(args.out, SUMMARY_NAME)} and the devkit results in '
           f'{os.path.join(args.out, RESULTS_DIR)} ({seconds:.0f} s)')
     if args.random_init:
         print(RANDOM_INIT_WARNING)

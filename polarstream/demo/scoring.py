@@ -4,8 +4,9 @@
 import itertools
 from typing import Dict, List, Optional
 
-# Key frames the demo streams by default (a few minutes of a 2-core CPU with the paper network).
-DEMO_SAMPLES = 24
+# Key frames the demo streams by default on each device: about a minute of a 2-core CPU with
+# the paper network (docs/demo.md); the exporter scores both sets for the demo to compare with.
+DEMO_SAMPLES = {'cpu': 6, 'cuda': 24}
 # Sectors of the untrained network of ``polarstream demo --random-init``.
 RANDOM_INIT_SECTORS = 4
 

@@ -32,10 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--max-samples', type=int,
                         help='score only this many key frames, spread over the scenes (default: '
                              'the whole split)')
-    parser.add_argument('--demo-samples', type=int, default=DEMO_SAMPLES,
-                        help='also score the key frames `polarstream demo --max-samples N` streams, '
-                             'for it to compare with; 0 = no (default: %(default)s, the demo\'s '
-                             'default)')
+    parser.add_argument('--demo-samples', type=int, nargs='+', metavar='N',
+                        default=sorted(set(DEMO_SAMPLES.values())),
+                        help='also score the key frames `polarstream demo --max-samples N` streams '
+                             'for each N, for it to compare with; 0 = none (default: '
+                             + ' '.join(str(n) for n in sorted(set(DEMO_SAMPLES.values())))
+                             + ', the demo\'s defaults on '
+                             + ' and '.join(DEMO_SAMPLES) + ')')
     parser.add_argument('--sector-counts', type=int, nargs='+', default=[], choices=SECTOR_COUNTS,
                         metavar='N', help='also score the same weights streamed with each of these '
                                           'sector counts (e.g. 1 2 4 8 16 32), on the same key frames')

@@ -12,8 +12,8 @@ JSON (``RECORD_FORMAT``, version 1)::
      "training":   {"seed", "checkpoint", "options", "progress"} from the training checkpoint,
      "model":      {"sectors", "context", "parameters"},
      "evaluation": the scores of the validation split (see below),
-     "demo_evaluation": the same for the key frames ``polarstream demo`` streams by default
-                   (null when not scored),
+     "demo_evaluations": the same for the key frames ``polarstream demo`` streams by default
+                   on each device (empty when not scored),
      "export_command"}
 
 An evaluation is {"split", "samples", "split_samples", "sample_tokens", "sectors", "context",

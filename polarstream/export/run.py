@@ -32,7 +32,7 @@ def export_weights(args: argparse.Namespace) -> int:
     from polarstream.eval.evaluate import format_summary
 
     check_device(args.device)
-    if args.demo_samples < 0:
+    if min(args.demo_samples) < 0:
         raise ValueError('--demo-samples must be >= 0')
     record_path = args.record or os.path.splitext(args.out)[0] + '.json'
     for path in (args.out, record_path):
@@ -66,13 +66,15 @@ def export_weights(args: argparse.Namespace) -> int:
         return entry, scores
 
     split_indices = spread_samples(dataset, args.max_samples)
-    demo_indices = spread_samples(dataset, args.demo_samples) if args.demo_samples else None
+    demo_indices = []  # one list of key frames per distinct demo default
+    for indices in (spread_samples(dataset, n) for n in sorted(args.demo_samples) if n):
+        if indices not in demo_indices:
+            demo_indices.append(indices)
     with tempfile.TemporaryDirectory() as scratch:
         evaluation, scores = evaluate(split_indices, args.results or os.path.join(scratch, 'split'))
-        demo = None
-        if demo_indices is not None:
-            demo = (evaluation if demo_indices == split_indices
-                    else evaluate(demo_indices, os.path.join(scratch, 'demo'))[0])
+        demos = [evaluation if indices == split_indices
+                 else evaluate(indices, os.path.join(scratch, f'demo_{len(indices)}'))[0]
+                 for indices in demo_indices]
         by_sectors = [evaluate_with_sectors(shipped, n, nusc, dataset, split_indices,
                                             os.path.join(scratch, f'n{n}'), device)
                       for n in args.sector_counts]
@@ -84,7 +86,7 @@ def export_weights(args: argparse.Namespace) -> int:
                      'options': options, 'progress': contents.get('progress')},
         'model': {'sectors': config.num_sectors, 'context': config.context.value,
                   'parameters': sum(p.numel() for p in shipped.parameters())},
-        'evaluation': evaluation, 'demo_evaluation': demo, 'evaluation_by_sectors': by_sectors,
+        'evaluation': evaluation, 'demo_evaluations': demos, 'evaluation_by_sectors': by_sectors,
         'export_command': command_line('export', args)})
     weights['metadata'] = metadata
     write_weights(args.out, weights)

@@ -16,7 +16,7 @@ from polarstream.cli import build_parser, main
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.demo import run as demo_run
 from polarstream.demo.animation import SweepRecorder, box_outline, grid_reach
-from polarstream.demo.scoring import spread_samples
+from polarstream.demo.scoring import DEMO_SAMPLES, spread_samples
 from polarstream.eval.evaluate import DETECTION_RESULTS_NAME, evaluate_all
 from polarstream.eval.ground_truth_predictions import write_ground_truth_predictions
 from polarstream.eval.subset import SampleSubsetView
@@ -221,7 +221,7 @@ def test_record_holds_command_data_seed_card_duration_and_scores(exported, tiny_
     _, metadata = load_weights(exported["weights"])
     expected = {k: v for k, v in record.items() if k not in ("format", "version", "weights")}
     assert json.dumps(metadata, sort_keys=True) == json.dumps(expected, sort_keys=True)  # NaN-safe
-    assert record["demo_evaluation"]["sample_tokens"] == evaluation["sample_tokens"]
+    assert [e["sample_tokens"] for e in record["demo_evaluations"]] == [evaluation["sample_tokens"]]
     by_sectors = record["evaluation_by_sectors"]
     assert [e["sectors"] for e in by_sectors] == [1, 4]
     assert by_sectors[1]["latency"]["sector_capture_ms"] == pytest.approx(50.0 / 4)
@@ -465,3 +465,38 @@ def test_subset_view_scores_the_chosen_ground_truth_perfectly(tiny_dataroot, tin
         assert sum(v == pytest.approx(1.0) for v in values.values()) >= len(values) // 2
     with pytest.raises(ValueError, match="not in the database"):
         SampleSubsetView(tiny_nusc, ["no-such-token"])
+
+
+def test_an_interrupted_demo_still_leaves_its_pictures(tiny_dataroot, cache_dir, tmp_path,
+                                                       monkeypatch, capsys):
+    # Interrupted after the last key frame streamed, before its results are written and scored.
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("polarstream.eval.detection_results.write_detection_results", interrupt)
+    out = tmp_path / "demo"
+    with pytest.raises(KeyboardInterrupt):
+        _demo(["--random-init", "--sectors", "2", "--context", "none", "--dataroot",
+               tiny_dataroot, "--out", str(out), "--cache-dir", cache_dir], capsys)
+    assert Image.open(out / demo_run.GIF_NAME).n_frames == 2
+    assert Image.open(out / demo_run.PNG_NAME).size[0] > 300
+    assert not os.path.exists(out / demo_run.SUMMARY_NAME)
+
+
+def test_the_demo_finds_the_recorded_scores_of_its_own_device_default():
+    config = small_config(4)
+    tokens = [f"token-{k}" for k in range(80)]
+
+    def entry(chosen):
+        return {"sectors": 4, "context": config.context.value, "nsweeps": 10,
+                "sample_tokens": chosen, "samples": len(chosen), "split_samples": len(tokens)}
+
+    metadata = {"evaluation": entry(tokens),
+                "demo_evaluations": [entry(tokens[:DEMO_SAMPLES["cpu"]]),
+                                     entry(tokens[:DEMO_SAMPLES["cuda"]])]}
+    for device, demo in zip(("cpu", "cuda"), metadata["demo_evaluations"]):
+        found = demo_run.recorded_evaluations(metadata, tokens[:DEMO_SAMPLES[device]], config, 10)
+        assert found == [("recorded, same key frames", demo),
+                         ("recorded, whole split", metadata["evaluation"])]
+    assert demo_run.recorded_evaluations(metadata, tokens[:3], config, 10) == [
+        ("recorded, whole split", metadata["evaluation"])]
