@@ -16,7 +16,8 @@ from polarstream.train import cli as train_cli
 SUBCOMMANDS = (
     ('synth', synth_cli, 'generate the synthetic nuScenes-format lidar dataset'),
     ('eval', eval_cli, 'score results with the nuScenes devkit evaluators'),
-    ('stream', stream_cli, 'stream a split sector by sector through the model'),
+    ('stream', stream_cli, 'stream a dataset split or a folder of sweep files sector by sector '
+                           'through the model'),
     ('train', train_cli, 'train the network sector by sector with context'),
     ('export', export_cli, 'make the shipped float16 weights and their record'),
     ('demo', demo_cli, 'stream the synthetic validation split with the shipped weights: scores, '

@@ -217,16 +217,20 @@ class SweepTruth(NamedTuple):
     box_labels: np.ndarray
 
 
-def write_sweep_png(xy: np.ndarray, prediction: SweepPrediction, truth: SweepTruth, radius: float,
-                    path: str, title: str, palette: Optional[Palette] = None,
+def write_sweep_png(xy: np.ndarray, prediction: SweepPrediction, truth: Optional[SweepTruth],
+                    radius: float, path: str, title: str, palette: Optional[Palette] = None,
                     min_score: float = 0.3, dpi: int = 90) -> str:
     """The finished sweep of key-frame points ``xy [M, 2]``: predicted classes and boxes
-    (score >= ``min_score``) beside the ground-truth classes and boxes."""
+    (score >= ``min_score``) beside the ground-truth classes and boxes, or alone when ``truth``
+    is None (a sweep without annotations)."""
     palette = palette or devkit_palette()
-    fig, (pred_ax, true_ax) = plt.subplots(1, 2, figsize=(14.5, 6.8), dpi=dpi)
-    fig.subplots_adjust(left=0.05, right=0.88, top=0.88, bottom=0.08, wspace=0.15)
-    for ax in (pred_ax, true_ax):
+    panels = 1 if truth is None else 2
+    fig, axes = plt.subplots(1, panels, figsize=(1.1 + 6.7 * panels, 6.8), dpi=dpi, squeeze=False)
+    fig.subplots_adjust(left=0.05, right=1 - 1.75 / (1.1 + 6.7 * panels), top=0.88, bottom=0.08,
+                        wspace=0.15)
+    for ax in axes[0]:
         _bev_axes(ax, radius)
+    pred_ax = axes[0, 0]
     pred_ax.scatter(xy[:, 0], xy[:, 1], s=POINT_SIZE, linewidths=0,
                     c=palette.point_colors[prediction.labels])
     shown = np.flatnonzero(prediction.box_scores >= min_score)
@@ -234,13 +238,15 @@ def write_sweep_png(xy: np.ndarray, prediction: SweepPrediction, truth: SweepTru
         _draw_box(pred_ax, prediction.boxes[k], palette.box_colors[prediction.box_labels[k]])
     pred_ax.set_title(f'prediction: point classes, {len(shown)} boxes with score >= {min_score:g}',
                       fontsize=9)
-    truth_colors = (palette.point_colors[truth.labels] if truth.labels is not None
-                    else np.full((len(xy), 3), 0.5))
-    true_ax.scatter(xy[:, 0], xy[:, 1], s=POINT_SIZE, linewidths=0, c=truth_colors)
-    for box, label in zip(truth.boxes, truth.box_labels):
-        _draw_box(true_ax, box, palette.box_colors[label])
-    true_ax.set_title(f'ground truth: point classes, {len(truth.boxes)} boxes with points',
-                      fontsize=9)
+    if truth is not None:
+        true_ax = axes[0, 1]
+        truth_colors = (palette.point_colors[truth.labels] if truth.labels is not None
+                        else np.full((len(xy), 3), 0.5))
+        true_ax.scatter(xy[:, 0], xy[:, 1], s=POINT_SIZE, linewidths=0, c=truth_colors)
+        for box, label in zip(truth.boxes, truth.box_labels):
+            _draw_box(true_ax, box, palette.box_colors[label])
+        true_ax.set_title(f'ground truth: point classes, {len(truth.boxes)} boxes with points',
+                          fontsize=9)
     box_key = Line2D([], [], color='black', linewidth=1.3, label='box (class colour)\nand heading')
     _class_legend(fig, palette, [box_key])
     fig.suptitle(title, fontsize=10)
