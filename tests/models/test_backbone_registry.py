@@ -11,8 +11,9 @@ from torch import nn
 from model_fixtures import lidar_points
 from polarstream.data.sectors import slice_points
 from polarstream.models import small_config
+from polarstream.models.choices import PRESET_SUMMARIES
 from polarstream.models.inference import inference_model
-from polarstream.models.registry import BACKBONES
+from polarstream.models.registry import BACKBONES, NETWORKS
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype
 from polarstream.streaming import StreamingRuntime
 from polarstream.train.distributed import ProcessInfo
@@ -98,3 +99,7 @@ def test_a_registered_backbone_trains_streams_and_folds(tiny_dataroot, cache_dir
         assert torch.equal(got.labels, want.labels)
         for a, b in zip(got.detections, want.detections):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_the_command_line_offers_exactly_the_registered_networks():
+    assert list(PRESET_SUMMARIES) == list(NETWORKS)

@@ -14,7 +14,7 @@ from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate
 from polarstream.train.csv_log import read_csv
 from polarstream.train.distributed import ProcessInfo
 from polarstream.train.state import load_training_state
-from polarstream.train.trainer import Trainer, TrainOptions
+from polarstream.train.trainer import Trainer, TrainOptions, train
 from model_fixtures import train_steps
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -103,3 +103,13 @@ def test_bad_options_fail_clearly(tiny_dataroot, cache_dir, tmp_path):
         Trainer(dataclasses.replace(options, preset="huge"), CPU)
     with pytest.raises(ValueError, match="--batch-size must be >= 1, got 0"):
         Trainer(dataclasses.replace(options, batch_size=0), CPU)
+
+
+def test_a_new_run_refuses_a_previous_one_unless_overwritten(tiny_dataroot, cache_dir, tmp_path):
+    options = _options(tiny_dataroot, cache_dir, tmp_path / "run", max_steps=2)
+    train(options)
+    with pytest.raises(FileExistsError, match="--resume .*last.pt to continue it or --overwrite"):
+        train(dataclasses.replace(options, max_steps=1))
+    summary = train(dataclasses.replace(options, max_steps=1, overwrite=True))
+    assert summary["step"] == 1
+    assert _losses(tmp_path / "run")[0][0] == 1 and len(_losses(tmp_path / "run")) == 1
