@@ -25,6 +25,10 @@ add_library(polarstream SHARED ${POLARSTREAM_SOURCES})
 add_library(polarstream::polarstream ALIAS polarstream)
 target_compile_features(polarstream PUBLIC cxx_std_17)
 target_compile_options(polarstream PRIVATE $<$<COMPILE_LANGUAGE:CXX>:${TORCH_CXX_FLAGS}>)
+# No floating-point contraction (fused multiply-add) on either backend, as in setup.py: the box
+# geometry and grid math shared by the CPU and CUDA kernels then round alike.
+target_compile_options(polarstream PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off>
+                                           $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false>)
 target_link_libraries(polarstream PUBLIC ${TORCH_LIBRARIES} PRIVATE OpenMP::OpenMP_CXX)
 # The library has no symbols a caller references: keep it linked so its ops get registered.
 target_link_options(polarstream INTERFACE "LINKER:--no-as-needed")

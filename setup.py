@@ -47,11 +47,13 @@ def sources(pattern: str) -> list:
 
 def extension():
     cpp = sources("csrc/*.cpp") + sources("csrc/host/*.cpp") + sources("csrc/cpu/*.cpp")
-    cxx_flags = ["-O3", "-fdiagnostics-color=always"]
+    # No floating-point contraction (fused multiply-add) on either backend: the box geometry and
+    # grid math shared by the CPU and CUDA kernels then round alike (docs/nms.md).
+    cxx_flags = ["-O3", "-fdiagnostics-color=always", "-ffp-contract=off"]
     if not want_cuda():
         return CppExtension("polarstream._C", cpp, extra_compile_args={"cxx": cxx_flags + ["-fopenmp"]},
                             extra_link_args=["-fopenmp"], py_limited_api=True)
-    nvcc_flags = ["-O3", "--expt-relaxed-constexpr", "-lineinfo"]
+    nvcc_flags = ["-O3", "--expt-relaxed-constexpr", "-lineinfo", "--fmad=false"]
     include_dirs = []
     if torch.version.cuda is None:
         # torch's CPU wheel lacks one generated CUDA header; an empty stand-in suffices to compile.

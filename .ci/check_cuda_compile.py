@@ -20,6 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def nvcc_command(source, output, arch):
     includes = [os.path.join(ROOT, "csrc", "cuda", "cpu_wheel_shim")] + cpp_extension.include_paths()
     return (["nvcc", "-c", source, "-o", output, "-std=c++20", "-O1", "--expt-relaxed-constexpr",
+             "--fmad=false",
              f"-gencode=arch=compute_{arch},code=compute_{arch}", "-Xcompiler", "-fPIC",
              "-D__CUDA_NO_HALF_OPERATORS__", "-D__CUDA_NO_HALF_CONVERSIONS__",
              "-D__CUDA_NO_BFLOAT16_CONVERSIONS__", "-D__CUDA_NO_HALF2_OPERATORS__",

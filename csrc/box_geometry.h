@@ -9,6 +9,10 @@
 // against axis-aligned sides sets the clipped coordinate exactly, which keeps nearly parallel and
 // coincident edges well conditioned (the area error stays proportional to the rounding error of
 // the distances, never to the box size).
+//
+// Every backend compiles this header without floating-point contraction (-ffp-contract=off,
+// nvcc --fmad=false; see setup.py and CMakeLists.txt), so each product and sum rounds as written
+// on the CPU and on CUDA alike; tests/box_reference.py's overlap_as_kernels mirrors it.
 #pragma once
 
 #if defined(__CUDACC__)

@@ -29,7 +29,7 @@ struct GridSpec {
   // Polar or Cartesian coordinates of a point in the grid frame: (u, v).
   PS_HOST_DEVICE inline void to_grid(double x, double y, double* u, double* v) const {
     if (polar) {
-      // x*x and y*y are exact for float inputs, so the result does not depend on FMA contraction.
+      // Compiled without FMA contraction on every backend (setup.py), so both round alike.
       *u = sqrt(x * x + y * y);
       *v = atan2(y, x) - azimuth_offset;
     } else {

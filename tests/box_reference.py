@@ -3,8 +3,11 @@
 The overlap uses a different algorithm from the kernels: the intersection polygon of two convex
 quadrilaterals is the convex hull of the corners of each inside the other plus all edge-edge
 crossings; its vertices are sorted by angle around their mean and the area is the shoelace sum.
-Everything is float64 and vectorised over box pairs.
+Everything is float64 and vectorised over box pairs. The rounding reference at the end is the
+exception: see overlap_as_kernels.
 """
+
+import math
 
 import numpy as np
 
@@ -153,3 +156,86 @@ def unambiguous(iou: np.ndarray, threshold: float, margin: float = 1e-5) -> bool
     """No overlapping pair within `margin` of the threshold, where fp32 and float64 may decide
     differently (disjoint pairs are exactly 0 in both)."""
     return not np.any(np.abs(iou[iou > 0] - threshold) < margin)
+
+
+# Rounding reference. Unlike the references above it follows csrc/box_geometry.h operation by
+# operation in Python floats (IEEE float64, every product and sum rounded on its own), so that a
+# float64 kernel compiled without floating-point contraction (no fused multiply-add) returns
+# exactly its values; near an NMS threshold that exactness decides which boxes survive.
+
+def _cos(v: float) -> float:
+    return math.cos(v) if math.isfinite(v) else math.nan
+
+
+def _sin(v: float) -> float:
+    return math.sin(v) if math.isfinite(v) else math.nan
+
+
+def _clip_half_plane(xs, ys, axis, sign, bound, capacity=16):
+    """The part of polygon (xs, ys) where sign * coord[axis] <= bound (clip_half_plane)."""
+    ox, oy = [], []
+    if not xs:
+        return ox, oy
+    px, py = xs[-1], ys[-1]
+    pd = sign * (px if axis == 0 else py) - bound
+    for cx, cy in zip(xs, ys):
+        cd = sign * (cx if axis == 0 else cy) - bound
+        c_in, p_in = cd <= 0.0, pd <= 0.0
+        if c_in != p_in and len(ox) < capacity:
+            t = pd / (pd - cd)
+            if axis == 0:
+                ox.append(sign * bound)
+                oy.append(py + t * (cy - py))
+            else:
+                ox.append(px + t * (cx - px))
+                oy.append(sign * bound)
+        if c_in and len(ox) < capacity:
+            ox.append(cx)
+            oy.append(cy)
+        px, py, pd = cx, cy, cd
+    return ox, oy
+
+
+def _intersection_as_kernels(a, b) -> float:
+    """intersection_area of two valid (x, y, half length, half width, yaw) boxes."""
+    ax, ay, ahl, ahw, ayaw = a
+    bx, by, bhl, bhw, byaw = b
+    dx, dy = ax - bx, ay - by
+    reach = math.sqrt(ahl * ahl + ahw * ahw) + math.sqrt(bhl * bhl + bhw * bhw)
+    if dx * dx + dy * dy > reach * reach:
+        return 0.0
+    cb, sb = _cos(byaw), _sin(byaw)
+    cx, cy = cb * dx + sb * dy, cb * dy - sb * dx
+    c, s = _cos(ayaw - byaw), _sin(ayaw - byaw)
+    ux, uy, vx, vy = c * ahl, s * ahl, -s * ahw, c * ahw
+    xs = [cx + ux - vx, cx + ux + vx, cx - ux + vx, cx - ux - vx]
+    ys = [cy + uy - vy, cy + uy + vy, cy - uy + vy, cy - uy - vy]
+    for axis, sign, bound in ((0, 1.0, bhl), (0, -1.0, bhl), (1, 1.0, bhw), (1, -1.0, bhw)):
+        xs, ys = _clip_half_plane(xs, ys, axis, sign, bound)
+    twice = 0.0
+    for k in range(len(xs)):
+        j = (k + 1) % len(xs)
+        twice += xs[k] * ys[j] - xs[j] * ys[k]
+    return 0.5 * twice if twice > 0.0 else 0.0
+
+
+def overlap_as_kernels(box_a, box_b, iof: bool = False) -> float:
+    """geometry::overlap of two (x, y, l, w, yaw) rows, rounded as the float64 kernels round."""
+    a = (box_a[0], box_a[1], 0.5 * box_a[2], 0.5 * box_a[3], box_a[4])
+    b = (box_b[0], box_b[1], 0.5 * box_b[2], 0.5 * box_b[3], box_b[4])
+    for x, y, hl, hw, yaw in (a, b):
+        if not (all(v - v == 0.0 for v in (x, y, yaw, hl, hw)) and hl > 0.0 and hw > 0.0):
+            return 0.0
+    area_a, area_b = 4.0 * a[2] * a[3], 4.0 * b[2] * b[3]
+    inter = min(_intersection_as_kernels(a, b), area_a if area_a < area_b else area_b)
+    denom = area_a if iof else area_a + area_b - inter
+    if not denom > 0.0 or not denom - denom == 0.0:
+        return 0.0
+    r = inter / denom
+    return (r if r < 1.0 else 1.0) if r >= 0.0 else 0.0
+
+
+def iou_matrix_as_kernels(a, b, iof: bool = False) -> np.ndarray:
+    """[N, M] overlap_as_kernels(a[i], b[j]) of [N, 5|7] and [M, 5|7] boxes."""
+    a, b = bev(a).tolist(), bev(b).tolist()
+    return np.array([[overlap_as_kernels(p, q, iof) for q in b] for p in a]).reshape(len(a), len(b))

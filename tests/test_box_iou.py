@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings, strategies as st
 
 import box_reference as ref
 from conftest import DEVICES, requires_cuda
@@ -28,6 +29,20 @@ def test_random_boxes_match_reference(rng, device, dtype):
     assert got.dtype == dtype and got.shape == (150, 120)
     assert (expected > 0).mean() > 0.1  # the case exercises real overlaps
     np.testing.assert_allclose(got.cpu().double().numpy(), expected, rtol=0, atol=TOL[dtype])
+
+
+FIELD = st.one_of(st.floats(-8, 8), st.floats(1e-3, 20),
+                  st.sampled_from([0.0, -0.0, 1e-30, 1e30, -1e30, math.inf, -math.inf, math.nan]))
+
+
+@settings(max_examples=100, deadline=None, database=None)
+@given(rows=st.lists(st.tuples(FIELD, FIELD, FIELD, FIELD, FIELD), min_size=1, max_size=6),
+       iof=st.booleans())
+def test_float64_overlaps_round_like_the_rounding_reference(rows, iof):
+    # Bit for bit, special values included: the CPU compiles the geometry without contraction.
+    boxes = torch.tensor(rows, dtype=torch.float64)
+    got = box_iou_bev(boxes, boxes, mode="iof" if iof else "iou")
+    np.testing.assert_array_equal(got.numpy(), ref.iou_matrix_as_kernels(rows, rows, iof))
 
 
 def test_reference_agrees_with_shapely(rng):

@@ -86,6 +86,21 @@ def test_threshold_plus_minus_1e5(rng, device, threshold):
     np.testing.assert_array_equal(b_kept[decided], exact[decided] < threshold)
 
 
+def test_float64_decisions_at_the_threshold_match_the_rounding_reference(rng):
+    # float64 overlaps must round exactly as written (no fused multiply-add): a threshold set at
+    # an IoU, or one ulp either side of it, then decides as in the reference.
+    boxes = ref.random_boxes(rng, 48, spread=1.5)
+    scores = rng.uniform(0, 1, len(boxes))
+    iou = ref.iou_matrix_as_kernels(boxes, boxes)
+    tb, ts = torch.from_numpy(boxes), torch.from_numpy(scores)
+    np.testing.assert_array_equal(box_iou_bev(tb, tb).numpy(), iou)
+    values = np.unique(iou[(iou > 0) & (iou < 1)])
+    for value in rng.choice(values, min(12, len(values)), replace=False):
+        for threshold in (np.nextafter(value, 0.0), value, np.nextafter(value, 1.0)):
+            keep = nms_bev(tb, ts, float(threshold))
+            assert keep.tolist() == ref.greedy_nms(iou, scores, threshold)
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_ties_are_stable_by_index(device):
     boxes = torch.tensor([[0, 0, 2, 2, 0.0]] * 4 + [[10, 0, 2, 2, 0.0]] * 3)
