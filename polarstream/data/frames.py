@@ -19,6 +19,16 @@ def rigid_inverse(matrix: np.ndarray) -> np.ndarray:
     return inverse
 
 
+def is_rigid_pose(pose: np.ndarray, tolerance: float = 1e-4) -> bool:
+    """True for a finite 4x4 pose ``[[R, t], [0, 1]]`` with ``R`` orthonormal (within
+    ``tolerance``): the poses the streaming runtime and the point-file readers accept."""
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        return False
+    rotation = pose[:3, :3]
+    return (np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0), atol=tolerance)
+            and np.allclose(rotation.T @ rotation, np.eye(3), atol=tolerance))
+
+
 def global_boxes_to_lidar(translation, wlh, rotation, velocity, global_from_lidar):
     """nuScenes global boxes -> lidar-frame boxes.
 

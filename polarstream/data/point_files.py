@@ -22,6 +22,8 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from polarstream.data.frames import is_rigid_pose
+
 POINT_SUFFIXES = (".bin", ".npy", ".pcd")
 BIN_LAYOUTS = {"nuscenes": 5, "kitti": 4}
 KITTI_INTENSITY_SCALE = 255.0
@@ -163,11 +165,7 @@ def read_poses(path: Optional[str], count: int) -> np.ndarray:
         poses[:, :rows.shape[1] // 4] = rows.reshape(len(rows), -1, 4)
     if len(poses) != count:
         raise ValueError(f"{path}: {len(poses)} poses for {count} sweeps (one per sweep file)")
-    rotations = poses[:, :3, :3]
-    rigid = (np.isfinite(poses).all()
-             and np.allclose(rotations.transpose(0, 2, 1) @ rotations, np.eye(3), atol=1e-4)
-             and np.allclose(poses[:, 3], (0.0, 0.0, 0.0, 1.0)))
-    if not rigid:
+    if not all(is_rigid_pose(pose) for pose in poses):
         raise ValueError(f"{path}: every pose must be a finite rigid transform (orthonormal "
                          "rotation, last row 0 0 0 1)")
     return poses

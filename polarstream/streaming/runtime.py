@@ -37,6 +37,7 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 import torch
 
+from polarstream.data.frames import is_rigid_pose
 from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
 from polarstream.models.backbone import memory_state
@@ -99,15 +100,6 @@ def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
     prev_from_cur = np.linalg.solve(previous_pose, pose)
     yaw = math.atan2(prev_from_cur[1, 0], prev_from_cur[0, 0])
     return torch.tensor([[prev_from_cur[0, 3], prev_from_cur[1, 3], yaw]], dtype=torch.float64)
-
-
-def is_rigid_pose(pose: np.ndarray, tolerance: float = 1e-4) -> bool:
-    """True for a finite 4x4 ``[[R, t], [0, 1]]`` with ``R`` orthonormal (within ``tolerance``)."""
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        return False
-    rotation = pose[:3, :3]
-    return (np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0), atol=tolerance)
-            and np.allclose(rotation.T @ rotation, np.eye(3), atol=tolerance))
 
 
 class StreamingRuntime:
