@@ -1,6 +1,5 @@
 // CPU kernel of polarstream::nms_bev and polarstream::stateful_nms, greedy rotated NMS: stable
-// sort by score key, then one pass over the sorted boxes in which every kept box suppresses the
-// later boxes it overlaps (in parallel over those boxes).
+// sort by score key, then one pass over the sorted boxes in blocks (greedy_keep).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
@@ -21,6 +20,50 @@ at::Tensor to_tensor(const std::vector<int64_t>& v, const at::TensorOptions& opt
   at::Tensor t = at::empty({static_cast<int64_t>(v.size())}, options.dtype(at::kLong));
   std::copy(v.begin(), v.end(), t.data_ptr<int64_t>());
   return t;
+}
+
+constexpr int64_t kBlock = 64;                        // candidates resolved serially at a time
+constexpr int64_t kParallelPairs = int64_t(1) << 16;  // overlaps that pay for a parallel region
+
+// Greedy NMS over boxes in visiting order: the positions of the kept boxes, at most cap of them.
+// Positions before `protect` are never suppressed; labels, unless empty, must match to suppress.
+// Candidates go in blocks of kBlock: a block's survivors are found serially (earlier blocks have
+// already suppressed what they overlap), then they suppress the later candidates in one pass,
+// parallel when it holds enough pairs. So there is at most one parallel region per block, and the
+// decisions are those of visiting the boxes one by one.
+template <typename acc_t>
+std::vector<int64_t> greedy_keep(const std::vector<geometry::Box<acc_t>>& boxes,
+                                 const std::vector<int64_t>& labels, int64_t protect,
+                                 acc_t threshold, int64_t cap) {
+  const int64_t total = static_cast<int64_t>(boxes.size());
+  const auto suppresses = [&](int64_t kept, int64_t t) {
+    return (labels.empty() || labels[kept] == labels[t]) &&
+           geometry::overlap(boxes[kept], boxes[t], false) > threshold;
+  };
+  std::vector<char> suppressed(total, 0);
+  std::vector<int64_t> keep;
+  for (int64_t start = 0; start < total && static_cast<int64_t>(keep.size()) < cap;
+       start += kBlock) {
+    const int64_t end = std::min(start + kBlock, total);
+    const size_t block_first = keep.size();
+    for (int64_t r = start; r < end && static_cast<int64_t>(keep.size()) < cap; ++r) {
+      const bool lost = r >= protect && (suppressed[r] ||
+                                         std::any_of(keep.begin() + block_first, keep.end(),
+                                                     [&](int64_t k) { return suppresses(k, r); }));
+      if (!lost) keep.push_back(r);
+    }
+    const std::vector<int64_t> block(keep.begin() + block_first, keep.end());
+    if (block.empty() || static_cast<int64_t>(keep.size()) == cap) continue;
+    const int64_t grain = std::max<int64_t>(1, kParallelPairs / static_cast<int64_t>(block.size()));
+    at::parallel_for(std::max(end, protect), total, grain, [&](int64_t begin, int64_t stop) {
+      for (int64_t t = begin; t < stop; ++t) {
+        if (suppressed[t]) continue;
+        suppressed[t] = std::any_of(block.begin(), block.end(),
+                                    [&](int64_t k) { return suppresses(k, t); });
+      }
+    });
+  }
+  return keep;
 }
 
 template <typename scalar_t>
@@ -63,21 +106,10 @@ NmsOutputs run(const at::Tensor* box_sets[2], const at::Tensor* score_sets[2],
   }
 
   // In fixed mode the state occupies the first `first` sorted positions and is never suppressed.
-  const int64_t protect = fixed ? first : 0;
-  const acc_t threshold = static_cast<acc_t>(iou_threshold);
-  std::vector<char> suppressed(total, 0);
-  std::vector<int64_t> keep;
-  for (int64_t r = 0; r < total && static_cast<int64_t>(keep.size()) < cap; ++r) {
-    if (suppressed[r]) continue;
-    keep.push_back(order[r]);
-    const geometry::Box<acc_t> kept_box = sorted[r];
-    at::parallel_for(std::max(r + 1, protect), total, 512, [&](int64_t begin, int64_t end) {
-      for (int64_t t = begin; t < end; ++t) {
-        if (suppressed[t] || (class_aware && sorted_label[t] != sorted_label[r])) continue;
-        if (geometry::overlap(kept_box, sorted[t], false) > threshold) suppressed[t] = 1;
-      }
-    });
-  }
+  const std::vector<int64_t> kept = greedy_keep<acc_t>(
+      sorted, sorted_label, fixed ? first : 0, static_cast<acc_t>(iou_threshold), cap);
+  std::vector<int64_t> keep(kept.size());
+  for (size_t i = 0; i < kept.size(); ++i) keep[i] = order[kept[i]];
 
   const at::TensorOptions options = box_sets[1]->options();
   NmsOutputs out{to_tensor(keep, options), at::Tensor(), at::Tensor()};

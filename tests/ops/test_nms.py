@@ -8,7 +8,7 @@ import torch
 
 import box_reference as ref
 from devices import DEVICES, requires_cuda
-from polarstream.ops import box_iou_bev, nms_bev
+from polarstream.ops import box_iou_bev, nms_bev, stateful_nms
 
 
 def unambiguous_case(rng, n, threshold, spread, num_labels=1, seven=False):
@@ -99,6 +99,27 @@ def test_float64_decisions_at_the_threshold_match_the_rounding_reference(rng):
         for threshold in (np.nextafter(value, 0.0), value, np.nextafter(value, 1.0)):
             keep = nms_bev(tb, ts, float(threshold))
             assert keep.tolist() == ref.greedy_nms(iou, scores, threshold)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_many_blocks_match_the_reference_on_any_thread_count(rng, threads):
+    # The CPU kernel resolves candidates 64 at a time; its decisions must be those of visiting the
+    # boxes one by one (class-agnostic, class-aware, and fixed mode with a cap).
+    boxes, scores, labels, iou = unambiguous_case(rng, 1200, 0.1, spread=20, num_labels=3)
+    state = 200
+    fixed_scores = scores.double().numpy().copy()
+    fixed_scores[:state] = np.inf
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        assert nms_bev(boxes, scores, 0.1).tolist() == ref.greedy_nms(iou, scores.numpy(), 0.1)
+        assert (nms_bev(boxes, scores, 0.1, labels).tolist()
+                == ref.greedy_nms(iou, scores.numpy(), 0.1, labels.numpy()))
+        step = stateful_nms(boxes[:state], scores[:state], None, boxes[state:], scores[state:], None,
+                            0.1, mode="fixed", max_boxes=500)
+        assert step.keep.tolist() == ref.greedy_nms(iou, fixed_scores, 0.1, protected=state)[:500]
+    finally:
+        torch.set_num_threads(previous)
 
 
 @pytest.mark.parametrize("device", DEVICES)
