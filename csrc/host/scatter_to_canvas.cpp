@@ -29,26 +29,28 @@ void check_canvas_args(const at::Tensor& feats, const at::Tensor& coords, int64_
               ", ", width);
 }
 
-// Raises unless every row (batch, row, col) of coords lies in the canvas. Checks the values as given
-// (int32 or int64), before the kernels narrow them to int32; one synchronisation on CUDA.
+// Raises unless every row (batch, row, col) of coords lies in the canvas. Checks the values as
+// given (int32 or int64), before the kernels narrow them to int32; one synchronisation on CUDA.
 void check_coords_inside(const at::Tensor& coords, int64_t batch_size, int64_t height,
                          int64_t width) {
   if (coords.size(0) == 0) return;
+  const int64_t size[3] = {batch_size, height, width};
+  // Whether lo >= 0 and hi < size on all three axes.
+  const auto inside = [&](const int64_t* lo, const int64_t* hi) {
+    for (int k = 0; k < 3; ++k) {
+      if (lo[k] < 0 || hi[k] >= size[k]) return false;
+    }
+    return true;
+  };
   const auto [lo, hi] = at::aminmax(coords, 0);
   const at::Tensor range = at::stack({lo, hi}).to(at::kCPU, at::kLong);  // [[min], [max]]
-  const int64_t* r = range.data_ptr<int64_t>();
-  const int64_t size[3] = {batch_size, height, width};
-  bool inside = true;
-  for (int k = 0; k < 3; ++k) inside = inside && r[k] >= 0 && r[3 + k] < size[k];
-  if (inside) return;
-  const at::Tensor all = coords.to(at::kCPU, at::kLong).contiguous();
-  const int64_t* c = all.data_ptr<int64_t>();
+  if (inside(range.data_ptr<int64_t>(), range.data_ptr<int64_t>() + 3)) return;
+  // The first row outside, for the message.
+  const at::Tensor rows = coords.to(at::kCPU, at::kLong).contiguous();
+  const int64_t* q = rows.data_ptr<int64_t>();
   int64_t p = 0;
-  while (c[3 * p] >= 0 && c[3 * p] < size[0] && c[3 * p + 1] >= 0 && c[3 * p + 1] < size[1] &&
-         c[3 * p + 2] >= 0 && c[3 * p + 2] < size[2]) {
-    ++p;
-  }
-  TORCH_CHECK(false, "coords[", p, "] = (", c[3 * p], ", ", c[3 * p + 1], ", ", c[3 * p + 2],
+  while (inside(q + 3 * p, q + 3 * p)) ++p;
+  TORCH_CHECK(false, "coords[", p, "] = (", q[3 * p], ", ", q[3 * p + 1], ", ", q[3 * p + 2],
               ") is outside the canvas (batch_size, height, width) = (", batch_size, ", ", height,
               ", ", width, ")");
 }
