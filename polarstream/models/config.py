@@ -50,8 +50,10 @@ class PanopticFusion(str, enum.Enum):
 
 @dataclass(frozen=True)
 class PillarConfig:
-    """Pillar feature net: Linear(16->c0)+BN+ReLU, max, concat, Linear(2*c0->c1)+BN+ReLU, max."""
+    """The pillar net: ``name`` picks its factory (:data:`polarstream.models.registry.PILLAR_NETS`);
+    the pillar feature net is Linear(16->c0)+BN+ReLU, max, concat, Linear(2*c0->c1)+BN+ReLU, max."""
 
+    name: str = "pfn"
     channels: Tuple[int, int] = (32, 128)
     norm_eps: float = 1e-3
     norm_momentum: float = 0.01
@@ -72,8 +74,11 @@ class BackboneConfig:
 
 @dataclass(frozen=True)
 class DetectionHeadConfig:
-    """CenterPoint-style single-group head at stride 4 (DESIGN.md §2.8, §4)."""
+    """The detection head: ``name`` picks its factory
+    (:data:`polarstream.models.registry.DETECTION_HEADS`); the CenterPoint-style head is a
+    single-group head at stride 4 (DESIGN.md §2.8, §4)."""
 
+    name: str = "centerpoint"
     num_classes: int = 10
     shared_channels: int = 64
     head_channels: int = 64
@@ -114,8 +119,11 @@ class SweepMemoryConfig:
 
 @dataclass(frozen=True)
 class SegmentationHeadConfig:
-    """1x1 conv over [upsampled backbone, canvas] -> 16 challenge classes (labels 1..16)."""
+    """The segmentation head: ``name`` picks its factory
+    (:data:`polarstream.models.registry.SEGMENTATION_HEADS`); the linear head is a 1x1 conv over
+    [upsampled backbone, canvas] -> 16 challenge classes (labels 1..16)."""
 
+    name: str = "linear"
     num_classes: int = 16
 
 
@@ -152,8 +160,9 @@ class LossConfig:
 @dataclass(frozen=True)
 class ModelConfig:
     """The whole network. ``grid`` is the full-sweep grid; a sector uses ``sector_grid``.
-    ``memory`` adds a streaming baseline's recurrent memory (``sector_lstm`` / ``sweep_memory``
-    configure it)."""
+    Each part is chosen by name (``pillars.name``, ``backbone.name``, ``detection.name``,
+    ``segmentation.name``; :mod:`polarstream.models.registry`); ``memory`` adds a streaming
+    baseline's recurrent memory (``sector_lstm`` / ``sweep_memory`` configure it)."""
 
     grid: Grid = field(default_factory=PolarGrid)
     num_sectors: int = 1

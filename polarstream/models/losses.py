@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from polarstream.models.config import LossConfig
-from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.targets import DetectionTargets
 
 

@@ -5,12 +5,11 @@ from typing import NamedTuple, Optional
 import torch
 from torch import nn
 
+from polarstream.models import registry
 from polarstream.models.backbone import MemoryState, Padding, ZeroPadding
 from polarstream.models.config import ModelConfig
-from polarstream.models.geometry import grid_at_stride
-from polarstream.models.heads import DetectionHead, DetectionMaps, SegmentationHead
-from polarstream.models.pillars import PillarFeatureNet, Pillars
-from polarstream.models.registry import build_backbone
+from polarstream.models.heads import DetectionMaps
+from polarstream.models.pillars import Pillars
 
 
 class SectorOutput(NamedTuple):
@@ -63,23 +62,26 @@ class SectorNetwork(nn.Module):
 class PolarStreamModel(SectorNetwork):
     """The whole network for ``config.sector_grid`` inputs (the full grid when n = 1).
 
-    The backbone is the one ``config.backbone.name`` names
-    (:data:`~polarstream.models.registry.BACKBONES`). The weights do not depend on
-    ``num_sectors`` or ``context``; only the undistortion's position
+    Each stage is the part its config names (:mod:`~polarstream.models.registry`:
+    ``config.pillars.name``, ``backbone.name``, ``detection.name``, ``segmentation.name``). The
+    weights do not depend on ``num_sectors`` or ``context``; only the undistortion's position
     code does (it is a non-persistent buffer built from the sector grid). A streaming baseline's
     memory (``config.memory``) adds its fusion weights to the backbone; its state is passed in
-    (``memory``, from :func:`~polarstream.models.backbone.memory_state`).
+    (``memory``, from :func:`~polarstream.models.registry.memory_state`).
     """
 
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
-        grid = config.sector_grid
-        self.pillar_net = PillarFeatureNet(config.pillars)
-        self.backbone = build_backbone(self.pillar_net.out_channels, config)
-        self.detection_head = DetectionHead(self.backbone.out_channels,
-                                            grid_at_stride(grid, config.head_stride),
-                                            config.detection)
-        self.segmentation_head = SegmentationHead(self.backbone.out_channels,
-                                                  self.pillar_net.out_channels,
-                                                  config.head_stride, config.segmentation)
+        self.pillar_net = registry.part_factory(registry.PILLAR_NETS, "pillar net",
+                                                config.pillars.name)(config)
+        canvas_channels = self.pillar_net.out_channels
+        self.backbone = registry.part_factory(registry.BACKBONES, "backbone",
+                                              config.backbone.name)(canvas_channels, config)
+        feature_channels = self.backbone.out_channels
+        self.detection_head = registry.part_factory(
+            registry.DETECTION_HEADS, "detection head", config.detection.name)(feature_channels,
+                                                                               config)
+        self.segmentation_head = registry.part_factory(
+            registry.SEGMENTATION_HEADS, "segmentation head", config.segmentation.name)(
+                feature_channels, canvas_channels, config)

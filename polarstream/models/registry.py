@@ -1,30 +1,77 @@
-"""The networks and backbones by name: plain tables of factories.
+"""The networks and their parts by name: plain tables of factories.
 
 :data:`NETWORKS` (read by ``polarstream train --preset`` and its ``--help``, the experiments and
 the benchmarks): ``build(num_sectors, context) -> ModelConfig`` with its default context mode,
 the name of its narrow version on a coarse grid (smoke tests) and a line for ``--help``.
-:data:`BACKBONES`: the backbone a config names (``config.backbone.name``). Adding either is one
-line here (and, for a backbone, its module).
+
+The parts a config names: :data:`PILLAR_NETS` (``config.pillars.name``), :data:`BACKBONES`
+(``config.backbone.name``), :data:`DETECTION_HEADS` (``config.detection.name``),
+:data:`SEGMENTATION_HEADS` (``config.segmentation.name``) and :data:`MEMORIES`
+(``config.memory``). Adding a network or a part is one line here (and, for a part, its module).
+Every part module may declare ``inference_form(memory_format, output_dtype)``, the module
+:func:`~polarstream.models.inference.inference_model` puts in its place (folded norms, one dtype).
 """
 
 from typing import Callable, Dict, NamedTuple, Optional
 
 from torch import nn
 
-from polarstream.models.backbone import RPNBackbone, memory_fusion
+from polarstream.models.backbone import (MemoryState, RPNBackbone, SectorLSTM, SectorLSTMState,
+                                         SweepMemoryFusion, SweepMemoryState)
 from polarstream.models.choices import (DEFAULT_NSWEEPS, PRESET_SUMMARIES,
                                         SWEEP_MEMORY_NSWEEPS)
 from polarstream.models.config import (ContextMode, MemoryMode, ModelConfig, cartesian_config,
                                        han_config, paper_config, small_cartesian_config,
                                        small_config, strobe_config)
+from polarstream.models.geometry import grid_at_stride
+from polarstream.models.heads import DetectionHead, SegmentationHead
+from polarstream.models.pillars import PillarFeatureNet
+
+# build(config) -> the pillar net: ``forward(points [N, 5], grid, batch_size, batch)`` ->
+# :class:`~polarstream.models.pillars.Pillars` and ``out_channels`` (the canvas channels).
+PILLAR_NETS: Dict[str, Callable[[ModelConfig], nn.Module]] = {
+    "pfn": lambda config: PillarFeatureNet(config.pillars),
+}
 
 # build(in_channels, config) -> the backbone: ``forward(canvas [B, Cin, H, W], padding, memory
-# state)`` -> features ``[B, out_channels, H / 4, W / 4]``, ``out_channels``, ``conv_strides``
-# (the canvas stride of each 3x3 conv's input, for its context padding) and, to be folded by
-# :func:`~polarstream.models.inference.inference_model`, ``inference_form(memory_format)``.
+# state)`` -> features ``[B, out_channels, H / s, W / s]`` (s = ``config.head_stride``),
+# ``out_channels`` and ``conv_strides`` (the canvas stride of each 3x3 conv's input, for its
+# context padding).
 BACKBONES: Dict[str, Callable[[int, ModelConfig], nn.Module]] = {
     "rpn": lambda in_channels, config: RPNBackbone(in_channels, config.backbone,
                                                    memory_fusion(config)),
+}
+
+# build(feature_channels, config) -> the detection head: ``forward(features)`` ->
+# :class:`~polarstream.models.heads.DetectionMaps` on the sector grid at the head stride.
+DETECTION_HEADS: Dict[str, Callable[[int, ModelConfig], nn.Module]] = {
+    "centerpoint": lambda channels, config: DetectionHead(
+        channels, grid_at_stride(config.sector_grid, config.head_stride), config.detection),
+}
+
+# build(feature_channels, canvas_channels, config) -> the segmentation head:
+# ``forward(features, canvas)`` -> logits ``[B, num_classes, H, W]`` on the canvas grid.
+SEGMENTATION_HEADS: Dict[str, Callable[[int, int, ModelConfig], nn.Module]] = {
+    "linear": lambda channels, canvas_channels, config: SegmentationHead(
+        channels, canvas_channels, config.head_stride, config.segmentation),
+}
+
+
+class Memory(NamedTuple):
+    """A streaming baseline's memory: ``fusion(config)``, the module the backbone calls on every
+    block output; ``state(config)``, a fresh :class:`~polarstream.models.backbone.MemoryState`
+    for a stream (or one training sweep)."""
+
+    fusion: Callable[[ModelConfig], nn.Module]
+    state: Callable[[ModelConfig], MemoryState]
+
+
+MEMORIES: Dict[MemoryMode, Memory] = {
+    MemoryMode.SECTOR_LSTM: Memory(lambda config: SectorLSTM(config.backbone, config.sector_lstm),
+                                   lambda config: SectorLSTMState()),
+    MemoryMode.SWEEP_MEMORY: Memory(
+        lambda config: SweepMemoryFusion(config.backbone, config.sweep_memory),
+        SweepMemoryState.for_config),
 }
 
 class Network(NamedTuple):
@@ -82,9 +129,21 @@ def preset_defaults(name: str) -> Dict:
     return {"context": context.value, "nsweeps": default_nsweeps(network_config(name, 1, context))}
 
 
-def build_backbone(in_channels: int, config: ModelConfig) -> nn.Module:
-    """The backbone ``config.backbone.name`` for a canvas of ``in_channels``."""
-    name = config.backbone.name
-    if name not in BACKBONES:
-        raise ValueError(f"backbone must be one of {tuple(BACKBONES)}, got {name!r}")
-    return BACKBONES[name](in_channels, config)
+def part_factory(table: Dict[str, Callable], part: str, name: str) -> Callable:
+    """``table[name]``; an unknown name raises ``ValueError`` naming the ``part`` and the choices."""
+    if name not in table:
+        raise ValueError(f"{part} must be one of {tuple(table)}, got {name!r}")
+    return table[name]
+
+
+def memory_fusion(config: ModelConfig) -> Optional[nn.Module]:
+    """The backbone's fusion module for ``config.memory`` (None without a memory)."""
+    memory = MEMORIES.get(config.memory)
+    return None if memory is None else memory.fusion(config)
+
+
+def memory_state(config: ModelConfig) -> Optional[MemoryState]:
+    """A fresh memory state for a stream (or one training sweep) of ``config``'s network (None
+    without a memory)."""
+    memory = MEMORIES.get(config.memory)
+    return None if memory is None else memory.state(config)

@@ -40,7 +40,7 @@ import torch
 from polarstream.data.frames import is_rigid_pose
 from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
-from polarstream.models.backbone import memory_state
+from polarstream.models.registry import memory_state
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,

@@ -6,8 +6,8 @@ import torch
 from torch import nn
 
 from polarstream.models import ContextMode, MemoryMode, PolarStreamModel
-from polarstream.models.backbone import memory_state
-from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.registry import memory_state
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.losses import total_loss
 from polarstream.streaming.context import StreamContext

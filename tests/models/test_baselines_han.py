@@ -10,7 +10,8 @@ from model_fixtures import canonical_sectors, lidar_points
 from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import (ContextMode, MemoryMode, PolarStreamModel, small_cartesian_config,
                                 small_config)
-from polarstream.models.backbone import SectorLSTMState, ZeroPadding, memory_state
+from polarstream.models.backbone import SectorLSTMState, ZeroPadding
+from polarstream.models.registry import memory_state
 from polarstream.streaming import StreamingRuntime
 
 pytestmark = pytest.mark.usefixtures("one_thread")

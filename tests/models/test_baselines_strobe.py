@@ -13,7 +13,8 @@ from devices import DEVICES
 from model_fixtures import canonical_sectors, lidar_points
 from polarstream.data.sectors import sector_of, sector_width, slice_points
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config
-from polarstream.models.backbone import SweepMemoryState, ZeroPadding, memory_state
+from polarstream.models.backbone import SweepMemoryState, ZeroPadding
+from polarstream.models.registry import memory_state
 from polarstream.models.backbone.memory import block_stride
 from polarstream.models.backbone.sweep_memory import SNAP, bilinear_from_slots
 from polarstream.models.geometry import grid_at_stride

@@ -7,7 +7,7 @@ import torch
 
 from polarstream.models import PolarStreamModel, small_config
 from polarstream.models.geometry import grid_at_stride
-from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.heads.targets import detection_targets
 from polarstream.models.losses import total_loss

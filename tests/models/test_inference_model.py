@@ -20,7 +20,7 @@ from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import SegmentationHead
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.inference import PRECISIONS, InferencePolarStream, inference_model
-from polarstream.models.inference.heads import InferenceSegmentationHead
+from polarstream.models.heads.segmentation_inference import InferenceSegmentationHead
 from polarstream.models.postprocess import decode_detections
 from polarstream.nn import RangeStratifiedGroupNorm, fold_batch_norm
 from polarstream.streaming import StreamingRuntime

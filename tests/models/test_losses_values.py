@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from polarstream.models.config import LossConfig
-from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.targets import DetectionTargets
 from polarstream.models.losses import (focal_loss, lovasz_softmax, regression_loss,
                                        segmentation_loss, total_loss)

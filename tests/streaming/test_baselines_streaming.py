@@ -9,7 +9,7 @@ import torch
 from model_fixtures import lidar_points, pose
 from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import MemoryMode, PolarStreamModel, small_cartesian_config
-from polarstream.models.backbone import memory_state
+from polarstream.models.registry import memory_state
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import SweepDetections, decode_detections

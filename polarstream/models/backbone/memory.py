@@ -1,20 +1,14 @@
-"""The recurrent memory of the streaming baselines: the backbone's fusion module and its state.
+"""The recurrent memory of the streaming baselines: the state's interface and the strides.
 
-:func:`memory_fusion` builds the module the backbone calls on every block output (its weights
-are part of the model); :func:`memory_state` builds the state it reads and writes, which
-belongs to whoever runs the sectors in order (the streaming runtime, or the training loss for
-one sweep). Both are None for ``MemoryMode.NONE``.
+The fusion module a backbone calls on every block output (its weights are part of the model)
+and the state it reads and writes (which belongs to whoever runs the sectors in order: the
+streaming runtime, or the training loss for one sweep) are chosen by ``config.memory``
+(:data:`polarstream.models.registry.MEMORIES`).
 """
 
-from typing import Optional, Protocol, Union
+from typing import Optional, Protocol
 
 import torch
-from torch import nn
-
-from polarstream.models.backbone.sector_lstm import SectorLSTM, SectorLSTMState
-from polarstream.models.backbone.sweep_memory import SweepMemoryFusion, SweepMemoryState
-from polarstream.models.config import MemoryMode, ModelConfig
-from polarstream.models.geometry import grid_at_stride
 
 
 class MemoryState(Protocol):
@@ -37,23 +31,3 @@ class MemoryState(Protocol):
 def block_stride(block: int) -> int:
     """Stride of block ``block``'s output relative to the canvas (every block halves)."""
     return 2 ** (block + 1)
-
-
-def memory_fusion(config: ModelConfig) -> Optional[nn.Module]:
-    """The backbone's fusion module for ``config.memory``."""
-    if config.memory == MemoryMode.SECTOR_LSTM:
-        return SectorLSTM(config.backbone, config.sector_lstm)
-    if config.memory == MemoryMode.SWEEP_MEMORY:
-        return SweepMemoryFusion(config.backbone, config.sweep_memory)
-    return None
-
-
-def memory_state(config: ModelConfig) -> Optional[Union[SectorLSTMState, SweepMemoryState]]:
-    """A fresh state for a stream (or one training sweep) of ``config``'s network."""
-    if config.memory == MemoryMode.SECTOR_LSTM:
-        return SectorLSTMState()
-    if config.memory == MemoryMode.SWEEP_MEMORY:
-        grids = {b: grid_at_stride(config.sector_grid, block_stride(b))
-                 for b in config.sweep_memory.blocks}
-        return SweepMemoryState(grids, config.num_sectors)
-    return None

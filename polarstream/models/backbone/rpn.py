@@ -62,9 +62,11 @@ class RPNBackbone(nn.Module):
             outputs.append(x)
         return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)
 
-    def inference_form(self, memory_format: torch.memory_format) -> InferenceBackbone:
+    def inference_form(self, memory_format: torch.memory_format,
+                       output_dtype: torch.dtype) -> InferenceBackbone:
         """This backbone (eval mode, without memory fusion) with every batch norm folded into
-        its conv, laid out in ``memory_format``; raises ``TypeError`` for a subclass or a memory
+        its conv, laid out in ``memory_format`` (its features stay in the compute dtype, so
+        ``output_dtype`` does not apply); raises ``TypeError`` for a subclass or a memory
         fusion, which it does not cover."""
         require_type(self, RPNBackbone, "backbone")
         return InferenceBackbone(self, memory_format)

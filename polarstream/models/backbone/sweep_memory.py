@@ -25,8 +25,9 @@ import torch
 from torch import nn
 
 from polarstream.data.sectors import THETA_MIN, rotate_xy, sector_width
-from polarstream.models.config import BackboneConfig, SweepMemoryConfig
-from polarstream.models.geometry import cell_centres
+from polarstream.models.backbone.memory import block_stride
+from polarstream.models.config import BackboneConfig, ModelConfig, SweepMemoryConfig
+from polarstream.models.geometry import cell_centres, grid_at_stride
 from polarstream.ops import CartesianGrid
 
 SNAP = 1e-6  # cells
@@ -99,6 +100,13 @@ class SweepMemoryState:
         self.num_sectors = num_sectors
         self._points: Dict[tuple, Tuple[torch.Tensor, torch.Tensor]] = {}
         self.reset()
+
+    @staticmethod
+    def for_config(config: ModelConfig) -> "SweepMemoryState":
+        """A fresh state for a stream of ``config``'s network (``config.sweep_memory.blocks``)."""
+        grids = {b: grid_at_stride(config.sector_grid, block_stride(b))
+                 for b in config.sweep_memory.blocks}
+        return SweepMemoryState(grids, config.num_sectors)
 
     def _empty(self) -> Dict[int, List[Optional[torch.Tensor]]]:
         return {block: [None] * self.num_sectors for block in self.block_grids}

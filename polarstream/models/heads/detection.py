@@ -1,39 +1,17 @@
 """CenterPoint-style detection head on polar features (DESIGN.md §2.8, §4)."""
 
 import math
-from typing import NamedTuple
 
 import torch
 from torch import nn
 
 from polarstream.models.config import DetectionHeadConfig, NormMode
+from polarstream.models.heads.detection_inference import InferenceDetectionHead
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.undistortion import FeatureUndistortion
 from polarstream.nn import RangeStratifiedBatchNorm2d, RangeStratifiedConv2d, RangeStratifiedGroupNorm
+from polarstream.nn.fold_chain import require_type
 from polarstream.ops import Grid
-
-REGRESSION_CHANNELS = (("offset", 2), ("height", 1), ("size", 3), ("rotation", 2),
-                       ("velocity", 2))
-
-
-class DetectionMaps(NamedTuple):
-    """Head outputs for a ``[h, w]`` head grid (stride 4), all ``[B, ch, h, w]``.
-
-    heatmap: class logits (num_classes); offset: (dx, dy) metres from the cell centre; height: z;
-    size: (log w, log l, log h); rotation: (sin, cos) of the yaw; velocity: (vx, vy). With
-    ``rotation_invariant`` the yaw and velocity are relative to the centre's azimuth.
-    """
-
-    heatmap: torch.Tensor
-    offset: torch.Tensor
-    height: torch.Tensor
-    size: torch.Tensor
-    rotation: torch.Tensor
-    velocity: torch.Tensor
-
-    def regression(self) -> torch.Tensor:
-        """``[B, 10, h, w]``: (dx, dy, z, log w, log l, log h, vx, vy, sin, cos)."""
-        return torch.cat((self.offset, self.height, self.size, self.velocity, self.rotation), 1)
-
 
 def _stratified_norm(channels: int, config: DetectionHeadConfig, relu: bool) -> nn.Module:
     if config.stratified_norm == NormMode.BATCH:
@@ -88,3 +66,11 @@ class DetectionHead(nn.Module):
         undistorted = shared if self.undistortion is None else self.undistortion(shared)
         return DetectionMaps(self.heatmap(undistorted), self.offset(shared), self.height(shared),
                              self.size(shared), self.rotation(shared), self.velocity(shared))
+
+    def inference_form(self, memory_format: torch.memory_format,
+                       output_dtype: torch.dtype) -> InferenceDetectionHead:
+        """This head (eval mode) with its batch norms folded and the undistortion's g(pe) and
+        q(pe) stored, laid out in ``memory_format``, maps in ``output_dtype``; raises
+        ``TypeError`` for a subclass, which it does not cover."""
+        require_type(self, DetectionHead, "detection_head")
+        return InferenceDetectionHead(self, output_dtype, memory_format)

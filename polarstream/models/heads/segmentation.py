@@ -5,6 +5,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from polarstream.models.config import SegmentationHeadConfig
+from polarstream.models.heads.segmentation_inference import InferenceSegmentationHead
+from polarstream.nn.fold_chain import require_type
 from polarstream.ops import Grid, PillarIndex
 
 
@@ -29,6 +31,13 @@ class SegmentationHead(nn.Module):
         upsampled = F.interpolate(coarse, size=canvas.shape[2:], mode="bilinear",
                                   align_corners=False)
         return upsampled + self.from_canvas(canvas)
+
+    def inference_form(self, memory_format: torch.memory_format,
+                       output_dtype: torch.dtype) -> InferenceSegmentationHead:
+        """This head with its convs laid out in ``memory_format`` and logits in
+        ``output_dtype``; raises ``TypeError`` for a subclass, which it does not cover."""
+        require_type(self, SegmentationHead, "segmentation_head")
+        return InferenceSegmentationHead(self, output_dtype, memory_format)
 
 
 def point_cells(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.Tensor:

@@ -12,11 +12,10 @@ from torch import nn
 
 from polarstream.models.choices import PRECISION_NAMES
 from polarstream.models.config import ModelConfig
-from polarstream.models.inference.heads import InferenceDetectionHead, InferenceSegmentationHead
-from polarstream.models.inference.pillars import InferencePillarNet
 from polarstream.models.polarstream_model import PolarStreamModel, SectorNetwork
-from polarstream.nn.fold_chain import require_children, require_type
+from polarstream.nn.fold_chain import parameter_dtype, require_children, require_type
 
+STAGES = ("pillar_net", "backbone", "detection_head", "segmentation_head")
 PRECISIONS = dict(zip(PRECISION_NAMES, (torch.float64, torch.float32, torch.bfloat16,
                                         torch.float16)))
 
@@ -30,12 +29,12 @@ class InferencePolarStream(SectorNetwork):
     padding) -> SectorOutput`` (a streaming baseline's memory is not supported: ``memory`` is
     accepted and ignored). Points are read in ``point_dtype``, the network runs in ``dtype``;
     the canvas and the backbone features are in ``dtype``, the detection maps and segmentation
-    logits in ``output_dtype`` (float32 for bf16 and fp16, else ``dtype``).
+    logits in ``output_dtype`` (float32 for bf16 and fp16, else ``dtype``). Each stage is the
+    inference form its part declared.
     """
 
-    def __init__(self, config: ModelConfig, pillar_net: InferencePillarNet,
-                 backbone: nn.Module, detection_head: InferenceDetectionHead,
-                 segmentation_head: InferenceSegmentationHead):
+    def __init__(self, config: ModelConfig, pillar_net: nn.Module, backbone: nn.Module,
+                 detection_head: nn.Module, segmentation_head: nn.Module):
         super().__init__()
         self.config = config
         self.pillar_net = pillar_net
@@ -45,15 +44,15 @@ class InferencePolarStream(SectorNetwork):
 
     @property
     def dtype(self) -> torch.dtype:
-        return self.pillar_net.dtype
+        return parameter_dtype(self)
 
     @property
     def point_dtype(self) -> torch.dtype:
-        return self.pillar_net.point_dtype
+        return torch.promote_types(self.dtype, torch.float32)
 
     @property
     def output_dtype(self) -> torch.dtype:
-        return self.detection_head.output_dtype
+        return torch.promote_types(self.dtype, torch.float32)
 
     def train(self, mode: bool = True) -> "InferencePolarStream":
         if mode:
@@ -69,24 +68,23 @@ def inference_model(model: PolarStreamModel, dtype: torch.dtype = torch.float32,
 
     ``dtype``: float64, float32, bfloat16 or float16. Folding is done in float64 and the result
     rounded once to ``dtype``. ``channels_last`` lays out the conv weights and activations NHWC.
-    ``model`` is not modified (not even its train / eval mode). Norms with per-sample statistics
-    (the heat-map branch's instance norm, range-stratified group norm) are kept unfolded. A module
-    the inference form does not know raises ``TypeError`` rather than being skipped.
+    ``model`` is not modified (not even its train / eval mode). Each of the four stages is
+    replaced by its ``inference_form(memory_format, output_dtype)``; a stage that declares none,
+    or a module inside a stage that its inference form does not know, raises ``TypeError``
+    rather than being skipped. Norms with per-sample statistics (the heat-map branch's instance
+    norm, range-stratified group norm) are kept unfolded.
     """
     if dtype not in PRECISIONS.values():
         raise ValueError(f"dtype must be one of {list(PRECISIONS.values())}, got {dtype}")
     require_type(model, PolarStreamModel, "model")
-    require_children(model, {"pillar_net", "backbone", "detection_head", "segmentation_head"},
-                     "model")
+    require_children(model, set(STAGES), "model")
     device = next(model.parameters()).device
     source = copy.deepcopy(model).to(torch.float64).eval()
     memory_format = torch.channels_last if channels_last else torch.contiguous_format
     output_dtype = torch.promote_types(dtype, torch.float32)
-    result = InferencePolarStream(
-        model.config, InferencePillarNet(source.pillar_net),
-        backbone_inference_form(source.backbone, memory_format),
-        InferenceDetectionHead(source.detection_head, output_dtype, memory_format),
-        InferenceSegmentationHead(source.segmentation_head, output_dtype, memory_format))
+    result = InferencePolarStream(model.config, *(
+        stage_inference_form(getattr(source, name), name, memory_format, output_dtype)
+        for name in STAGES))
     result = result.to(device=device, dtype=dtype).eval()
     for tensor in list(result.parameters()) + list(result.buffers()):
         if tensor.dim() == 4:
@@ -95,11 +93,12 @@ def inference_model(model: PolarStreamModel, dtype: torch.dtype = torch.float32,
     return result
 
 
-def backbone_inference_form(backbone: nn.Module, memory_format: torch.memory_format) -> nn.Module:
-    """The backbone's own inference form: ``backbone.inference_form(memory_format)``, a module
-    with the backbone's ``forward(canvas, padding, state)``, ``out_channels`` and
-    ``conv_strides``. A backbone that declares none raises ``TypeError``."""
-    if not callable(getattr(backbone, "inference_form", None)):
-        raise TypeError(f"backbone {type(backbone).__name__} declares no inference_form; the "
-                        "inference form folds only backbones that do")
-    return backbone.inference_form(memory_format)
+def stage_inference_form(stage: nn.Module, name: str, memory_format: torch.memory_format,
+                         output_dtype: torch.dtype) -> nn.Module:
+    """``stage.inference_form(memory_format, output_dtype)``: the module that computes what the
+    stage computes in eval mode, with the stage's interface. A stage that declares none raises
+    ``TypeError``."""
+    if not callable(getattr(stage, "inference_form", None)):
+        raise TypeError(f"{name} {type(stage).__name__} declares no inference_form; the "
+                        "inference form folds only parts that do")
+    return stage.inference_form(memory_format, output_dtype)

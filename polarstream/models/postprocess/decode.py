@@ -7,7 +7,7 @@ import torch
 from polarstream.data.sectors import rotate_xy
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.geometry import cell_centres
-from polarstream.models.heads.detection import DetectionMaps
+from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.ops import Grid
 
 

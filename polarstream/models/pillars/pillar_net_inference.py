@@ -5,24 +5,22 @@ from typing import Optional
 import torch
 from torch import nn
 
-from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
-from polarstream.models.pillars import PillarFeatureNet, Pillars
-from polarstream.models.pillars.pillar_net import pillar_canvas
+from polarstream.models.pillars.pillar_canvas import Pillars, pillar_canvas
+from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children
 from polarstream.ops import Grid
 
 
 class InferencePillarNet(nn.Module):
     """Points ``[N, 5]`` -> canvas ``[B, C, H, W]`` in the compute dtype, as
-    :class:`PillarFeatureNet` in eval mode computes it.
+    :class:`~polarstream.models.pillars.PillarFeatureNet` ``net`` in eval mode computes it.
 
     Pillar indices and decorations are computed from the points in ``point_dtype`` (float32, or
     float64 for a float64 network): a bf16 coordinate at 50 m is off by up to 0.1 m, a polar cell's
     width. The decorations are then cast to the compute dtype of the two folded Linear + ReLU.
     """
 
-    def __init__(self, net: PillarFeatureNet):
+    def __init__(self, net: nn.Module):
         super().__init__()
-        require_type(net, PillarFeatureNet, "pillar_net")
         require_children(net, {"layer0", "layer1"}, "pillar_net")
         self.out_channels = net.out_channels
         self.layer0 = fold_chain(net.layer0, "pillar_net.layer0")

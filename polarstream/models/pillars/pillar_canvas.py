@@ -1,0 +1,64 @@
+"""The two-layer dynamic-pillar net's computation (DESIGN.md §2.4-2.5), shared by
+:class:`~polarstream.models.pillars.PillarFeatureNet` and its inference form."""
+
+from typing import NamedTuple, Optional
+
+import torch
+from torch import nn
+
+from polarstream import ops
+from polarstream.ops import Grid, PillarIndex, PillarSegments
+
+NUM_POINT_FEATURES = 5  # x, y, z, intensity, time_lag
+NUM_DECORATIONS = 16
+
+
+class Pillars(NamedTuple):
+    """Output of a pillar net for N points, M pillars and a ``[B, C, H, W]`` canvas.
+
+    canvas: [B, C, H, W] pillar features on the grid (zeros where no pillar).
+    index:  the :class:`~polarstream.ops.PillarIndex` of the points (inverse -1 for dropped points).
+    """
+
+    canvas: torch.Tensor
+    index: PillarIndex
+
+
+def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
+    """``points [N, F]`` with every row that holds a non-finite value set to NaN, which the pillar
+    index drops: a NaN or inf intensity or time lag never reaches a pillar's features."""
+    finite = torch.isfinite(points).all(1, keepdim=True)
+    return points.where(finite, points.new_full((), float("nan")))
+
+
+def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
+                  batch_size: int = 1, batch: Optional[torch.Tensor] = None,
+                  point_dtype: Optional[torch.dtype] = None,
+                  dtype: Optional[torch.dtype] = None) -> Pillars:
+    """The two-layer pillar net on ``points [N, 5]`` (``batch [N]`` sample index, all 0 if None).
+
+    Pillar index -> decorations ``[K, 16]`` of the K kept points -> ``layer0`` (16 -> c0) ->
+    pillar max -> concat (2 * c0) -> ``layer1`` (2 * c0 -> c1) -> pillar max -> canvas
+    ``[B, c1, H, W]``. ``point_dtype``: the points are cast to it before indexing; ``dtype``: the
+    decorations are cast to it before ``layer0`` (None: no cast).
+    """
+    if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
+        raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
+                         f"time_lag), got {tuple(points.shape)}")
+    if point_dtype is not None:
+        points = points.to(point_dtype)
+    points = drop_non_finite_points(points)
+    index = ops.pillar_index(points, grid, batch)
+    kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
+    segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
+    inverse = index.inverse.index_select(0, kept)
+    decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
+    if dtype is not None:
+        decorated = decorated.to(dtype)
+    hidden = layer0(decorated)
+    pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+    pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
+    rows, cols = grid.shape
+    canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
+    return Pillars(canvas, index)
