@@ -12,7 +12,8 @@ from polarstream.data.sector_counts import SECTOR_COUNTS
 from polarstream.models.choices import (DEFAULT_NSWEEPS, PRECISION_NAMES, SWEEP_MEMORY_NSWEEPS,
                                         ContextMode)
 
-DATASET_DEFAULTS = {"dataroot": "data/synthetic", "version": "v1.0-mini", "split": "mini_val"}
+DATASET_DEFAULTS = {"dataroot": "data/synthetic", "version": "v1.0-mini", "split": "mini_val",
+                    "cache_dir": None}
 FOLDER_DEFAULTS = {"poses": None, "layout": "auto", "sweep_period": 0.05, "picture": None}
 PICTURES_DIR = "pictures"
 
@@ -38,8 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or kitti (x, y, z, reflectance 0-1) (default: %(default)s, told "
                              "apart by the file sizes)")
     parser.add_argument("--sweep-period", type=float, default=FOLDER_DEFAULTS["sweep_period"],
-                        metavar="S", help="with --points: seconds between sweeps, for the time "
-                                          "lags of accumulated sweeps (default: %(default)s)")
+                        metavar="S", help="with --points: seconds between sweeps (one revolution), "
+                                          "for the time lags of accumulated sweeps and the "
+                                          "sectors' capture time in the latency table "
+                                          "(default: %(default)s)")
     parser.add_argument("--picture", choices=("png", "gif"),
                         help="with --points: also draw every sweep, a bird's-eye-view PNG of its "
                              "predicted classes and boxes or a GIF of its sectors arriving")
@@ -62,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"without one, {SWEEP_MEMORY_NSWEEPS} for STROBE's sweep memory and "
                              f"{DEFAULT_NSWEEPS} otherwise)")
     parser.add_argument("--seed", type=int, default=0, help="seed of a randomly initialised model")
-    parser.add_argument("--cache-dir", help="sample index cache folder")
+    parser.add_argument("--cache-dir", help="sample index cache folder of a --dataroot dataset")
 
 
 def check_source_options(args: argparse.Namespace) -> None:
@@ -133,7 +136,7 @@ def stream_points(args: argparse.Namespace, model, nsweeps: int) -> None:
     from polarstream.streaming.folder_stream import folder_sweeps, stream_sweep
     from polarstream.streaming.latency import format_latency, latency_summary
 
-    runtime = StreamingRuntime(model)
+    runtime = StreamingRuntime(model, sweep_period_ms=args.sweep_period * 1e3)
     records = []
     for sweep in folder_sweeps(args.points, args.poses, args.layout, nsweeps, args.sweep_period):
         recorder = SweepRecorder(sweep.points, sweep.num_own) if args.picture else None

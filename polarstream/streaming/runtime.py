@@ -47,7 +47,7 @@ from polarstream.models.postprocess import (Detections, PanopticFusionTable, Swe
                                             decode_detections, panoptic_ids)
 from polarstream.streaming.context import StreamContext
 from polarstream.streaming.rollback import StateSnapshot
-from polarstream.streaming.timing import SectorTiming, StageTimer
+from polarstream.streaming.timing import SWEEP_PERIOD_MS, SectorTiming, StageTimer
 
 MAX_INSTANCES = 999  # panoptic instance ids are 1..999
 
@@ -108,10 +108,12 @@ class StreamingRuntime:
     Owns all state: the context padding (:class:`StreamContext`), a baseline's memory state
     (the LSTM state of Han et al., reset every sweep, or STROBE's maps of this and the previous
     sweep), the sweep's stateful NMS, the previous sweep's pose and the sweep's per-point
-    outputs. All of it is bounded by two sweeps.
+    outputs. All of it is bounded by two sweeps. ``sweep_period_ms`` (one revolution of the
+    lidar) sets each sector's capture time in its :class:`SectorTiming`.
     """
 
-    def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None):
+    def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,
+                 sweep_period_ms: float = SWEEP_PERIOD_MS):
         config = model.config
         self.model = model.eval()
         self.config = config
@@ -128,7 +130,7 @@ class StreamingRuntime:
         self.memory = memory_state(config)
         self.detections = SweepDetections(config.postprocess)
         self.fusion_table = PanopticFusionTable.from_devkit()
-        self.timer = StageTimer(self.device, config.num_sectors)
+        self.timer = StageTimer(self.device, config.num_sectors, sweep_period_ms)
         self.reset()
 
     def reset(self) -> None:

@@ -6,11 +6,12 @@ from typing import Dict, List, NamedTuple
 import torch
 
 STAGES = ("pillarization", "backbone", "heads", "postprocess")
-SWEEP_PERIOD_MS = 50.0  # nuScenes lidar at 20 Hz
+SWEEP_PERIOD_MS = 50.0  # nuScenes lidar at 20 Hz: the default sweep period
 
 
 class SectorTiming(NamedTuple):
-    """Milliseconds per stage of one sector, its runtime, capture time 50/n and their sum."""
+    """Milliseconds per stage of one sector, its runtime, its capture time (the sweep period / n:
+    how long the lidar takes to deliver the sector) and their sum."""
 
     pillarization: float
     backbone: float
@@ -25,11 +26,15 @@ class SectorTiming(NamedTuple):
 
 
 class StageTimer:
-    """Marks stage boundaries; ``finish`` waits for the device once and returns the timing."""
+    """Marks stage boundaries; ``finish`` waits for the device once and returns the timing
+    (``sweep_period_ms``: one revolution of the lidar)."""
 
-    def __init__(self, device: torch.device, num_sectors: int):
+    def __init__(self, device: torch.device, num_sectors: int,
+                 sweep_period_ms: float = SWEEP_PERIOD_MS):
+        if not sweep_period_ms > 0:
+            raise ValueError(f"sweep_period_ms must be > 0, got {sweep_period_ms}")
         self.cuda = device.type == "cuda"
-        self.capture = SWEEP_PERIOD_MS / num_sectors
+        self.capture = sweep_period_ms / num_sectors
         self._marks: List = []
 
     def start(self) -> None:

@@ -85,6 +85,15 @@ def test_one_sweep_per_cloud_streams_the_file_as_it_is(sweep_folder, tmp_path):
     assert np.all(sweeps[2].points[:, 4] == 0) and sweeps[2].num_own == len(points)
 
 
+@pytest.mark.parametrize('period', [0.05, 0.1])
+def test_earlier_sweeps_lag_by_the_sweep_period(sweep_folder, period):
+    folder, poses, paths = sweep_folder
+    sweep = list(folder_sweeps(folder, poses, 'auto', 3, sweep_period=period))[2]
+    lags = sweep.points[:, 4]
+    assert np.all(lags[:sweep.num_own] == 0)
+    assert set(np.unique(lags[sweep.num_own:]).tolist()) == {np.float32(period), np.float32(2 * period)}
+
+
 def test_bad_arguments_are_refused(sweep_folder, tmp_path):
     folder, poses, _ = sweep_folder
     with pytest.raises(ValueError, match='nsweeps'):

@@ -42,6 +42,16 @@ def test_a_folder_streams_into_boxes_labels_and_pictures(points_folder, tmp_path
     assert "latency (mean ms per sector)" in shown
 
 
+def test_the_sweep_period_sets_the_capture_time(points_folder, tmp_path,
+                                                                  capsys):
+    # 2 sectors of a 0.1 s revolution: each is captured in 50 ms.
+    assert main(["stream", "--points", points_folder, "--layout", "nuscenes", "--out",
+                 str(tmp_path / "out"), "--sweep-period", "0.1", *FAST]) == 0
+    shown = capsys.readouterr().out.splitlines()
+    capture = next(line for line in shown if line.strip().startswith("capture"))
+    assert float(capture.split()[-1]) == 50.0
+
+
 def test_a_gif_shows_every_sector(points_folder, tmp_path):
     one = tmp_path / "one"
     one.mkdir()
@@ -73,6 +83,9 @@ def test_folder_options_without_points_and_both_sources_are_refused(points_folde
                                                                     capsys):
     assert main(["stream", "--picture", "png", "--out", str(tmp_path), *FAST]) == 2
     _one_line_error(capsys, "--picture: only with --points")
+    assert main(["stream", "--points", points_folder, "--cache-dir", str(tmp_path), "--out",
+                 str(tmp_path), *FAST]) == 2
+    _one_line_error(capsys, "--cache-dir: for a --dataroot dataset, not with --points")
     with pytest.raises(SystemExit):
         main(["stream", "--points", points_folder, "--dataroot", "data", "--out", str(tmp_path)])
     assert "not allowed with argument" in capsys.readouterr().err
