@@ -7,7 +7,8 @@
 #
 #   bash scripts/train_shipped_model.sh            # on a GPU machine: the shipped model
 #
-# Every setting can be overridden through the environment, e.g. a CPU smoke run:
+# Every setting can be overridden through the environment (also EVAL_EVERY: devkit scores every
+# that many epochs, NSWEEPS: sweeps per cloud), e.g. a CPU smoke run:
 #   DEVICE=cpu PRESET=small SIZE=tiny EPOCHS=1 BATCH=1 WORKERS=0 MAX_STEPS=2 \
 #     DATA=/tmp/tiny RUN=/tmp/run WEIGHTS=/tmp/w.pt bash scripts/train_shipped_model.sh
 set -euo pipefail
@@ -33,8 +34,8 @@ if [ ! -f "$DATA/v1.0-mini/scene.json" ]; then
 fi
 train=("$python" -m polarstream train --dataroot "$DATA" --out "$RUN" --preset "$PRESET"
        --sectors "$SECTORS" --context "$CONTEXT" --epochs "$EPOCHS" --batch-size "$BATCH"
-       --lr "$LR" --workers "$WORKERS" --eval-every 0 --device "$DEVICE"
-       ${MAX_STEPS:+--max-steps "$MAX_STEPS"})
+       --lr "$LR" --workers "$WORKERS" --eval-every "${EVAL_EVERY:-0}" --device "$DEVICE"
+       ${NSWEEPS:+--nsweeps "$NSWEEPS"} ${MAX_STEPS:+--max-steps "$MAX_STEPS"})
 started=$(date +%s)
 "${train[@]}"
 duration=$(( $(date +%s) - started ))
