@@ -53,6 +53,16 @@ struct GridSpec {
     return row * cols + col;
   }
 
+  // Key of a point's pillar in a dense table of batch_size * rows * cols cells (batch-major,
+  // then row-major), or -1 when the point is outside the grid or its batch index is outside
+  // [0, batch_size).
+  PS_HOST_DEVICE inline int64_t pillar_key(double x, double y, double z, int64_t batch,
+                                           int64_t batch_size) const {
+    const int64_t cell = cell_of(x, y, z);
+    if (cell < 0 || batch < 0 || batch >= batch_size) return -1;
+    return batch * rows * cols + cell;
+  }
+
   // Centre of a cell in the grid's own coordinates (u, v).
   PS_HOST_DEVICE inline void cell_centre(int64_t row, int64_t col, double* u, double* v) const {
     *u = low[0] + (static_cast<double>(col) + 0.5) * cell[0];

@@ -10,6 +10,10 @@ TORCH_LIBRARY(polarstream, m) {
       "pillar_index(Tensor points, Tensor? batch, bool polar, float[] low, float[] high, "
       "int[] shape, float azimuth_offset) -> (Tensor coords, Tensor inverse, Tensor counts, "
       "Tensor order, Tensor offsets)");
+  m.def(
+      "pillar_index_bounded(Tensor points, Tensor? batch, bool polar, float[] low, float[] high, "
+      "int[] shape, float azimuth_offset, int batch_size, int max_pillars) -> (Tensor coords, "
+      "Tensor inverse, Tensor counts, Tensor order, Tensor offsets, Tensor stats)");
   m.def("pillar_segments(Tensor inverse, SymInt num_pillars) -> (Tensor order, Tensor offsets)");
   m.def("segment_max(Tensor feats, Tensor order, Tensor offsets) -> (Tensor out, Tensor argmax)");
   m.def("segment_sum(Tensor feats, Tensor order, Tensor offsets) -> Tensor");

@@ -17,22 +17,6 @@
 namespace polarstream {
 namespace {
 
-void check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,
-                             bool polar, double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
-              points.size(1));
-  check_floating(points, "points");
-  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
-  if (batch.has_value()) {
-    check_dim(*batch, 1, "batch");
-    check_integral(*batch, "batch");
-    check_same_device(points, "points", *batch, "batch");
-    TORCH_CHECK(batch->size(0) == points.size(0), "batch must have one entry per point (",
-                points.size(0), "), got ", batch->size(0));
-  }
-}
-
 constexpr int64_t kInt32Max = std::numeric_limits<int32_t>::max();
 
 // 1 + the largest batch index (1 without batch indices); raises on a negative index.
@@ -48,6 +32,22 @@ int64_t batch_size_of(const at::Tensor& batch) {
 }
 
 }  // namespace
+
+void check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,
+                             bool polar, double azimuth_offset) {
+  check_dim(points, 2, "points");
+  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
+              points.size(1));
+  check_floating(points, "points");
+  TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
+  if (batch.has_value()) {
+    check_dim(*batch, 1, "batch");
+    check_integral(*batch, "batch");
+    check_same_device(points, "points", *batch, "batch");
+    TORCH_CHECK(batch->size(0) == points.size(0), "batch must have one entry per point (",
+                points.size(0), "), got ", batch->size(0));
+  }
+}
 
 PillarIndexOutputs pillar_index(PillarIndexKernel kernel, const at::Tensor& points,
                                 const std::optional<at::Tensor>& batch_opt, bool polar,

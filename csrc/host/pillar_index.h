@@ -23,6 +23,11 @@ using PillarIndexOutputs = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Te
 using PillarIndexKernel = PillarIndexOutputs (*)(const at::Tensor& points, const at::Tensor& batch,
                                                  const GridSpec& g, int64_t batch_size);
 
+// Raises unless points is [N, 3+] floating, batch (if given) one integral index per point on the
+// points' device, and azimuth_offset 0 for a Cartesian grid.
+void check_pillar_index_args(const at::Tensor& points, const std::optional<at::Tensor>& batch,
+                             bool polar, double azimuth_offset);
+
 PillarIndexOutputs pillar_index(PillarIndexKernel kernel, const at::Tensor& points,
                                 const std::optional<at::Tensor>& batch, bool polar,
                                 c10::ArrayRef<double> low, c10::ArrayRef<double> high,

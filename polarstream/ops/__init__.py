@@ -15,6 +15,7 @@ from polarstream.ops.mmcv_compat import box_iou_rotated, nms_rotated
 from polarstream.ops.nms_bev import nms_bev
 from polarstream.ops.pillar_decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
 from polarstream.ops.pillar_index import PillarIndex, pillar_index
+from polarstream.ops.pillar_index_bounded import BoundedPillarIndex, pillar_index_bounded
 from polarstream.ops.range_stratified_norm import range_stratified_norm
 from polarstream.ops.scatter_to_canvas import scatter_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
@@ -22,9 +23,10 @@ from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, Statef
 
 __all__ = [
     # grids and polar dynamic scatter
-    "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID", "PillarIndex",
-    "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS", "dynamic_scatter",
-    "pillar_decorations", "pillar_index", "pillar_segments", "scatter_to_canvas",
+    "BoundedPillarIndex", "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID",
+    "PillarIndex", "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS",
+    "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_index_bounded",
+    "pillar_segments", "scatter_to_canvas",
     # context padding and range-stratified normalisation
     "context_pad", "range_stratified_norm", "warped_rows",
     # rotated IoU and NMS
