@@ -326,12 +326,25 @@ def test_demo_generates_the_recorded_validation_scenes_when_absent(exported, tin
 def test_demo_names_the_missing_weights_and_the_training_command(tmp_path, monkeypatch, capsys):
     absent = str(tmp_path / "weights" / "absent.pt")
     monkeypatch.setattr(demo_run, "SHIPPED_WEIGHTS", absent)
+    monkeypatch.setattr(demo_run, "INTERIM_WEIGHTS", str(tmp_path / "weights" / "interim.pt"))
     code, _, err = _demo(["--dataroot", str(tmp_path / "data"), "--out", str(tmp_path / "o")], capsys)
     assert code == 2
     assert absent in err and "polarstream train" in err and "polarstream export" in err
     assert not os.path.exists(tmp_path / "data")  # nothing generated before the check
     code, _, err = _demo(["--random-init", "--checkpoint", absent, "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "exclude each other" in err
+
+
+def test_without_the_paper_weights_the_demo_runs_the_interim_model_and_says_so(
+        tiny_dataroot, cache_dir, tmp_path, monkeypatch, capsys):
+    assert os.path.isfile(demo_run.INTERIM_WEIGHTS)  # shipped with the package
+    monkeypatch.setattr(demo_run, "SHIPPED_WEIGHTS", str(tmp_path / "absent.pt"))
+    code, printed, _ = _demo(["--dataroot", tiny_dataroot, "--out", str(tmp_path / "demo"),
+                              "--cache-dir", cache_dir], capsys)
+    assert code == 0
+    assert "INTERIM model" in printed and "model: interim small network" in printed
+    summary = json.load(open(tmp_path / "demo" / demo_run.SUMMARY_NAME))
+    assert summary["model"].startswith("interim small network") and summary["nsweeps"] == 3
 
 
 def test_demo_random_init_says_its_scores_are_meaningless(tiny_dataroot, cache_dir, tmp_path, capsys):

@@ -14,8 +14,8 @@ class InferencePillarNet(nn.Module):
     """Points ``[N, 5]`` -> canvas ``[B, C, H, W]`` in the compute dtype, as
     :class:`~polarstream.models.pillars.PillarFeatureNet` ``net`` in eval mode computes it.
 
-    Pillar indices and decorations are computed from the points in ``point_dtype`` (float32, or
-    float64 for a float64 network): a bf16 coordinate at 50 m is off by up to 0.1 m, a polar cell's
+    Pillar indices and decorations are computed from the points in float32 (float64 for a
+    float64 network): a bf16 coordinate at 50 m is off by up to 0.1 m, a polar cell's
     width. The decorations are then cast to the compute dtype of the two folded Linear + ReLU.
     """
 
@@ -26,17 +26,10 @@ class InferencePillarNet(nn.Module):
         self.layer0 = fold_chain(net.layer0, "pillar_net.layer0")
         self.layer1 = fold_chain(net.layer1, "pillar_net.layer1")
 
-    @property
-    def dtype(self) -> torch.dtype:
-        return parameter_dtype(self)
-
-    @property
-    def point_dtype(self) -> torch.dtype:
-        return torch.promote_types(self.dtype, torch.float32)
-
     def forward(self, points: torch.Tensor, grid: Grid, batch_size: int = 1,
                 batch: Optional[torch.Tensor] = None) -> Pillars:
         """``points [N, 5]`` in the grid's frame (any float dtype), ``batch [N]`` sample index
         (all 0 if None)."""
+        dtype = parameter_dtype(self)
         return pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch,
-                             point_dtype=self.point_dtype, dtype=self.dtype)
+                             point_dtype=torch.promote_types(dtype, torch.float32), dtype=dtype)
