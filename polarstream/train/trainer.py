@@ -33,7 +33,8 @@ from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
 
 LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
-STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds')
+STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds',
+                                                                 'data_seconds')
 EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
 
 
@@ -210,6 +211,7 @@ class Trainer:
             bar = tqdm(total=self.steps_per_epoch, initial=self.progress['batch_in_epoch'],
                        desc=f'epoch {epoch + 1}/{options.epochs}', disable=not info.is_main,
                        dynamic_ncols=True)
+            waited = time.perf_counter()
             for batch in self._loader(epoch, self.progress['batch_in_epoch']):
                 started = time.perf_counter()
                 last_losses, last_epoch = self.step(batch), epoch + 1
@@ -219,12 +221,14 @@ class Trainer:
                 if log is not None:
                     log.write({'step': self.progress['step'], 'epoch': epoch + 1, 'lr': group['lr'],
                                'momentum': group['betas'][0], **last_losses,
-                               'seconds': time.perf_counter() - started})
+                               'seconds': time.perf_counter() - started,
+                               'data_seconds': started - waited})
                 bar.set_postfix({k: f'{last_losses[k]:.3f}' for k in LOSS_NAMES}, refresh=False)
                 bar.update()
                 if options.max_steps is not None and self.progress['step'] >= options.max_steps:
                     stop = True
                     break
+                waited = time.perf_counter()
             bar.close()
             if not stop:
                 self.progress.update(epoch=epoch + 1, batch_in_epoch=0)
