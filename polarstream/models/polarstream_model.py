@@ -73,15 +73,10 @@ class PolarStreamModel(SectorNetwork):
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
-        self.pillar_net = registry.part_factory(registry.PILLAR_NETS, "pillar net",
-                                                config.pillars.name)(config)
+        self.pillar_net = registry.build_pillar_net(config)
         canvas_channels = self.pillar_net.out_channels
-        self.backbone = registry.part_factory(registry.BACKBONES, "backbone",
-                                              config.backbone.name)(canvas_channels, config)
+        self.backbone = registry.build_backbone(canvas_channels, config)
         feature_channels = self.backbone.out_channels
-        self.detection_head = registry.part_factory(
-            registry.DETECTION_HEADS, "detection head", config.detection.name)(feature_channels,
-                                                                               config)
-        self.segmentation_head = registry.part_factory(
-            registry.SEGMENTATION_HEADS, "segmentation head", config.segmentation.name)(
-                feature_channels, canvas_channels, config)
+        self.detection_head = registry.build_detection_head(feature_channels, config)
+        self.segmentation_head = registry.build_segmentation_head(feature_channels,
+                                                                  canvas_channels, config)

@@ -136,6 +136,29 @@ def part_factory(table: Dict[str, Callable], part: str, name: str) -> Callable:
     return table[name]
 
 
+def build_pillar_net(config: ModelConfig) -> nn.Module:
+    """The pillar net ``config.pillars.name``."""
+    return part_factory(PILLAR_NETS, "pillar net", config.pillars.name)(config)
+
+
+def build_backbone(canvas_channels: int, config: ModelConfig) -> nn.Module:
+    """The backbone ``config.backbone.name`` for a canvas of ``canvas_channels``."""
+    return part_factory(BACKBONES, "backbone", config.backbone.name)(canvas_channels, config)
+
+
+def build_detection_head(feature_channels: int, config: ModelConfig) -> nn.Module:
+    """The detection head ``config.detection.name`` on backbone features of ``feature_channels``."""
+    return part_factory(DETECTION_HEADS, "detection head", config.detection.name)(
+        feature_channels, config)
+
+
+def build_segmentation_head(feature_channels: int, canvas_channels: int,
+                            config: ModelConfig) -> nn.Module:
+    """The segmentation head ``config.segmentation.name`` on the features and the canvas."""
+    return part_factory(SEGMENTATION_HEADS, "segmentation head", config.segmentation.name)(
+        feature_channels, canvas_channels, config)
+
+
 def memory_fusion(config: ModelConfig) -> Optional[nn.Module]:
     """The backbone's fusion module for ``config.memory`` (None without a memory)."""
     memory = MEMORIES.get(config.memory)
