@@ -6,6 +6,8 @@
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
+#include <limits>
+
 #include "checks.h"
 
 namespace polarstream {
@@ -18,6 +20,12 @@ void check_context_pad_args(const at::Tensor& x, const c10::optional<at::Tensor>
   check_floating(x, "x");
   TORCH_CHECK(pad_rows >= 0, "pad_rows must be non-negative, got ", pad_rows);
   TORCH_CHECK(pad_cols >= 0, "pad_cols must be non-negative, got ", pad_cols);
+  // The padded sizes H + 2 pad_rows and W + 2 pad_cols must be int64.
+  constexpr int64_t kMax = std::numeric_limits<int64_t>::max();
+  TORCH_CHECK(pad_rows <= (kMax - x.size(2)) / 2, "pad_rows too large: H + 2 * pad_rows = ",
+              x.size(2), " + 2 * ", pad_rows, " overflows int64");
+  TORCH_CHECK(pad_cols <= (kMax - x.size(3)) / 2, "pad_cols too large: W + 2 * pad_cols = ",
+              x.size(3), " + 2 * ", pad_cols, " overflows int64");
   const char* names[2] = {"trailing", "leading"};
   const c10::optional<at::Tensor>* sources[2] = {&trailing, &leading};
   for (int k = 0; k < 2; ++k) {

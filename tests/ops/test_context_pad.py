@@ -1,8 +1,12 @@
 """context_pad against slicing + torch.cat + F.pad; gradients, layouts, dtypes, compile, bad input."""
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
+from hypothesis import given, settings, strategies as st
+from torch._prims_common import suggest_memory_format
 
 from polarstream import ops
 from devices import DEVICES, requires_cuda
@@ -137,3 +141,127 @@ def test_cuda_gradients_and_misaligned_sources(seed):
     assert torch.autograd.gradcheck(lambda a, b, c: ops.context_pad(a, b, c), (x, t, l))
     flat = torch.randn(1 + 2 * 8 * 12, device="cuda", dtype=torch.float64)[1:].view(2, 8, 1, 12)  # offset storage
     torch.testing.assert_close(ops.context_pad(x.detach(), flat), reference(x.detach(), flat, None, 1, 1))
+
+
+# Property tests: random shapes, dtypes, pad widths, sources and layouts against `reference`.
+
+BITS = {torch.float64: torch.int64, torch.float32: torch.int32, torch.float16: torch.int16,
+        torch.bfloat16: torch.int16}
+LAYOUTS = ["contiguous", "channels_last", "strided", "hw_transposed", "offset"]
+
+
+def arrange(t, layout):
+    """t with the same values in the given memory layout (views where the layout needs one)."""
+    if layout == "channels_last":
+        return t.contiguous(memory_format=torch.channels_last)
+    if layout == "strided":  # every other element of the last dimension
+        big = t.new_zeros(*t.shape[:3], 2 * t.shape[3])
+        big[..., ::2] = t
+        return big[..., ::2]
+    if layout == "hw_transposed":
+        return t.transpose(2, 3).contiguous().transpose(2, 3)
+    if layout == "offset":  # storage that starts one element into its allocation
+        flat = t.new_zeros(t.numel() + 1)
+        flat[1:] = t.reshape(-1)
+        return flat[1:].view(t.shape)
+    return t.contiguous()
+
+
+def random_values(shape, dtype, generator, special_fraction):
+    """Normal values with a fraction of NaN, +-inf, -0.0, the dtype's max and a subnormal."""
+    finfo = torch.finfo(dtype)
+    specials = torch.tensor([math.nan, math.inf, -math.inf, -0.0, finfo.max, finfo.smallest_normal / 4],
+                            dtype=dtype)
+    t = torch.randn(shape, generator=generator).to(dtype)
+    mask = torch.rand(shape, generator=generator) < special_fraction
+    pick = torch.randint(0, len(specials), shape, generator=generator)
+    return torch.where(mask, specials[pick], t)
+
+
+def assert_same_bits(a, b):
+    assert a.shape == b.shape and a.dtype == b.dtype
+    assert torch.equal(a.contiguous().view(BITS[a.dtype]), b.contiguous().view(BITS[b.dtype]))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(shape=st.tuples(st.integers(0, 3), st.integers(0, 5), st.integers(0, 5), st.integers(0, 6)),
+       pads=st.tuples(st.integers(0, 3), st.integers(0, 3)), dtype=st.sampled_from(list(BITS)),
+       sources=st.tuples(st.booleans(), st.booleans()),
+       layouts=st.tuples(*[st.sampled_from(LAYOUTS)] * 3), special_fraction=st.sampled_from([0, 0.3]),
+       seed=st.integers(0, 2**32 - 1))
+def test_any_shape_layout_and_values_match_reference_bit_for_bit(device, shape, pads, dtype,
+                                                                   sources, layouts, special_fraction,
+                                                                   seed):
+    """Every output element is a bit-exact copy of one source element or +0."""
+    p, q = pads
+    b, c, h, w = shape
+    gen = torch.Generator().manual_seed(seed)
+    tensors = [random_values(s, dtype, gen, special_fraction).to(device)
+               for s in ((b, c, h, w), (b, c, p, w), (b, c, p, w))]
+    x, t, l = (arrange(v, layout) for v, layout in zip(tensors, layouts))
+    t, l = (v if present else None for v, present in zip((t, l), sources))
+    x = x.detach().requires_grad_()
+    for v in (t, l):
+        if v is not None:
+            v.requires_grad_()
+    out = ops.context_pad(x, t, l, p, q)
+    assert_same_bits(out, reference(x.detach(), None if t is None else t.detach(),
+                                    None if l is None else l.detach(), p, q))
+    assert out.is_contiguous(memory_format=suggest_memory_format(x))
+    grad = random_values(out.shape, dtype, gen, 0).to(device)
+    out.backward(grad)
+    inner = grad[:, :, :, q:q + w]
+    assert_same_bits(x.grad, inner[:, :, p:p + h])
+    for v, rows in ((t, slice(0, p)), (l, slice(p + h, p + h + p))):
+        if v is not None:
+            assert_same_bits(v.grad, inner[:, :, rows])
+
+
+INT64_MAX = 2**63 - 1
+DEFECTS = ["batch", "channels", "rows", "width", "dims", "dtype", "pad_rows", "pad_cols",
+           "huge_pad_rows", "huge_pad_cols", "x_dims", "x_integer"]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=80, deadline=None, database=None)
+@given(defect=st.sampled_from(DEFECTS), which=st.sampled_from(["trailing", "leading"]),
+       shape=st.tuples(st.integers(1, 3), st.integers(1, 4), st.integers(0, 4), st.integers(0, 5)),
+       pads=st.tuples(st.integers(0, 2), st.integers(0, 2)), data=st.data())
+def test_hostile_arguments_raise_a_clear_error(device, defect, which, shape, pads, data):
+    """A malformed argument raises a RuntimeError naming it, never a crash or a wrong result."""
+    p, q = pads
+    b, c, h, w = shape
+    x = torch.zeros(b, c, h, w, device=device)
+    src_shape = [b, c, p, w]
+    src_dtype = torch.float32
+    if defect in ("batch", "channels", "rows", "width"):
+        k = ["batch", "channels", "rows", "width"].index(defect)
+        src_shape[k] = data.draw(st.integers(0, 5).filter(lambda v: v != src_shape[k]))
+        pattern = rf"{which} must be \[B, C, pad_rows, W\]"
+    elif defect == "dims":
+        src_shape = data.draw(st.sampled_from([src_shape[1:], src_shape + [1]]))
+        pattern = f"{which} must have 4 dimensions"
+    elif defect == "dtype":
+        src_dtype = data.draw(st.sampled_from([torch.float64, torch.float16, torch.int64]))
+        pattern = f"{which} must be Float"
+    elif defect in ("pad_rows", "pad_cols"):
+        value = data.draw(st.one_of(st.integers(-3, -1), st.just(-2**63)))
+        p, q = (value, q) if defect == "pad_rows" else (p, value)
+        pattern = f"{defect} must be non-negative"
+    elif defect in ("huge_pad_rows", "huge_pad_cols"):
+        side = h if defect == "huge_pad_rows" else w
+        value = data.draw(st.integers((INT64_MAX - side) // 2 + 1, INT64_MAX))
+        p, q = (value, q) if defect == "huge_pad_rows" else (p, value)
+        src_shape = None  # no sources: the sizes alone are at fault
+        pattern = f"{defect[5:]} too large"
+    elif defect == "x_dims":
+        x = x[0]
+        pattern = "x must have 4 dimensions"
+    else:
+        x = x.long()
+        pattern = "x must be a floating point"
+    source = None if src_shape is None else torch.zeros(src_shape, dtype=src_dtype, device=device)
+    args = (x, source, None) if which == "trailing" else (x, None, source)
+    with pytest.raises(RuntimeError, match=pattern):
+        ops.context_pad(*args, p, q)
