@@ -127,6 +127,22 @@ void check_warped_rows_args(const at::Tensor& map, const char* map_name, const a
               "the grid bounds must satisfy high > low, got low = ", low, ", high = ", high);
 }
 
+void check_warped_rows_grid(c10::ArrayRef<double> low, c10::ArrayRef<double> high,
+                            double azimuth_offset, int64_t height, int64_t width) {
+  TORCH_CHECK(std::isfinite(low[0]) && std::isfinite(low[1]) && std::isfinite(high[0]) &&
+                  std::isfinite(high[1]),
+              "the grid bounds must be finite, got low = ", low, ", high = ", high);
+  TORCH_CHECK(std::isfinite(azimuth_offset), "azimuth_offset must be finite, got ", azimuth_offset);
+  if (height <= 0 || width <= 0) return;
+  const double dr = (high[0] - low[0]) / static_cast<double>(width);
+  const double dth = (high[1] - low[1]) / static_cast<double>(height);
+  TORCH_CHECK(static_cast<float>(dr) > 0.0f, "the range cell size (high - low) / W = ", dr,
+              " must be positive in float32");
+  // Row coordinates reach H + pi / dtheta in magnitude and are converted to int64.
+  TORCH_CHECK(static_cast<double>(height) + 3.141592653589793 / dth < 0x1p62, "the azimuth cell size ",
+              "(high - low) / H = ", dth, " is too small: row coordinates would overflow int64");
+}
+
 at::ScalarType stats_dtype(at::ScalarType input) {
   return input == at::kDouble ? at::kDouble : at::kFloat;
 }

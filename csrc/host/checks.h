@@ -47,6 +47,11 @@ void check_labels(const at::Tensor& labels, const char* name, const at::Tensor& 
 void check_warped_rows_args(const at::Tensor& map, const char* map_name, const at::Tensor& rows,
                             const at::Tensor& ego, c10::ArrayRef<double> low,
                             c10::ArrayRef<double> high);
+// The polar grid of warped_rows' map (height H rows, width W columns): finite bounds and offset,
+// cells of positive size in float32 too, and azimuth cells large enough that every row coordinate
+// H + pi / dtheta fits int64.
+void check_warped_rows_grid(c10::ArrayRef<double> low, c10::ArrayRef<double> high,
+                            double azimuth_offset, int64_t height, int64_t width);
 
 // Statistics and accumulation dtype of the range-stratified norm ops: float64 for float64 inputs,
 // float32 otherwise.

@@ -15,6 +15,7 @@ at::Tensor warped_rows(WarpedRowsKernel kernel, const at::Tensor& prev_map,
                        c10::ArrayRef<double> low, c10::ArrayRef<double> high,
                        double azimuth_offset) {
   check_warped_rows_args(prev_map, "prev_map", rows_in, ego_in, low, high);
+  check_warped_rows_grid(low, high, azimuth_offset, prev_map.size(2), prev_map.size(3));
   const c10::DeviceGuard guard(prev_map.device());
   const at::Tensor rows = rows_in.to(at::kLong).contiguous();
   at::Tensor out = at::empty({prev_map.size(0), prev_map.size(1), rows.size(0), prev_map.size(3)},

@@ -18,6 +18,7 @@ at::Tensor warped_rows_backward(WarpedRowsBackwardKernel kernel, const at::Tenso
   TORCH_CHECK(grad.size(2) == rows_in.size(0), "grad must have one row per entry of rows, got ",
               grad.size(2), " and ", rows_in.size(0));
   TORCH_CHECK(height > 0, "height must be positive, got ", height);
+  check_warped_rows_grid(low, high, azimuth_offset, height, grad.size(3));
   const c10::DeviceGuard guard(grad.device());
   const at::Tensor rows = rows_in.to(at::kLong).contiguous();
   const auto acc_type = grad.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
