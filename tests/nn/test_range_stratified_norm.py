@@ -3,7 +3,9 @@
 import pytest
 import torch
 import torch.nn.functional as F
+from hypothesis import assume, given, settings, strategies as st
 from torch import nn
+from torch._prims_common import suggest_memory_format
 
 from polarstream import ops
 from polarstream.nn import RangeStratifiedBatchNorm2d, RangeStratifiedGroupNorm
@@ -273,3 +275,132 @@ def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape, relu):
     tol = {torch.float32: 1e-3, torch.float64: 1e-7}.get(dtype, 5e-2)
     for a, b_ in zip(*results):
         torch.testing.assert_close(b_, a, rtol=tol, atol=tol)
+
+
+# Property tests against a float64 reference written with plain tensor ops.
+
+EPS = {torch.float32: torch.finfo(torch.float32).eps, torch.float64: torch.finfo(torch.float64).eps}
+
+
+def stratified_reference(x, weight, bias, s, mode, groups, eps, relu, mean=None, var=None):
+    """(output, per-element |mean| / std of its statistics, batch mean [S, C], biased var [S, C])
+    in float64; `mean`, `var` [S, C] replace the batch statistics (evaluation)."""
+    b, c, h, w = x.shape
+    xb = x.double().reshape(b, c, h, s, w // s)
+    if mean is not None:
+        mu = mean.double().t().reshape(1, c, 1, s, 1)
+        sigma2 = var.double().t().reshape(1, c, 1, s, 1)
+    elif mode == "batch":
+        mu = xb.mean(dim=(0, 2, 4), keepdim=True)
+        sigma2 = ((xb - mu) ** 2).mean(dim=(0, 2, 4), keepdim=True)
+    else:
+        xg = xb.reshape(b, groups, c // groups, h, s, w // s)
+        mu = xg.mean(dim=(2, 3, 5), keepdim=True)
+        sigma2 = ((xg - mu) ** 2).mean(dim=(2, 3, 5), keepdim=True)
+        mu, sigma2 = (t.expand_as(xg).reshape(xb.shape) for t in (mu, sigma2))
+    std = torch.sqrt(sigma2 + eps)
+    y = (xb - mu) / std
+    if weight is not None:
+        y = y * weight.double().t().reshape(1, c, 1, s, 1)
+    if bias is not None:
+        y = y + bias.double().t().reshape(1, c, 1, s, 1)
+    if relu:
+        y = torch.relu(y)
+    ratio = (mu.abs() / std).expand_as(xb).reshape(b, c, h, w)
+    batch_stats = (mu, sigma2) if mode == "batch" and mean is None else (None, None)
+    flat = [None if t is None else t.reshape(c, s).t() for t in batch_stats]
+    return y.reshape(b, c, h, w), ratio, *flat
+
+
+def layout_of(t, layout):
+    if layout == "channels_last":
+        return t.contiguous(memory_format=torch.channels_last)
+    if layout == "strided":
+        big = t.new_zeros(t.shape[0], 2 * t.shape[1], *t.shape[2:])
+        big[:, ::2] = t
+        return big[:, ::2]
+    return t.contiguous()
+
+
+OFFSETS = [0.0, 1.0, -7.5, 1e3, -1e4]
+NOISE = [1.0, 0.1, 1e-2, 1e-3]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=80, deadline=None, database=None)
+@given(size=st.tuples(st.integers(1, 3), st.integers(1, 6), st.integers(1, 4), st.integers(1, 4),
+                      st.integers(1, 4)),
+       mode=st.sampled_from(["batch", "group"]), dtype=st.sampled_from([torch.float32, torch.float64]),
+       offset=st.sampled_from(OFFSETS), noise=st.sampled_from(NOISE), constant_band=st.booleans(),
+       affine=st.booleans(), relu=st.booleans(), training=st.booleans(), running=st.booleans(),
+       momentum=st.floats(0.0, 1.0), eps=st.sampled_from([1e-5, 1e-3, 0.1]),
+       layout=st.sampled_from(["contiguous", "channels_last", "strided"]), data=st.data())
+def test_random_strata_match_reference(device, size, mode, dtype, offset, noise, constant_band,
+                                       affine, relu, training, running, momentum, eps, layout, data):
+    """Outputs (and running statistics, and float64 gradients) of random bands, groups,
+    offsets and constant bands equal the float64 reference within the rounding of the stats."""
+    b, c, h, s, band = size
+    w = s * band
+    groups = data.draw(st.sampled_from([g for g in range(1, c + 1) if c % g == 0])) if mode == "group" else 1
+    running = running and mode == "batch"
+    if dtype == torch.float32:
+        assume(abs(offset) / noise <= 1e4)  # beyond, float32 statistics round x - mean to noise
+    gen = torch.Generator().manual_seed(data.draw(st.integers(0, 2**32 - 1)))
+    x = offset + noise * torch.randn(b, c, h, w, generator=gen, dtype=torch.float64)
+    const = data.draw(st.integers(0, s - 1)) if constant_band else None
+    if const is not None:
+        x[..., const * band:(const + 1) * band] = offset + noise * 0.37
+    x = layout_of(x.to(dtype).to(device), layout)
+    weight = (torch.rand(s, c, generator=gen) + 0.5).to(dtype).to(device) if affine else None
+    bias = torch.randn(s, c, generator=gen).to(dtype).to(device) if affine else None
+    rm = (torch.randn(s, c, generator=gen) + offset).to(dtype).to(device) if running else None
+    rv = (torch.rand(s, c, generator=gen) * 3 + noise ** 2).to(dtype).to(device) if running else None
+    rm0, rv0 = (None, None) if rm is None else (rm.clone(), rv.clone())
+    count = b * h * band
+    if training and running and count == 1:
+        with pytest.raises(ValueError, match="more than 1 value"):
+            ops.range_stratified_norm(x, weight, bias, rm, rv, s, training, momentum, eps, mode,
+                                      groups, relu)
+        return
+    x_in = x.detach().requires_grad_(dtype == torch.float64)
+    y = ops.range_stratified_norm(x_in, weight, bias, rm, rv, s, training, momentum, eps, mode,
+                                  groups, relu)
+    assert y.shape == x.shape and y.dtype == dtype
+    assert y.is_contiguous(memory_format=suggest_memory_format(x))
+    use_running = running and not training
+    stats = (rm0, rv0) if use_running else (None, None)
+    want, ratio, mean, var = stratified_reference(x.cpu(), weight, bias, s, mode, groups, eps, relu,
+                                                  *stats)
+    # float32 stores the statistics in float32: x - mean loses eps * |mean| against the std.
+    scale = 1.0 if weight is None else weight.abs().max().item()
+    shift = 0.0 if bias is None else bias.abs().max().item()
+    tol = 64 * EPS[dtype] * ((1 + ratio) * scale + shift)
+    err = (y.detach().cpu().double() - want).abs()
+    assert bool((err <= tol).all()), f"max error {err.max().item():.3g}, tolerance {tol.min().item():.3g}"
+    if const is not None and not use_running:
+        # A constant band normalizes to exactly 0: the output is the bias (through the ReLU).
+        got = y.detach().cpu()[..., const * band:(const + 1) * band]
+        expected = torch.zeros(s, c, dtype=dtype) if bias is None else bias.cpu()
+        expected = expected[const].view(1, c, 1, 1).expand_as(got)
+        assert torch.equal(got, torch.relu(expected) if relu else expected)
+    if running:
+        if training:
+            unbiased = var * count / (count - 1)
+            want_rm = (1 - momentum) * rm0.cpu().double() + momentum * mean
+            want_rv = (1 - momentum) * rv0.cpu().double() + momentum * unbiased
+            torch.testing.assert_close(rm.cpu().double(), want_rm, rtol=64 * EPS[dtype], atol=64 * EPS[dtype] * (1 + abs(offset)))
+            torch.testing.assert_close(rv.cpu().double(), want_rv, rtol=1e-4 if dtype == torch.float32 else 1e-9,
+                                       atol=64 * EPS[dtype] * (1 + abs(offset)) ** 2)
+        else:
+            assert torch.equal(rm, rm0) and torch.equal(rv, rv0)
+    pre_relu = stratified_reference(x.cpu(), weight, bias, s, mode, groups, eps, False, *stats)[0]
+    # At the ReLU's kink (a constant band without bias, say) rounding picks the side, and with it
+    # the gradient of the whole band: compared only away from it.
+    if dtype == torch.float64 and not (relu and bool((pre_relu.abs() < 1e-9 * (1 + ratio)).any())):
+        g = torch.randn(y.shape, generator=gen, dtype=torch.float64).to(device)
+        (gx,) = torch.autograd.grad(y, x_in, g)
+        x_ref = x.detach().cpu().requires_grad_()
+        y_ref = stratified_reference(x_ref, weight, bias, s, mode, groups, eps, relu, *stats)[0]
+        (gx_ref,) = torch.autograd.grad(y_ref, x_ref, g.cpu())
+        gtol = 1e-7 * (1 + ratio.max().item()) * (1 + gx_ref.abs().max().item())
+        torch.testing.assert_close(gx.cpu(), gx_ref, rtol=0, atol=gtol)
