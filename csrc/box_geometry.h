@@ -10,6 +10,13 @@
 // coincident edges well conditioned (the area error stays proportional to the rounding error of
 // the distances, never to the box size).
 //
+// The geometry is scale-invariant: when a half side of the pair lies outside [2^-32, 2^32]
+// (fp32; [2^-256, 2^256] in fp64), where products of two lengths could overflow or lose precision
+// as subnormals, the pair is first moved to b's centre and every length divided by 2^k, k the
+// mean of the binary exponents of the pair's smallest and largest half sides. Dividing by a power
+// of two is exact, and every later step is homogeneous in the lengths, so inside that window the
+// result is bit for bit the one computed without it.
+//
 // Every backend compiles this header without floating-point contraction (-ffp-contract=off,
 // nvcc --fmad=false; see setup.py and CMakeLists.txt), so each product and sum rounds as written
 // on the CPU and on CUDA alike; tests/box_reference.py's overlap_as_kernels mirrors it.
@@ -37,6 +44,21 @@ PS_HOST_DEVICE float sin_of(float v) { return sinf(v); }
 PS_HOST_DEVICE double sin_of(double v) { return sin(v); }
 PS_HOST_DEVICE float sqrt_of(float v) { return sqrtf(v); }
 PS_HOST_DEVICE double sqrt_of(double v) { return sqrt(v); }
+PS_HOST_DEVICE float ldexp_of(float v, int e) { return ldexpf(v, e); }
+PS_HOST_DEVICE double ldexp_of(double v, int e) { return ldexp(v, e); }
+PS_HOST_DEVICE int exponent_of(float v) {
+  int e;
+  frexpf(v, &e);
+  return e;
+}
+PS_HOST_DEVICE int exponent_of(double v) {
+  int e;
+  frexp(v, &e);
+  return e;
+}
+// Half sides in [1 / scale_window, scale_window] are used as they are (see rescale).
+PS_HOST_DEVICE float scale_window(float) { return 0x1p32f; }
+PS_HOST_DEVICE double scale_window(double) { return 0x1p256; }
 
 // v - v is 0 for finite v and NaN for +-inf and NaN (valid without fast-math, which we never use).
 template <typename T>
@@ -126,12 +148,35 @@ PS_HOST_DEVICE T intersection_area(const Box<T>& a, const Box<T>& b) {
   return twice > T(0) ? T(0.5) * twice : T(0);
 }
 
+// Rescales a valid pair whose half sides leave the window [1 / w, w]: b's centre becomes the
+// origin and every length (a's offset from b, all half sides) is divided by 2^k, k the mean of the
+// binary exponents of the smallest and largest half side. Overlaps are ratios of areas, so they
+// are unchanged; inside the window nothing is done (and dividing would not change a bit).
+template <typename T>
+PS_HOST_DEVICE void rescale(Box<T>& a, Box<T>& b) {
+  const T lo_a = a.hl < a.hw ? a.hl : a.hw, hi_a = a.hl < a.hw ? a.hw : a.hl;
+  const T lo_b = b.hl < b.hw ? b.hl : b.hw, hi_b = b.hl < b.hw ? b.hw : b.hl;
+  const T lo = lo_a < lo_b ? lo_a : lo_b, hi = hi_a < hi_b ? hi_b : hi_a;
+  const T window = scale_window(T(0));
+  if (lo >= T(1) / window && hi <= window) return;
+  const int k = (exponent_of(lo) + exponent_of(hi)) / 2;
+  a.x = ldexp_of(a.x - b.x, -k);
+  a.y = ldexp_of(a.y - b.y, -k);
+  b.x = T(0);
+  b.y = T(0);
+  a.hl = ldexp_of(a.hl, -k);
+  a.hw = ldexp_of(a.hw, -k);
+  b.hl = ldexp_of(b.hl, -k);
+  b.hw = ldexp_of(b.hw, -k);
+}
+
 // Overlap of a and b: intersection over union, or over the area of a when `over_first` (IoF).
 // Always in [0, 1] and never NaN: invalid boxes (non-finite fields, non-positive sizes) and
 // degenerate unions give 0.
 template <typename T>
-PS_HOST_DEVICE T overlap(const Box<T>& a, const Box<T>& b, bool over_first) {
+PS_HOST_DEVICE T overlap(Box<T> a, Box<T> b, bool over_first) {
   if (!is_valid(a) || !is_valid(b)) return T(0);
+  rescale(a, b);
   const T area_a = T(4) * a.hl * a.hw, area_b = T(4) * b.hl * b.hw;
   T inter = intersection_area(a, b);
   const T smaller = area_a < area_b ? area_a : area_b;

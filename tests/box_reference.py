@@ -219,6 +219,27 @@ def _intersection_as_kernels(a, b) -> float:
     return 0.5 * twice if twice > 0.0 else 0.0
 
 
+def _ldexp(v: float, e: int) -> float:
+    """C's ldexp: +-inf where the result overflows (math.ldexp raises there)."""
+    try:
+        return math.ldexp(v, e)
+    except OverflowError:
+        return math.copysign(math.inf, v)
+
+
+def _rescale_as_kernels(a, b):
+    """geometry::rescale: a pair with a half side outside [2^-256, 2^256], moved to b's centre and
+    with every length divided by 2^k, k the mean exponent of its smallest and largest half side."""
+    sides = (a[2], a[3], b[2], b[3])
+    lo, hi = min(sides), max(sides)
+    if lo >= 2.0**-256 and hi <= 2.0**256:
+        return a, b
+    k = int((math.frexp(lo)[1] + math.frexp(hi)[1]) / 2)  # C++ integer division truncates
+    a = (_ldexp(a[0] - b[0], -k), _ldexp(a[1] - b[1], -k), _ldexp(a[2], -k), _ldexp(a[3], -k), a[4])
+    b = (0.0, 0.0, _ldexp(b[2], -k), _ldexp(b[3], -k), b[4])
+    return a, b
+
+
 def overlap_as_kernels(box_a, box_b, iof: bool = False) -> float:
     """geometry::overlap of two (x, y, l, w, yaw) rows, rounded as the float64 kernels round."""
     a = (box_a[0], box_a[1], 0.5 * box_a[2], 0.5 * box_a[3], box_a[4])
@@ -226,6 +247,7 @@ def overlap_as_kernels(box_a, box_b, iof: bool = False) -> float:
     for x, y, hl, hw, yaw in (a, b):
         if not (all(v - v == 0.0 for v in (x, y, yaw, hl, hw)) and hl > 0.0 and hw > 0.0):
             return 0.0
+    a, b = _rescale_as_kernels(a, b)
     area_a, area_b = 4.0 * a[2] * a[3], 4.0 * b[2] * b[3]
     inter = min(_intersection_as_kernels(a, b), area_a if area_a < area_b else area_b)
     denom = area_a if iof else area_a + area_b - inter

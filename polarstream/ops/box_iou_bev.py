@@ -16,7 +16,9 @@ def box_iou_bev(boxes1: torch.Tensor, boxes2: torch.Tensor, *, aligned: bool = F
 
     ``mode="iou"``: intersection over union; ``mode="iof"``: intersection over the area of the
     ``boxes1`` box. Computed by convex polygon clipping in fp32 (fp64 for fp64 inputs) relative to
-    a box centre, so large coordinates keep their precision. Results lie in [0, 1] and are never
+    a box centre, so large coordinates keep their precision, and scale-invariant: sides anywhere
+    from 1e-37 to 1e37 (fp32, fp16, bf16) or from 1e-300 to 1e300 (fp64) give the overlap of the
+    same boxes at unit size (docs/nms.md, "Size range"). Results lie in [0, 1] and are never
     NaN: a box with a non-finite field or a non-positive l or w has overlap 0 with everything.
     """
     if mode not in ("iou", "iof"):

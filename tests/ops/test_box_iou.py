@@ -188,3 +188,51 @@ def test_cuda_matches_cpu(rng):
         cpu = box_iou_bev(t(a, dtype=dtype), t(b, dtype=dtype))
         gpu = box_iou_bev(t(a, "cuda", dtype), t(b, "cuda", dtype)).cpu()
         torch.testing.assert_close(gpu, cpu, rtol=0, atol=TOL[dtype] / 4)
+
+
+# The documented size range (docs/nms.md, box_iou_bev's docstring): sides of any size in it, aspect
+# ratios up to 100, any yaw and centres up to ten sizes from the origin.
+SIZE_RANGE = {torch.float32: (1e-37, 1e37), torch.float64: (1e-300, 1e300)}
+
+
+def unit_scaled(a, b):
+    """The pairs a[i], b[i] (float64) with all lengths divided by a power of two near a[i]'s size,
+    exactly, so that the float64 reference sees boxes of about unit size."""
+    k = np.frexp(np.maximum(a[:, 2], a[:, 3]))[1][:, None]
+    scaled = []
+    for boxes in (a, b):
+        boxes = boxes.copy()
+        boxes[:, :2] = np.ldexp(boxes[:, :2] - a[:, :2], -k)
+        boxes[:, 2:4] = np.ldexp(boxes[:, 2:4], -k)
+        scaled.append(boxes)
+    return scaled
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@settings(max_examples=40, deadline=None, database=None)
+@given(data=st.data())
+def test_identical_and_shifted_boxes_anywhere_in_the_size_range(device, dtype, data):
+    """Identical boxes have IoU 1 and boxes shifted by a fraction of their size the reference
+    IoU, at every size in the documented range."""
+    lo, hi = SIZE_RANGE[dtype]
+    n = 16
+    floats = lambda a, b: st.lists(st.floats(a, b), min_size=n, max_size=n).map(np.array)
+    length = 10.0 ** data.draw(floats(math.log10(lo), math.log10(hi)))
+    width = np.clip(length * 10.0 ** data.draw(floats(-2, 2)), lo, hi)
+    yaw = data.draw(floats(-2 * math.pi, 2 * math.pi))
+    size = np.maximum(length, width)
+    centre = size[:, None] * data.draw(floats(-10, 10)).reshape(-1, 1) * np.array([[1.0, -0.7]])
+    along, across = data.draw(floats(-1.2, 1.2)) * length, data.draw(floats(-1.2, 1.2)) * width
+    a = np.stack([centre[:, 0], centre[:, 1], length, width, yaw], 1)
+    b = a.copy()
+    b[:, 0] += along * np.cos(yaw) - across * np.sin(yaw)
+    b[:, 1] += along * np.sin(yaw) + across * np.cos(yaw)
+    ta, tb = t(a, device, dtype), t(b, device, dtype)
+    same = box_iou_bev(ta, ta, aligned=True).cpu().double().numpy()
+    np.testing.assert_allclose(same, 1.0, rtol=0, atol=TOL[dtype])
+    got = box_iou_bev(ta, tb, aligned=True).cpu().double().numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):  # the reference's parallel edges
+        expected = ref.overlap_pairs(*unit_scaled(ta.cpu().double().numpy(), tb.cpu().double().numpy()))
+    assert (expected > 0).any()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=TOL[dtype])
