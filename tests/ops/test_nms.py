@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import assume, given, settings, strategies as st
 
 import box_reference as ref
 from devices import DEVICES, requires_cuda
@@ -201,3 +202,119 @@ def test_cuda_matches_cpu_large(rng):
         cpu = nms_bev(boxes, scores, 0.1, lab)
         gpu = nms_bev(boxes.cuda(), scores.cuda(), 0.1, lab.cuda()).cpu()
         assert gpu.tolist() == cpu.tolist()
+
+
+# Property tests: random boxes (duplicates, near-duplicates, zero or negative sizes, NaN / inf
+# fields), scores with ties and special values, optional labels, against the greedy reference.
+
+def mostly(base, specials, weight=4):
+    """Usually a value of `base`, about one time in `weight` one of `specials`."""
+    return st.sampled_from([False] * (weight - 1) + [True]).flatmap(
+        lambda special: st.sampled_from(specials) if special else base)
+
+
+COORD = mostly(st.floats(-3, 3), [0.0, math.nan, math.inf, -math.inf, 1e30], 10)
+SIZE = mostly(st.floats(0.2, 6), [0.0, -1.0, math.nan, math.inf], 8)
+# Extreme sides and aspect ratios, for the rounding reference only (the float64 NumPy reference's
+# tolerances are absolute, which needles of width 1e-30 defeat).
+ANY_SIZE = mostly(st.floats(0.2, 6), [0.0, -1.0, 1e-30, 1e30, 1e-300, 1e300, math.nan, math.inf], 8)
+YAW = mostly(st.floats(-7, 7), [0.0, math.pi / 2, math.pi, -math.pi, math.nan, math.inf], 10)
+SCORE = st.one_of(st.sampled_from([0.25, 0.5, 1.0, 0.0, -0.0, math.nan, math.inf, -math.inf]),
+                  st.floats(-1, 1))
+
+
+@st.composite
+def box_rows(draw, max_size=16, size=SIZE):
+    """[n, 5] rows; later rows may repeat or nudge earlier ones."""
+    rows = []
+    for _ in range(draw(st.one_of(st.integers(0, 3), st.integers(4, max_size)))):
+        kind = draw(st.sampled_from(["fresh", "fresh", "duplicate", "nudged", "nudged"])) if rows else "fresh"
+        if kind == "fresh":
+            rows.append(list(draw(st.tuples(COORD, COORD, size, size, YAW))))
+            continue
+        row = list(draw(st.sampled_from(rows)))
+        if kind == "nudged":
+            row[draw(st.integers(0, 4))] += draw(st.floats(-0.3, 0.3))
+        rows.append(row)
+    return np.array(rows, np.float64).reshape(-1, 5)
+
+
+def seven_dof(rows):
+    """The same boxes as (x, y, z, l, w, h, yaw)."""
+    z = np.linspace(-1, 1, len(rows))[:, None]
+    return np.concatenate([rows[:, :2], z, rows[:, 2:4], z + 2, rows[:, 4:]], 1)
+
+
+@st.composite
+def nms_case(draw, max_size=16, size=SIZE):
+    rows = draw(box_rows(max_size, size))
+    n = len(rows)
+    scores = np.array(draw(st.lists(SCORE, min_size=n, max_size=n)), np.float64)
+    labels = draw(st.one_of(st.none(), st.lists(st.integers(0, 2), min_size=n, max_size=n)))
+    return rows, scores, None if labels is None else np.array(labels, np.int64)
+
+
+THRESHOLD = st.one_of(st.floats(1e-4, 0.3), st.floats(1e-4, 1.0))
+
+
+def pick_threshold(draw, iou, scores, labels):
+    """A threshold in (0, 1], often exactly at the overlap of a higher- with a lower-ranked box
+    (of one label) or one ulp either side of it."""
+    rank = np.empty(len(scores), np.int64)
+    rank[ref.rank_order(scores)] = np.arange(len(scores))
+    candidate = (rank[:, None] < rank[None, :]) & (iou > 0) & (iou < 1)
+    if labels is not None:
+        candidate &= labels[:, None] == labels[None, :]
+    values = np.unique(iou[candidate])
+    if len(values) and draw(st.integers(0, 2)):
+        value = draw(st.sampled_from(values.tolist()))
+        return float(draw(st.sampled_from([np.nextafter(value, 0.0), value, np.nextafter(value, 1.0)])))
+    return draw(THRESHOLD)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=nms_case(size=ANY_SIZE), seven=st.booleans(), int32=st.booleans(),
+       scale=st.sampled_from([1.0, 1.0, 2.0**-900, 2.0**-500, 2.0**500, 2.0**900]), data=st.data())
+def test_float64_nms_equals_greedy_reference(device, case, seven, int32, scale, data):
+    """float64 boxes decide exactly as greedy NMS over the rounding reference's IoUs, thresholds
+    at an IoU or one ulp from it included; scaling the scene by a power of two changes nothing."""
+    rows, scores, labels = case
+    scaled = rows.copy()
+    scaled[:, :4] *= scale
+    iou = ref.iou_matrix_as_kernels(scaled, scaled)
+    threshold = pick_threshold(data.draw, iou, scores, labels)
+    if device == "cuda":  # CUDA's cos / sin may round differently in the last bit
+        assume(ref.unambiguous(iou, threshold, 1e-9))
+    lab = None if labels is None else torch.from_numpy(labels).to(torch.int32 if int32 else torch.int64).to(device)
+    s = torch.from_numpy(scores).to(device)
+
+    def run(r):
+        return nms_bev(torch.from_numpy(seven_dof(r) if seven else r).to(device), s, threshold, lab)
+
+    keep = run(scaled)
+    assert keep.dtype == torch.long and keep.device.type == device
+    assert keep.tolist() == ref.greedy_nms(iou, scores, threshold, labels)
+    lengths, scaled_lengths = rows[:, :4], scaled[:, :4]
+    moved = scaled_lengths[np.isfinite(scaled_lengths) & (scaled_lengths != 0)]
+    if (np.array_equal(np.isfinite(lengths), np.isfinite(scaled_lengths))
+            and np.array_equal(lengths == 0, scaled_lengths == 0)
+            and np.all(np.abs(moved) >= np.finfo(np.float64).tiny)):  # scaled exactly
+        assert keep.tolist() == run(rows).tolist()
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=nms_case(), threshold=THRESHOLD)
+def test_float32_nms_equals_greedy_reference_away_from_the_threshold(device, case, threshold):
+    """float32 boxes against the float64 reference of the rounded boxes, for cases with no IoU
+    within 1e-5 of the threshold (there float32 may decide either way)."""
+    rows, scores, labels = case
+    rows = rows.astype(np.float32).astype(np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN / inf boxes, parallel edges
+        iou = ref.iou_matrix(rows, rows)
+    assume(ref.unambiguous(iou, threshold))
+    boxes = torch.from_numpy(rows).float().to(device)
+    s = torch.from_numpy(scores).float().to(device)
+    keep = nms_bev(boxes, s, threshold, None if labels is None else torch.from_numpy(labels).to(device))
+    assert keep.tolist() == ref.greedy_nms(iou, s.cpu().double().numpy(), threshold, labels)
