@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import assume, given, settings, strategies as st
 
 import box_reference as ref
+from box_strategies import ANY_SIZE, SIZE, THRESHOLD, nms_case, pick_threshold
 from devices import DEVICES, requires_cuda
 from polarstream.ops import StatefulNMS, box_iou_bev, stateful_nms
 
@@ -251,3 +253,70 @@ def test_cuda_matches_cpu(rng):
         gpu = stateful_nms(kb.cuda(), ks.cuda(), kl.cuda(), nb.cuda(), ns.cuda(), nl.cuda(), 0.1, mode, 300)
         for c, g in zip(cpu, gpu):
             assert g.device.type == "cuda" and g.tolist() == c.tolist()
+
+
+# Property tests: one step of random state and candidates (strategies in box_strategies).
+
+def expected_step(iou, scores, labels, k, threshold, mode, cap):
+    """(keep, removed, added) of one step from greedy NMS over the sequence state, then new."""
+    scores = np.array(scores, np.float64)
+    if mode == "fixed":
+        scores[:k] = np.inf
+    keep = ref.greedy_nms(iou, scores, threshold, labels, protected=k if mode == "fixed" else 0)
+    keep = keep if cap is None else keep[:cap]
+    return keep, sorted(set(range(k)) - set(keep)), sorted(i - k for i in keep if i >= k)
+
+
+@st.composite
+def step_case(draw, size):
+    """(rows, scores, labels or None, K): the first K rows are the state."""
+    rows, scores, labels = draw(nms_case(max_size=14, size=size))
+    return rows, scores, labels, draw(st.integers(0, len(rows)))
+
+
+def run_step(rows, scores, labels, k, threshold, mode, cap, dtype, device):
+    b = torch.from_numpy(rows).to(dtype).to(device)
+    s = torch.from_numpy(scores).to(dtype).to(device)
+    lab = None if labels is None else torch.from_numpy(labels).to(device)
+    step = stateful_nms(b[:k], s[:k], None if lab is None else lab[:k], b[k:], s[k:],
+                        None if lab is None else lab[k:], threshold, mode, cap)
+    for t in step:
+        assert t.dtype == torch.long and t.device.type == device
+    return [t.tolist() for t in step]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=step_case(ANY_SIZE), mode=st.sampled_from(["union", "fixed"]),
+       cap=st.one_of(st.none(), st.integers(0, 16)), data=st.data())
+def test_float64_step_equals_greedy_reference(device, case, mode, cap, data):
+    """float64 steps decide exactly as greedy NMS over the rounding reference's IoUs, thresholds
+    at an IoU or one ulp from it included."""
+    rows, scores, labels, k = case
+    iou = ref.iou_matrix_as_kernels(rows, rows)
+    ranked = scores.copy()
+    if mode == "fixed":
+        ranked[:k] = np.inf
+    threshold = pick_threshold(data.draw, iou, ranked, labels)
+    if device == "cuda":  # CUDA's cos / sin may round differently in the last bit
+        assume(ref.unambiguous(iou, threshold, 1e-9))
+    got = run_step(rows, scores, labels, k, threshold, mode, cap, torch.float64, device)
+    assert got == list(expected_step(iou, scores, labels, k, threshold, mode, cap))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=step_case(SIZE), mode=st.sampled_from(["union", "fixed"]),
+       cap=st.one_of(st.none(), st.integers(0, 16)), threshold=THRESHOLD)
+def test_float32_step_equals_greedy_reference_away_from_the_threshold(device, case, mode, cap,
+                                                                      threshold):
+    """float32 steps against the float64 NumPy reference of the rounded boxes, for cases with no
+    IoU within 1e-5 of the threshold."""
+    rows, scores, labels, k = case
+    rows = rows.astype(np.float32).astype(np.float64)
+    scores = scores.astype(np.float32).astype(np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN / inf boxes, parallel edges
+        iou = ref.iou_matrix(rows, rows)
+    assume(ref.unambiguous(iou, threshold))
+    got = run_step(rows, scores, labels, k, threshold, mode, cap, torch.float32, device)
+    assert got == list(expected_step(iou, scores, labels, k, threshold, mode, cap))
