@@ -371,10 +371,12 @@ def test_random_strata_match_reference(device, size, mode, dtype, offset, noise,
     stats = (rm0, rv0) if use_running else (None, None)
     want, ratio, mean, var = stratified_reference(x.cpu(), weight, bias, s, mode, groups, eps, relu,
                                                   *stats)
-    # float32 stores the statistics in float32: x - mean loses eps * |mean| against the std.
+    # float32 stores the statistics in float32: x - mean loses eps * |mean| against the std (CUDA
+    # also accumulates them in float32).
     scale = 1.0 if weight is None else weight.abs().max().item()
     shift = 0.0 if bias is None else bias.abs().max().item()
-    tol = 64 * EPS[dtype] * ((1 + ratio) * scale + shift)
+    ulps = 256 if device == "cuda" and dtype == torch.float32 else 64
+    tol = ulps * EPS[dtype] * ((1 + ratio) * scale + shift)
     err = (y.detach().cpu().double() - want).abs()
     assert bool((err <= tol).all()), f"max error {err.max().item():.3g}, tolerance {tol.min().item():.3g}"
     if const is not None and not use_running:
