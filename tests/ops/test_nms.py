@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import assume, given, settings, strategies as st
 
 import box_reference as ref
+from box_strategies import ANY_SIZE, THRESHOLD, nms_case, pick_threshold, seven_dof
 from devices import DEVICES, requires_cuda
 from polarstream.ops import box_iou_bev, nms_bev, stateful_nms
 
@@ -201,3 +203,54 @@ def test_cuda_matches_cpu_large(rng):
         cpu = nms_bev(boxes, scores, 0.1, lab)
         gpu = nms_bev(boxes.cuda(), scores.cuda(), 0.1, lab.cuda()).cpu()
         assert gpu.tolist() == cpu.tolist()
+
+
+# Property tests against greedy NMS over the reference IoUs (strategies in box_strategies).
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=nms_case(size=ANY_SIZE), seven=st.booleans(), int32=st.booleans(),
+       scale=st.sampled_from([1.0, 1.0, 2.0**-900, 2.0**-500, 2.0**500, 2.0**900]), data=st.data())
+def test_float64_nms_equals_greedy_reference(device, case, seven, int32, scale, data):
+    """float64 boxes decide exactly as greedy NMS over the rounding reference's IoUs, thresholds
+    at an IoU or one ulp from it included; scaling the scene by a power of two changes nothing."""
+    rows, scores, labels = case
+    scaled = rows.copy()
+    with np.errstate(over="ignore", under="ignore"):  # 1e300 sides scaled up: inf, as intended
+        scaled[:, :4] *= scale
+    iou = ref.iou_matrix_as_kernels(scaled, scaled)
+    threshold = pick_threshold(data.draw, iou, scores, labels)
+    if device == "cuda":  # CUDA's cos / sin may round differently in the last bit
+        assume(ref.unambiguous(iou, threshold, 1e-9))
+    lab = None if labels is None else torch.from_numpy(labels).to(torch.int32 if int32 else torch.int64).to(device)
+    s = torch.from_numpy(scores).to(device)
+
+    def run(r):
+        return nms_bev(torch.from_numpy(seven_dof(r) if seven else r).to(device), s, threshold, lab)
+
+    keep = run(scaled)
+    assert keep.dtype == torch.long and keep.device.type == device
+    assert keep.tolist() == ref.greedy_nms(iou, scores, threshold, labels)
+    lengths, scaled_lengths = rows[:, :4], scaled[:, :4]
+    moved = scaled_lengths[np.isfinite(scaled_lengths) & (scaled_lengths != 0)]
+    if (np.array_equal(np.isfinite(lengths), np.isfinite(scaled_lengths))
+            and np.array_equal(lengths == 0, scaled_lengths == 0)
+            and np.all(np.abs(moved) >= np.finfo(np.float64).tiny)):  # scaled exactly
+        assert keep.tolist() == run(rows).tolist()
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(case=nms_case(), threshold=THRESHOLD)
+def test_float32_nms_equals_greedy_reference_away_from_the_threshold(device, case, threshold):
+    """float32 boxes against the float64 reference of the rounded boxes, for cases with no IoU
+    within 1e-5 of the threshold (there float32 may decide either way)."""
+    rows, scores, labels = case
+    rows = rows.astype(np.float32).astype(np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN / inf boxes, parallel edges
+        iou = ref.iou_matrix(rows, rows)
+    assume(ref.unambiguous(iou, threshold))
+    boxes = torch.from_numpy(rows).float().to(device)
+    s = torch.from_numpy(scores).float().to(device)
+    keep = nms_bev(boxes, s, threshold, None if labels is None else torch.from_numpy(labels).to(device))
+    assert keep.tolist() == ref.greedy_nms(iou, s.cpu().double().numpy(), threshold, labels)
