@@ -74,6 +74,7 @@ MEMORIES: Dict[MemoryMode, Memory] = {
         SweepMemoryState.for_config),
 }
 
+
 class Network(NamedTuple):
     """``build(num_sectors, context)``: the config; ``context``: the default context mode (none:
     the network has no context padding); ``small``: the name of its narrow version."""
