@@ -12,18 +12,20 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor order, Tensor offsets)");
   m.def(
       "pillar_index_bounded(Tensor points, Tensor? batch, bool polar, float[] low, float[] high, "
-      "int[] shape, float azimuth_offset, int batch_size, int max_pillars) -> (Tensor coords, "
+      "int[] shape, float azimuth_offset, int batch_size, SymInt max_pillars) -> (Tensor coords, "
       "Tensor inverse, Tensor counts, Tensor order, Tensor offsets, Tensor stats)");
   m.def("pillar_segments(Tensor inverse, SymInt num_pillars) -> (Tensor order, Tensor offsets)");
-  m.def("segment_max(Tensor feats, Tensor order, Tensor offsets) -> (Tensor out, Tensor argmax)");
-  m.def("segment_sum(Tensor feats, Tensor order, Tensor offsets) -> Tensor");
+  m.def(
+      "segment_max(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> (Tensor out, "
+      "Tensor argmax)");
+  m.def("segment_sum(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> Tensor");
   m.def(
       "pillar_decorations(Tensor points, Tensor inverse, Tensor coords, Tensor order, "
       "Tensor offsets, bool polar, float[] low, float[] high, int[] shape, "
-      "float azimuth_offset) -> Tensor");
+      "float azimuth_offset, bool check=True) -> Tensor");
   m.def(
       "scatter_to_canvas(Tensor pillar_feats, Tensor coords, SymInt batch_size, SymInt height, "
-      "SymInt width, bool channels_last) -> Tensor");
+      "SymInt width, bool channels_last, bool check=True) -> Tensor");
 
   // Native ops II: context-padded edge gather and range-stratified normalization.
   m.def("context_pad(Tensor x, Tensor? trailing, Tensor? leading, int pad_rows, int pad_cols) -> Tensor");

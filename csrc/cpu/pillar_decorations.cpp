@@ -8,6 +8,7 @@
 
 #include "../decorations.h"
 #include "../host/pillar_decorations.h"
+#include "../segments.h"
 
 namespace polarstream {
 namespace {
@@ -19,6 +20,7 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
   const int64_t n = points.size(0);
   const int64_t m = offsets.size(0) - 1;
   const int64_t num_extra = points.size(1) - 3;
+  const int64_t total = order.size(0);
   auto p = points.accessor<scalar_t, 2>();
   const int64_t* inv = inverse.data_ptr<int64_t>();
   const int64_t* ord = order.data_ptr<int64_t>();
@@ -29,19 +31,21 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
   at::parallel_for(0, m, 512, [&](int64_t begin, int64_t end) {
     for (int64_t q = begin; q < end; ++q) {
       double s[kPillarStats] = {0, 0, 0, 0, 0};
-      for (int64_t j = off[q]; j < off[q + 1]; ++j) {
-        const double x = static_cast<double>(p[ord[j]][0]);
-        const double y = static_cast<double>(p[ord[j]][1]);
+      const SegmentRange seg = segment_range(off, q, total, n);
+      for (int64_t j = seg.begin; j < seg.end; ++j) {
+        const int64_t i = segment_point(ord, j, n);
+        const double x = static_cast<double>(p[i][0]);
+        const double y = static_cast<double>(p[i][1]);
         double r, theta;
         polar_of(g, x, y, &r, &theta);
         s[0] += x;
         s[1] += y;
-        s[2] += static_cast<double>(p[ord[j]][2]);
+        s[2] += static_cast<double>(p[i][2]);
         s[3] += r;
         s[4] += theta;
       }
       // An empty pillar's mean is 0, as on CUDA.
-      const double count = static_cast<double>(std::max<int64_t>(off[q + 1] - off[q], 1));
+      const double count = static_cast<double>(std::max<int64_t>(seg.end - seg.begin, 1));
       for (int k = 0; k < kPillarStats; ++k) mean[q * kPillarStats + k] = s[k] / count;
     }
   });
@@ -53,10 +57,11 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
       scalar_t* row = o + i * width;
       for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[i][3 + e];
       const int64_t q = inv[i];
+      const bool valid = is_pillar(q, m);
       write_decorations<scalar_t>(
           g, static_cast<double>(p[i][0]), static_cast<double>(p[i][1]),
-          static_cast<double>(p[i][2]), q >= 0 ? &mean[q * kPillarStats] : nullptr,
-          q >= 0 ? crd[3 * q + 1] : 0, q >= 0 ? crd[3 * q + 2] : 0, row, row + 5 + num_extra);
+          static_cast<double>(p[i][2]), valid ? &mean[q * kPillarStats] : nullptr,
+          valid ? crd[3 * q + 1] : 0, valid ? crd[3 * q + 2] : 0, row, row + 5 + num_extra);
     }
   });
 }

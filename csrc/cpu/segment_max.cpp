@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "../host/segment_max.h"
+#include "../segments.h"
 
 namespace polarstream {
 namespace {
@@ -26,6 +27,7 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
   using pos_t = position_t<acc_t>;
   const int64_t m = offsets.size(0) - 1;
   const int64_t c = feats.size(1);
+  const int64_t n = feats.size(0), total = order.size(0);
   const scalar_t* f = feats.data_ptr<scalar_t>();
   const int64_t* ord = order.data_ptr<int64_t>();
   const int64_t* off = offsets.data_ptr<int64_t>();
@@ -40,19 +42,20 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
     for (int64_t p = begin; p < end; ++p) {
       scalar_t* orow = o + p * c;
       int64_t* arow = a + p * c;
-      const int64_t start = off[p], count = off[p + 1] - off[p];
+      const SegmentRange seg = segment_range(off, p, total, n);
+      const int64_t start = seg.begin, count = seg.end - seg.begin;
       if (count == 0) {
         std::fill(orow, orow + c, scalar_t(0));
         std::fill(arow, arow + c, int64_t(-1));
         continue;
       }
-      const scalar_t* first = f + ord[start] * c;
+      const scalar_t* first = f + segment_point(ord, start, n) * c;
       for (int64_t k = 0; k < c; ++k) {
         best[k] = static_cast<acc_t>(first[k]);
         pos[k] = 0;
       }
       for (int64_t j = 1; j < count; ++j) {
-        const scalar_t* __restrict__ frow = f + ord[start + j] * c;
+        const scalar_t* __restrict__ frow = f + segment_point(ord, start + j, n) * c;
         const pos_t here = static_cast<pos_t>(j);
         // Branch-free so that the compiler can vectorise the channel loop. !(v <= best) holds
         // for v > best and for a NaN v; a NaN best (best != best) is never replaced.
@@ -65,7 +68,7 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
       }
       for (int64_t k = 0; k < c; ++k) {
         orow[k] = static_cast<scalar_t>(best[k]);
-        arow[k] = ord[start + pos[k]];
+        arow[k] = segment_point(ord, start + pos[k], n);
       }
     }
   });

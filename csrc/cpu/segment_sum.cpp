@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "../host/segment_sum.h"
+#include "../segments.h"
 
 namespace polarstream {
 namespace {
@@ -18,6 +19,7 @@ void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t m = offsets.size(0) - 1;
   const int64_t c = feats.size(1);
+  const int64_t n = feats.size(0), total = order.size(0);
   const scalar_t* f = feats.data_ptr<scalar_t>();
   const int64_t* ord = order.data_ptr<int64_t>();
   const int64_t* off = offsets.data_ptr<int64_t>();
@@ -26,8 +28,9 @@ void segment_sum_kernel(const at::Tensor& feats, const at::Tensor& order,
     std::vector<acc_t> acc(c);
     for (int64_t p = begin; p < end; ++p) {
       std::fill(acc.begin(), acc.end(), acc_t(0));
-      for (int64_t j = off[p]; j < off[p + 1]; ++j) {
-        const scalar_t* frow = f + ord[j] * c;
+      const SegmentRange seg = segment_range(off, p, total, n);
+      for (int64_t j = seg.begin; j < seg.end; ++j) {
+        const scalar_t* frow = f + segment_point(ord, j, n) * c;
         for (int64_t k = 0; k < c; ++k) acc[k] += static_cast<acc_t>(frow[k]);
       }
       for (int64_t k = 0; k < c; ++k) o[p * c + k] = static_cast<scalar_t>(acc[k]);

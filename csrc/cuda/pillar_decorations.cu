@@ -6,6 +6,7 @@
 
 #include "../decorations.h"
 #include "../host/pillar_decorations.h"
+#include "../segments.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -14,13 +15,15 @@ namespace {
 template <typename scalar_t>
 __global__ void pillar_means_kernel(const scalar_t* __restrict__ points, int64_t stride0,
                                     int64_t stride1, const int64_t* __restrict__ order,
-                                    const int64_t* __restrict__ offsets, int64_t m, GridSpec g,
+                                    const int64_t* __restrict__ offsets, int64_t m,
+                                    int64_t total, int64_t n, GridSpec g,
                                     double* __restrict__ mean) {
   PS_CUDA_LOOP(q, m) {
     double s[kPillarStats] = {0, 0, 0, 0, 0};
-    const int64_t count = offsets[q + 1] - offsets[q];
-    for (int64_t j = offsets[q]; j < offsets[q + 1]; ++j) {
-      const int64_t i = order[j];
+    const SegmentRange seg = segment_range(offsets, q, total, n);
+    const int64_t count = seg.end - seg.begin;
+    for (int64_t j = seg.begin; j < seg.end; ++j) {
+      const int64_t i = segment_point(order, j, n);
       const scalar_t* p = points + i * stride0;
       const double x = static_cast<double>(p[0]);
       const double y = static_cast<double>(p[stride1]);
@@ -41,7 +44,7 @@ __global__ void pillar_means_kernel(const scalar_t* __restrict__ points, int64_t
 template <typename scalar_t>
 __global__ void point_decorations_kernel(const scalar_t* __restrict__ points, int64_t stride0,
                                          int64_t stride1, int64_t n, int64_t num_extra,
-                                         const int64_t* __restrict__ inverse,
+                                         const int64_t* __restrict__ inverse, int64_t m,
                                          const int32_t* __restrict__ coords,
                                          const double* __restrict__ mean, GridSpec g,
                                          scalar_t* __restrict__ out) {
@@ -51,7 +54,7 @@ __global__ void point_decorations_kernel(const scalar_t* __restrict__ points, in
     scalar_t* row = out + i * width;
     for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[(3 + e) * stride1];
     const int64_t q = inverse[i];
-    const bool valid = q >= 0;
+    const bool valid = is_pillar(q, m);
     write_decorations<scalar_t>(g, static_cast<double>(p[0]), static_cast<double>(p[stride1]),
                                 static_cast<double>(p[2 * stride1]),
                                 valid ? mean + q * kPillarStats : nullptr,
@@ -74,13 +77,13 @@ void pillar_decorations_cuda(const GridSpec& g, const at::Tensor& points,
     if (m > 0) {
       pillar_means_kernel<scalar_t><<<blocks_for(m), kThreads, 0, stream>>>(
           points.data_ptr<scalar_t>(), points.stride(0), points.stride(1),
-          order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), m, g,
+          order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), m, order.size(0), n, g,
           mean.data_ptr<double>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
     }
     point_decorations_kernel<scalar_t><<<blocks_for(n), kThreads, 0, stream>>>(
         points.data_ptr<scalar_t>(), points.stride(0), points.stride(1), n, points.size(1) - 3,
-        inverse.data_ptr<int64_t>(), coords.data_ptr<int32_t>(), mean.data_ptr<double>(), g,
+        inverse.data_ptr<int64_t>(), m, coords.data_ptr<int32_t>(), mean.data_ptr<double>(), g,
         out.data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });

@@ -5,6 +5,7 @@
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
+#include "../canvas.h"
 #include "../host/scatter_to_canvas.h"
 #include "cuda_utils.cuh"
 
@@ -15,7 +16,7 @@ constexpr int kTile = 32;
 constexpr int kTileRows = 8;
 
 struct CanvasShape {
-  int64_t channels, height, width;
+  int64_t batch, channels, height, width;
 };
 
 template <typename scalar_t>
@@ -33,6 +34,7 @@ __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
   const int64_t p = pillar0 + threadIdx.x;
   if (p >= m) return;
   const int32_t* q = coords + 3 * p;
+  if (!cell_inside(q, s.batch, s.height, s.width)) return;
   for (int r = threadIdx.y; r < kTile; r += kTileRows) {
     const int64_t c = channel0 + r;
     if (c < s.channels) {
@@ -48,6 +50,7 @@ __global__ void scatter_nhwc_kernel(const scalar_t* __restrict__ feats,
   PS_CUDA_LOOP(i, m * s.channels) {
     const int64_t p = i / s.channels, c = i % s.channels;
     const int32_t* q = coords + 3 * p;
+    if (!cell_inside(q, s.batch, s.height, s.width)) continue;
     canvas[((q[0] * s.height + q[1]) * s.width + q[2]) * s.channels + c] = feats[i];
   }
 }
@@ -59,7 +62,7 @@ void scatter_to_canvas_cuda(const at::Tensor& feats, const at::Tensor& coords,
   // Where both layouts coincide (C == 1 or H * W == 1) either kernel writes the same addresses.
   const bool channels_last = canvas.is_contiguous(at::MemoryFormat::ChannelsLast);
   if (m == 0 || c == 0) return;
-  const CanvasShape s{c, canvas.size(2), canvas.size(3)};
+  const CanvasShape s{canvas.size(0), c, canvas.size(2), canvas.size(3)};
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
                                   "scatter_to_canvas", [&] {
     if (channels_last) {

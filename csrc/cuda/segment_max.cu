@@ -38,7 +38,7 @@ struct MaxReducer {
 void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order,
                       const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_max", [&] {
-    launch_segment_reduce(feats.data_ptr<scalar_t>(), order, offsets, feats.size(1),
+    launch_segment_reduce(feats.data_ptr<scalar_t>(), feats.size(0), order, offsets, feats.size(1),
                           MaxReducer<scalar_t>{out.data_ptr<scalar_t>(), argmax.data_ptr<int64_t>()});
   });
 }

@@ -2,12 +2,13 @@
 //
 // Warp w reduces pillar w: lane l handles channels l, l + 32, ... (kSlots per pass, coalesced
 // row reads), visiting the pillar's points in ascending index, so results are deterministic and
-// equal to the CPU kernels' (same order, same accumulation type). The host function has checked
-// the segments (check_segment_values), so every read is in bounds.
+// equal to the CPU kernels' (same order, same accumulation type). The segments are read through
+// csrc/segments.h, so every read is in bounds whether or not the host checked them.
 #pragma once
 
 #include <ATen/OpMathType.h>
 
+#include "../segments.h"
 #include "cuda_utils.cuh"
 
 namespace polarstream {
@@ -21,20 +22,20 @@ template <typename Reducer, typename scalar_t>
 __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
                                       const int64_t* __restrict__ order,
                                       const int64_t* __restrict__ offsets, int64_t num_pillars,
-                                      int64_t channels, Reducer reducer) {
+                                      int64_t total, int64_t num_points, int64_t channels,
+                                      Reducer reducer) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t pillar = (static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x) / 32;
   const int lane = threadIdx.x % 32;
   if (pillar >= num_pillars) return;
-  const int64_t start = offsets[pillar];
-  const int64_t end = offsets[pillar + 1];
+  const SegmentRange seg = segment_range(offsets, pillar, total, num_points);
   for (int64_t c0 = 0; c0 < channels; c0 += 32 * kSlots) {
     typename Reducer::State state[kSlots];
 #pragma unroll
     for (int k = 0; k < kSlots; ++k) reducer.init(state[k]);
 #pragma unroll 4
-    for (int64_t j = start; j < end; ++j) {
-      const int64_t point = order[j];
+    for (int64_t j = seg.begin; j < seg.end; ++j) {
+      const int64_t point = segment_point(order, j, num_points);
       const scalar_t* row = feats + point * channels;
 #pragma unroll
       for (int k = 0; k < kSlots; ++k) {
@@ -51,7 +52,7 @@ __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
 }
 
 template <typename Reducer, typename scalar_t>
-void launch_segment_reduce(const scalar_t* feats, const at::Tensor& order,
+void launch_segment_reduce(const scalar_t* feats, int64_t num_points, const at::Tensor& order,
                            const at::Tensor& offsets, int64_t channels, const Reducer& reducer) {
   const int64_t num_pillars = offsets.size(0) - 1;
   if (num_pillars == 0 || channels == 0) return;
@@ -59,8 +60,8 @@ void launch_segment_reduce(const scalar_t* feats, const at::Tensor& order,
   TORCH_CHECK(blocks < (int64_t(1) << 31), "too many pillars");
   segment_reduce_kernel<Reducer, scalar_t>
       <<<static_cast<unsigned int>(blocks), kThreads, 0, c10::cuda::getCurrentCUDAStream()>>>(
-          feats, order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), num_pillars, channels,
-          reducer);
+          feats, order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), num_pillars,
+          order.size(0), num_points, channels, reducer);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 

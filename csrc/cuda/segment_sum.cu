@@ -24,7 +24,7 @@ struct SumReducer {
 void segment_sum_cuda(const at::Tensor& feats, const at::Tensor& order,
                       const at::Tensor& offsets, at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_sum", [&] {
-    launch_segment_reduce(feats.data_ptr<scalar_t>(), order, offsets, feats.size(1),
+    launch_segment_reduce(feats.data_ptr<scalar_t>(), feats.size(0), order, offsets, feats.size(1),
                           SumReducer<scalar_t>{out.data_ptr<scalar_t>()});
   });
 }

@@ -1,6 +1,7 @@
 #include "checks.h"
 
 #include <ATen/ops/aminmax.h>
+#include <ATen/ops/arange.h>
 #include <ATen/ops/full.h>
 #include <ATen/ops/stack.h>
 #include <ATen/ops/zeros.h>
@@ -8,6 +9,7 @@
 #include <c10/util/safe_numerics.h>
 
 #include <cmath>
+#include <limits>
 #include <tuple>
 #include <vector>
 
@@ -49,25 +51,40 @@ void check_segments(const at::Tensor& order, const at::Tensor& offsets) {
 void check_segment_values(const at::Tensor& order, const at::Tensor& offsets, int64_t num_points,
                           const at::Tensor& inverse) {
   const int64_t m = offsets.size(0) - 1, total = order.size(0);
-  const at::Tensor zero = at::zeros({}, offsets.options());
-  const at::Tensor minus_one = at::full({}, -1, offsets.options());
-  // 0: first offset, 1: last offset, 2: smallest step, 3-4: order range, 5-6: inverse range.
+  const at::TensorOptions long_options = offsets.options();
+  const at::Tensor zero = at::zeros({}, long_options);
+  const at::Tensor minus_one = at::full({}, -1, long_options);
+  const at::Tensor largest = at::full({}, std::numeric_limits<int64_t>::max(), long_options);
+  // 0: first offset, 1: last offset, 2: smallest step, 3-4: range of the order entries inside
+  // the segments, 5-6: inverse range.
   std::vector<at::Tensor> values = {offsets[0], offsets[m],
                                     m > 0 ? offsets.slice(0, 1).sub(offsets.slice(0, 0, m)).min()
                                           : zero};
-  for (const at::Tensor* t : {&order, &inverse}) {
-    const bool empty = !t->defined() || t->numel() == 0;
-    const auto [lo, hi] = empty ? std::make_tuple(zero, minus_one) : at::aminmax(t->to(at::kLong));
+  if (total == 0) {
+    values.push_back(largest);
+    values.push_back(minus_one);
+  } else {
+    const at::Tensor outside = at::arange(total, long_options).ge(offsets[m]);
+    values.push_back(order.masked_fill(outside, std::numeric_limits<int64_t>::max()).min());
+    values.push_back(order.masked_fill(outside, -1).max());
+  }
+  if (!inverse.defined() || inverse.numel() == 0) {
+    values.push_back(zero);
+    values.push_back(minus_one);
+  } else {
+    const auto [lo, hi] = at::aminmax(inverse.to(at::kLong));
     values.push_back(lo);
     values.push_back(hi);
   }
   const at::Tensor host = at::stack(values).cpu();
   const int64_t* v = host.data_ptr<int64_t>();
-  TORCH_CHECK(v[0] == 0 && v[1] == total, "offsets must start at 0 and end at order.size(0) = ",
-              total, ", got ", v[0], " and ", v[1]);
+  TORCH_CHECK(v[0] == 0 && v[1] <= total,
+              "offsets must start at 0 and end at most at order.size(0) = ", total, ", got ", v[0],
+              " and ", v[1]);
   TORCH_CHECK(v[2] >= 0, "offsets must be non-decreasing");
-  TORCH_CHECK(v[3] >= 0 && v[4] < num_points, "order entries must be point indices in [0, ",
-              num_points, "), got ", v[3] < 0 ? v[3] : v[4]);
+  TORCH_CHECK(v[3] >= 0 && v[4] < num_points,
+              "the order entries of the segments must be point indices in [0, ", num_points,
+              "), got ", v[3] < 0 ? v[3] : v[4]);
   TORCH_CHECK(v[5] >= -1 && v[6] < m, "inverse must be -1 or in [0, ", m, "), got ",
               v[5] < -1 ? v[5] : v[6]);
 }

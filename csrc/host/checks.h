@@ -23,9 +23,10 @@ void check_same_device(const at::Tensor& a, const char* a_name, const at::Tensor
 // Shapes and dtypes of the CSR pillar segments (order [P], offsets [M + 1], int64).
 void check_segments(const at::Tensor& order, const at::Tensor& offsets);
 
-// Values of the segments, checked on any device with one read-back (so that no kernel reads out
-// of bounds): offsets start at 0, end at order.size(0) and never decrease, order holds point
-// indices in [0, num_points) and inverse, when defined, -1 or pillar indices in [0, M).
+// Values of the segments, checked on any device with one read-back: offsets start at 0, end at
+// most at order.size(0) and never decrease; the order entries inside the segments (positions
+// before offsets[M]) are point indices in [0, num_points), the entries after them are not read;
+// inverse, when defined, holds -1 or pillar indices in [0, M).
 void check_segment_values(const at::Tensor& order, const at::Tensor& offsets, int64_t num_points,
                           const at::Tensor& inverse = at::Tensor());
 

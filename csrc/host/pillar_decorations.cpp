@@ -39,11 +39,11 @@ at::Tensor pillar_decorations(PillarDecorationsKernel kernel, const at::Tensor& 
                               const at::Tensor& inverse, const at::Tensor& coords,
                               const at::Tensor& order, const at::Tensor& offsets, bool polar,
                               c10::ArrayRef<double> low, c10::ArrayRef<double> high,
-                              c10::IntArrayRef shape, double azimuth_offset) {
+                              c10::IntArrayRef shape, double azimuth_offset, bool check) {
   check_decoration_args(points, inverse, coords, order, offsets, polar, azimuth_offset);
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   const c10::DeviceGuard guard(points.device());
-  check_segment_values(order, offsets, points.size(0), inverse);
+  if (check) check_segment_values(order, offsets, points.size(0), inverse);
   at::Tensor out = at::empty({points.size(0), points.size(1) + 11}, points.options());
   kernel(g, points, inverse.to(at::kLong).contiguous(), coords.to(at::kInt).contiguous(),
          order.contiguous(), offsets.contiguous(), out);

@@ -11,8 +11,8 @@
 namespace polarstream {
 
 // Writes the decorations of every point to out [N, 14 + E] (contiguous). inverse [N] is int64,
-// coords [M, 3] int32, order and offsets int64; all contiguous, with values checked by
-// check_segment_values.
+// coords [M, 3] int32, order and offsets int64; all contiguous. The kernels read the segments
+// through csrc/segments.h and treat an inverse entry outside [0, M) as a dropped point.
 using PillarDecorationsKernel = void (*)(const GridSpec& g, const at::Tensor& points,
                                          const at::Tensor& inverse, const at::Tensor& coords,
                                          const at::Tensor& order, const at::Tensor& offsets,
@@ -22,6 +22,6 @@ at::Tensor pillar_decorations(PillarDecorationsKernel kernel, const at::Tensor& 
                               const at::Tensor& inverse, const at::Tensor& coords,
                               const at::Tensor& order, const at::Tensor& offsets, bool polar,
                               c10::ArrayRef<double> low, c10::ArrayRef<double> high,
-                              c10::IntArrayRef shape, double azimuth_offset);
+                              c10::IntArrayRef shape, double azimuth_offset, bool check);
 
 }  // namespace polarstream

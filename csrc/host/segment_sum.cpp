@@ -1,4 +1,5 @@
-// Host function of polarstream::segment_sum: checks (segment values included) and the sums.
+// Host function of polarstream::segment_sum: checks (segment values too, unless check is false)
+// and the sums.
 #include "segment_sum.h"
 
 #include <ATen/ops/empty.h>
@@ -9,10 +10,10 @@
 namespace polarstream {
 
 at::Tensor segment_sum(SegmentSumKernel kernel, const at::Tensor& feats_in, const at::Tensor& order,
-                       const at::Tensor& offsets) {
+                       const at::Tensor& offsets, bool check) {
   check_segment_reduce_args(feats_in, order, offsets);
   const c10::DeviceGuard guard(feats_in.device());
-  check_segment_values(order, offsets, feats_in.size(0));
+  if (check) check_segment_values(order, offsets, feats_in.size(0));
   const at::Tensor feats = feats_in.contiguous();
   at::Tensor out = at::empty({offsets.size(0) - 1, feats.size(1)}, feats.options());
   kernel(feats, order.contiguous(), offsets.contiguous(), out);

@@ -10,7 +10,7 @@ Checkpoints store ``ModelConfig.to_dict()``; ``ModelConfig.from_dict`` rebuilds 
 
 import enum
 from dataclasses import asdict, dataclass, field, replace
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 from polarstream.data.sectors import SECTOR_COUNTS
 from polarstream.models.cartesian_sectors import cartesian_sector_grid
@@ -51,12 +51,24 @@ class PanopticFusion(str, enum.Enum):
 @dataclass(frozen=True)
 class PillarConfig:
     """The pillar net: ``name`` picks its factory (:data:`polarstream.models.registry.PILLAR_NETS`);
-    the pillar feature net is Linear(16->c0)+BN+ReLU, max, concat, Linear(2*c0->c1)+BN+ReLU, max."""
+    the pillar feature net is Linear(16->c0)+BN+ReLU, max, concat, Linear(2*c0->c1)+BN+ReLU, max.
+
+    ``max_pillars``: the most pillars the inference form keeps per call (sector or batch); the
+    pillars after them in (batch, row, col) order are dropped with their points, and the
+    streaming runtime reports how many. None keeps every occupied cell. Training keeps all."""
 
     name: str = "pfn"
     channels: Tuple[int, int] = (32, 128)
     norm_eps: float = 1e-3
     norm_momentum: float = 0.01
+    max_pillars: Optional[int] = None
+
+    def __post_init__(self):
+        if self.max_pillars is not None and (isinstance(self.max_pillars, bool)
+                                             or not isinstance(self.max_pillars, int)
+                                             or self.max_pillars < 1):
+            raise ValueError(f"pillars.max_pillars must be a positive integer or None, got "
+                             f"{self.max_pillars!r}")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ def dynamic_scatter(
     num_pillars: int,
     reduce: str = "max",
     segments: Optional[PillarSegments] = None,
+    check: bool = True,
 ) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]:
     """Reduces ``feats [N, C]`` into ``[num_pillars, C]`` by ``inverse [N]``; -1 rows are ignored.
 
@@ -32,10 +33,15 @@ def dynamic_scatter(
     attaining the max (-1 for an empty pillar, whose output is 0); its gradient goes to that point.
     reduce="mean" / "sum" return ``out``; the gradient of mean is divided by the pillar's count.
     NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
-    ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`)
-    skips recomputing the CSR form of ``inverse``; it must describe the same map. Malformed
-    segments (offsets not from 0 to ``len(order)``, decreasing, or order entries outside
-    ``[0, N)``) raise an error on every backend (a read-back of a few values on CUDA).
+    ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`
+    or :func:`pillar_index_bounded`) skips recomputing the CSR form of ``inverse``; it must
+    describe the same map. Segments may end before ``order`` does (the entries after
+    ``offsets[-1]`` are not read), so the fixed-size form of the bounded index serves as is.
+    Malformed segments (offsets not starting at 0, ending after ``len(order)`` or decreasing, or
+    an entry inside a segment outside ``[0, N)``) raise an error on every backend: a read-back of
+    a few values on CUDA. ``check=False`` skips that check and its synchronisation, for segments
+    that are well formed by construction; the kernels then clamp every index they read, so a
+    malformed value never reads out of bounds, but its result is unspecified.
     Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types, and a mean
     divides in fp32 before it rounds back (a half-type sum may overflow where the mean does not).
     """
@@ -47,12 +53,12 @@ def dynamic_scatter(
     if segments is None:
         segments = pillar_segments(inverse, num_pillars)
     if reduce == "max":
-        return ops.segment_max(feats, segments.order, segments.offsets)
+        return ops.segment_max(feats, segments.order, segments.offsets, check)
     if reduce == "sum":
-        return ops.segment_sum(feats, segments.order, segments.offsets)
+        return ops.segment_sum(feats, segments.order, segments.offsets, check)
     # A half-type sum of many points overflows before the division: sum and divide in fp32.
     wide = feats.to(torch.promote_types(feats.dtype, torch.float32))
-    out = ops.segment_sum(wide, segments.order, segments.offsets)
+    out = ops.segment_sum(wide, segments.order, segments.offsets, check)
     counts = segments.offsets.diff().clamp(min=1).to(out.dtype)
     return (out / counts.unsqueeze(1)).to(feats.dtype)
 
@@ -65,18 +71,18 @@ def _(inverse, num_pillars):
 
 
 @torch.library.register_fake("polarstream::segment_max")
-def _(feats, order, offsets):
+def _(feats, order, offsets, check=True):
     shape = (offsets.shape[0] - 1, feats.shape[1])
     return feats.new_empty(shape), feats.new_empty(shape, dtype=torch.long)
 
 
 @torch.library.register_fake("polarstream::segment_sum")
-def _(feats, order, offsets):
+def _(feats, order, offsets, check=True):
     return feats.new_empty((offsets.shape[0] - 1, feats.shape[1]))
 
 
 def _save_num_points(ctx, inputs, output):
-    feats, order, offsets = inputs
+    feats, order, offsets = inputs[:3]
     ctx.num_points = feats.shape[0]
     if isinstance(output, tuple):
         ctx.save_for_backward(output[1])
@@ -88,14 +94,29 @@ def _segment_max_backward(ctx, grad_out, _grad_argmax):
     (argmax,) = ctx.saved_tensors
     grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
     hit = argmax >= 0
-    return grad.scatter_add(0, argmax.clamp(min=0), grad_out * hit), None, None
+    return grad.scatter_add(0, argmax.clamp(min=0), grad_out * hit), None, None, None
+
+
+def segment_positions(order: torch.Tensor, offsets: torch.Tensor, num_points: int):
+    """``(pillar [L], point [L], inside [L])`` of each position of ``order [L]``: its segment (M
+    after the last one), its point clamped into ``[0, num_points)``, and whether it is a point of
+    a segment. Static shapes, no synchronisation."""
+    positions = torch.arange(order.shape[0], device=order.device)
+    pillar = torch.searchsorted(offsets[1:], positions, right=True)
+    inside = (positions >= offsets[0]) & (pillar < offsets.shape[0] - 1)
+    inside = inside & (order >= 0) & (order < num_points)
+    return pillar, order.clamp(0, max(num_points - 1, 0)), inside
 
 
 def _segment_sum_backward(ctx, grad_out):
     order, offsets = ctx.saved_tensors
-    per_point = grad_out.repeat_interleave(offsets.diff(), dim=0, output_size=order.shape[0])
     grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
-    return grad.index_copy(0, order, per_point), None, None
+    if ctx.num_points == 0 or order.shape[0] == 0:
+        return grad, None, None, None
+    pillar, point, inside = segment_positions(order, offsets, ctx.num_points)
+    padded = torch.cat((grad_out, grad_out.new_zeros((1, grad_out.shape[1]))))
+    per_position = padded.index_select(0, pillar).where(inside.unsqueeze(1), 0)
+    return grad.index_add(0, point, per_position), None, None, None
 
 
 torch.library.register_autograd("polarstream::segment_max", _segment_max_backward,

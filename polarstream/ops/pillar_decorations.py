@@ -1,10 +1,13 @@
 """``pillar_decorations``: the pillar feature net's per-point inputs in one fused call."""
 
+from typing import Union
+
 import torch
 
 from polarstream.ops._library import ops
 from polarstream.ops.grids import Grid
 from polarstream.ops.pillar_index import PillarIndex
+from polarstream.ops.pillar_index_bounded import BoundedPillarIndex
 
 # Channel layout of the output for points (x, y, z, extra...) with E extra columns.
 RAW_CHANNELS = ("r", "theta", "z", "x", "y")
@@ -12,7 +15,8 @@ RELATIVE_CHANNELS = ("x-mean_x", "y-mean_y", "z-mean_z", "x-centre_x", "y-centre
                      "r-mean_r", "theta-mean_theta", "r-centre_r", "theta-centre_theta")
 
 
-def pillar_decorations(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.Tensor:
+def pillar_decorations(points: torch.Tensor, index: Union[PillarIndex, BoundedPillarIndex],
+                       grid: Grid, check: bool = True) -> torch.Tensor:
     """Decorated point features ``[N, 14 + E]`` for ``points [N, 3 + E]`` (x, y, z, extra...).
 
     Channels: ``RAW_CHANNELS``, the E extra columns, then ``RELATIVE_CHANNELS`` (DESIGN.md §2.5):
@@ -21,21 +25,26 @@ def pillar_decorations(points: torch.Tensor, index: PillarIndex, grid: Grid) -> 
     x and y stay in the points' frame. Relative channels are 0 for points outside the grid; the
     means of a pillar whose segment lists no point are 0 (on every backend).
     With the sector features (x, y, z, intensity, time_lag) this gives the paper's 16 channels.
+    ``index`` comes from :func:`pillar_index` or :func:`pillar_index_bounded` on the same points
+    and grid. Its segments are checked as in :func:`dynamic_scatter` (one read-back on CUDA);
+    ``check=False`` skips that, with the same in-bounds guarantee.
     Differentiable with respect to ``points`` (the gradient at r = 0 treats r and theta as
     constant).
     """
     polar, low, high, shape, offset = grid.schema_args()
     return ops.pillar_decorations(points, index.inverse, index.coords, index.order, index.offsets,
-                                  polar, low, high, shape, offset)
+                                  polar, low, high, shape, offset, check)
 
 
 @torch.library.register_fake("polarstream::pillar_decorations")
-def _(points, inverse, coords, order, offsets, polar, low, high, shape, azimuth_offset):
+def _(points, inverse, coords, order, offsets, polar, low, high, shape, azimuth_offset,
+      check=True):
     return points.new_empty((points.shape[0], points.shape[1] + 11))
 
 
 def _setup(ctx, inputs, output):
     points, inverse, coords, order, offsets = inputs[:5]
+    ctx.check = inputs[10] if len(inputs) > 10 else True
     ctx.save_for_backward(points, inverse, order, offsets)
 
 
@@ -43,16 +52,18 @@ def _backward(ctx, grad):
     points, inverse, order, offsets = ctx.saved_tensors
     num_extra = points.shape[1] - 3
     base = 5 + num_extra
-    valid = (inverse >= 0).unsqueeze(1).to(grad.dtype)
-    rel = grad[:, base:] * valid
+    num_pillars = offsets.shape[0] - 1
+    valid = ((inverse >= 0) & (inverse < num_pillars)).unsqueeze(1)
+    rel = grad[:, base:].where(valid, 0)
     # Each point's share of the gradient that reaches it through its pillar's means.
     mean_channels = rel[:, [0, 1, 2, 5, 6]].contiguous()
     # summed and divided in at least fp32: a half-type sum over a dense pillar overflows
-    pillar_sums = ops.segment_sum(mean_channels.to(torch.promote_types(grad.dtype, torch.float32)),
-                                  order, offsets)
-    counts = offsets.diff().clamp(min=1).to(pillar_sums.dtype).unsqueeze(1)
-    pillar_means = (pillar_sums / counts).to(grad.dtype)
-    through_mean = pillar_means.index_select(0, inverse.clamp(min=0)) * valid
+    wide = mean_channels.to(torch.promote_types(grad.dtype, torch.float32))
+    pillar_sums = ops.segment_sum(wide, order, offsets, ctx.check)
+    counts = offsets.diff().clamp(min=1).to(wide.dtype)
+    pillar_means = (pillar_sums / counts.unsqueeze(1)).to(grad.dtype)
+    pillar_means = torch.cat((pillar_means, pillar_means.new_zeros((1, 5))))
+    through_mean = pillar_means.index_select(0, inverse.where(valid[:, 0], num_pillars))
     g_x = grad[:, 3] + rel[:, 0] + rel[:, 3] - through_mean[:, 0]
     g_y = grad[:, 4] + rel[:, 1] + rel[:, 4] - through_mean[:, 1]
     g_z = grad[:, 2] + rel[:, 2] - through_mean[:, 2]
@@ -70,7 +81,7 @@ def _backward(ctx, grad):
         g_z.unsqueeze(1),
         grad[:, 5:base],
     ], dim=1).to(points.dtype)
-    return (grad_points,) + (None,) * 9
+    return (grad_points,) + (None,) * 10
 
 
 torch.library.register_autograd("polarstream::pillar_decorations", _backward, setup_context=_setup)

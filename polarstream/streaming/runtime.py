@@ -32,7 +32,7 @@ Defined behaviour for imperfect streams:
 
 import math
 import operator
-from typing import List, NamedTuple, Optional
+from typing import List, NamedTuple, Optional, Tuple
 
 import numpy as np
 import torch
@@ -74,7 +74,9 @@ class SweepResult(NamedTuple):
     detections: the kept boxes in rank order, ``box_ids [K]`` their stable ids; point_indices [M]:
     rows (ascending) of the key-frame points delivered; labels [M] in 1..16; panoptic [M] =
     label * 1000 + instance; sectors: the sector indices that arrived; timings: one per sector;
-    ego_motion: [1, 3] (dx, dy, dyaw) to the previous sweep's frame (None for a stream's first).
+    ego_motion: [1, 3] (dx, dy, dyaw) to the previous sweep's frame (None for a stream's first);
+    dropped: (pillars, points) of the sweep dropped for lack of pillar capacity
+    (``PillarConfig.max_pillars``), counted on the device and read here.
     """
 
     detections: Detections
@@ -85,6 +87,7 @@ class SweepResult(NamedTuple):
     sectors: List[int]
     timings: List[SectorTiming]
     ego_motion: Optional[torch.Tensor]
+    dropped: Tuple[int, int] = (0, 0)
 
 
 class _SectorPoints(NamedTuple):
@@ -150,6 +153,7 @@ class StreamingRuntime:
         self.sector_points: List[_SectorPoints] = []
         self.sectors: List[int] = []
         self.timings: List[SectorTiming] = []
+        self.pillar_stats: List[torch.Tensor] = []
         self.stateful_instances = {}
 
     def _check_sector(self, points, sector, pose: np.ndarray) -> int:
@@ -213,6 +217,7 @@ class StreamingRuntime:
         points = points.to(self.device, self.dtype)
         canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
         pillars = self.model.pillarize(canonical)
+        stats = getattr(pillars.index, "stats", None)  # only the bounded index counts drops
         self.timer.mark()
         self.context.begin_sector(sector, self.ego)
         if self.memory is None:
@@ -240,6 +245,8 @@ class StreamingRuntime:
                                                 points[key, :2], panoptic))
         self.sectors.append(sector)
         self.timings.append(timing)
+        if stats is not None:
+            self.pillar_stats.append(stats)
         self.last_sector = sector
         self.next_index += n
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
@@ -257,6 +264,12 @@ class StreamingRuntime:
         return panoptic_ids(xy, labels, kept.select(usable.nonzero().flatten()),
                             instance[usable], self.fusion_table,
                             self.config.postprocess.panoptic_score).cpu()
+
+    def _dropped(self) -> Tuple[int, int]:
+        if not self.pillar_stats:
+            return (0, 0)
+        pillars, points = torch.stack(self.pillar_stats).sum(0)[2:].tolist()
+        return (pillars, points)
 
     def state_nbytes(self) -> int:
         """Bytes of tensors held between calls: context, memory, NMS state and the sweep's point
@@ -289,7 +302,7 @@ class StreamingRuntime:
         order = torch.argsort(indices)
         result = SweepResult(Detections(*(t.cpu() for t in kept)), box_ids.cpu(), indices[order],
                              labels[order], panoptic[order], list(self.sectors), list(self.timings),
-                             None if self.ego is None else self.ego.cpu())
+                             None if self.ego is None else self.ego.cpu(), self._dropped())
         self.context.end_sweep()
         if self.memory is not None:
             self.memory.end_sweep()

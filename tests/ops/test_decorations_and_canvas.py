@@ -121,8 +121,11 @@ def maybe_outside(value, side):
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=60, deadline=None, database=None)
 @given(size=st.tuples(st.integers(1, 3), st.integers(1, 5), st.integers(1, 5)), data=st.data(),
-       int32=st.booleans(), channels_last=st.booleans())
-def test_canvas_raises_iff_a_coordinate_is_outside(device, size, data, int32, channels_last):
+       int32=st.booleans(), channels_last=st.booleans(), check=st.booleans())
+def test_canvas_raises_iff_a_used_coordinate_is_outside(device, size, data, int32, channels_last,
+                                                        check):
+    """Checked: a row of batch -1 is skipped, any other row outside raises. Unchecked: every row
+    outside is skipped."""
     cell = st.tuples(*[st.integers(0, side - 1) for side in size])
     cells = data.draw(st.lists(cell, max_size=4, unique=True))
     rows = [tuple(data.draw(maybe_outside(v, side)) for v, side in zip(c, size)) for c in cells]
@@ -130,14 +133,16 @@ def test_canvas_raises_iff_a_coordinate_is_outside(device, size, data, int32, ch
         rows = [r for r in rows if all(-2**31 <= v < 2**31 for v in r)]
     coords = torch.tensor(rows, dtype=torch.int32 if int32 else torch.int64).reshape(-1, 3)
     feats = torch.randn(len(rows), 3, dtype=torch.float64)
-    args = (feats.to(device), coords.to(device), *size, channels_last)
-    if any(not 0 <= v < side for r in rows for v, side in zip(r, size)):
+    args = (feats.to(device), coords.to(device), *size, channels_last, check)
+    inside = [all(0 <= v < side for v, side in zip(r, size)) for r in rows]
+    if check and any(not ok and r[0] != -1 for r, ok in zip(rows, inside)):
         with pytest.raises(RuntimeError, match="is outside the canvas"):
             ops.scatter_to_canvas(*args)
         return
     want = np.zeros((size[0], 3, size[1], size[2]))
-    for (b, row, col), f in zip(rows, feats.numpy()):
-        want[b, :, row, col] = f
+    for (b, row, col), f, ok in zip(rows, feats.numpy(), inside):
+        if ok:
+            want[b, :, row, col] = f
     np.testing.assert_array_equal(ops.scatter_to_canvas(*args).cpu().numpy(), want)
 
 

@@ -142,11 +142,11 @@ def test_bad_input_raises_clear_errors(device):
 
 
 MALFORMED_SEGMENTS = {  # (order, offsets) for 3 points, and the error they raise
-    "offsets past order": ([0, 1], [0, 5], "offsets must start at 0 and end at order.size"),
-    "offsets not from 0": ([0, 1], [1, 2], "offsets must start at 0 and end at order.size"),
+    "offsets past order": ([0, 1], [0, 5], "offsets must start at 0 and end at most at order"),
+    "offsets not from 0": ([0, 1], [1, 2], "offsets must start at 0 and end at most at order"),
     "decreasing offsets": ([0, 1, 2], [0, 2, 1, 3], "offsets must be non-decreasing"),
-    "order past the points": ([0, 7], [0, 2], r"order entries must be point indices in \[0, 3\)"),
-    "negative order": ([-1, 0], [0, 2], r"order entries must be point indices in \[0, 3\)"),
+    "order past the points": ([0, 7], [0, 2], r"entries of the segments must be point indices in \[0, 3\)"),
+    "negative order": ([-1, 0], [0, 2], r"entries of the segments must be point indices in \[0, 3\)"),
 }
 
 
@@ -198,15 +198,19 @@ def test_segments_raise_iff_malformed_else_match_reference(device, data, n):
     offsets = [0] + ends + [len(order)]
     if data.draw(st.booleans()):  # break the offsets now and then
         offsets[data.draw(st.integers(0, len(offsets) - 1))] += data.draw(st.sampled_from([-2, -1, 1, 3]))
-    well_formed = (offsets[0] == 0 and offsets[-1] == len(order)
+    # segments may end before order does; the entries after them are never read
+    well_formed = (offsets[0] == 0 and offsets[-1] <= len(order)
                    and all(a <= b for a, b in zip(offsets, offsets[1:]))
-                   and all(0 <= i < n for i in order))
+                   and all(0 <= i < n for i in order[:max(offsets[-1], 0)]))
     args = (torch.from_numpy(feats).to(device), torch.tensor(order, dtype=torch.long, device=device),
             torch.tensor(offsets, dtype=torch.long, device=device))
+    unchecked, unchecked_arg = torch.ops.polarstream.segment_max(*args, False)  # never out of bounds
+    assert unchecked.shape == (len(offsets) - 1, 2)
+    assert ((unchecked_arg >= -1) & (unchecked_arg < max(n, 1))).all()
     if not well_formed:
-        with pytest.raises(RuntimeError, match="offsets must|order entries must"):
+        with pytest.raises(RuntimeError, match="offsets must|segments must be point"):
             torch.ops.polarstream.segment_max(*args)
-        with pytest.raises(RuntimeError, match="offsets must|order entries must"):
+        with pytest.raises(RuntimeError, match="offsets must|segments must be point"):
             torch.ops.polarstream.segment_sum(*args)
         return
     out, argmax = torch.ops.polarstream.segment_max(*args)
@@ -214,3 +218,5 @@ def test_segments_raise_iff_malformed_else_match_reference(device, data, n):
     np.testing.assert_array_equal(out.cpu().numpy(), want)
     np.testing.assert_array_equal(argmax.cpu().numpy(), want_arg)
     np.testing.assert_array_equal(torch.ops.polarstream.segment_sum(*args).cpu().numpy(), want_sum)
+    np.testing.assert_array_equal(unchecked.cpu().numpy(), want)
+    np.testing.assert_array_equal(unchecked_arg.cpu().numpy(), want_arg)

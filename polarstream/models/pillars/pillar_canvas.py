@@ -1,13 +1,13 @@
 """The two-layer dynamic-pillar net's computation (DESIGN.md §2.4-2.5), shared by
 :class:`~polarstream.models.pillars.PillarFeatureNet` and its inference form."""
 
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Union
 
 import torch
 from torch import nn
 
 from polarstream import ops
-from polarstream.ops import Grid, PillarIndex, PillarSegments
+from polarstream.ops import BoundedPillarIndex, Grid, PillarIndex, PillarSegments
 
 NUM_POINT_FEATURES = 5  # x, y, z, intensity, time_lag
 NUM_DECORATIONS = 16
@@ -17,11 +17,12 @@ class Pillars(NamedTuple):
     """Output of a pillar net for N points, M pillars and a ``[B, C, H, W]`` canvas.
 
     canvas: [B, C, H, W] pillar features on the grid (zeros where no pillar).
-    index:  the :class:`~polarstream.ops.PillarIndex` of the points (inverse -1 for dropped points).
+    index:  the :class:`~polarstream.ops.PillarIndex` of the points (inverse -1 for dropped
+            points), or the :class:`~polarstream.ops.BoundedPillarIndex` of a bounded pillar net.
     """
 
     canvas: torch.Tensor
-    index: PillarIndex
+    index: Union[PillarIndex, BoundedPillarIndex]
 
 
 def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
@@ -29,6 +30,15 @@ def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
     index drops: a NaN or inf intensity or time lag never reaches a pillar's features."""
     finite = torch.isfinite(points).all(1, keepdim=True)
     return points.where(finite, points.new_full((), float("nan")))
+
+
+def _checked_points(points: torch.Tensor, point_dtype: Optional[torch.dtype]) -> torch.Tensor:
+    if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
+        raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
+                         f"time_lag), got {tuple(points.shape)}")
+    if point_dtype is not None:
+        points = points.to(point_dtype)
+    return drop_non_finite_points(points)
 
 
 def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
@@ -42,12 +52,7 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
     ``[B, c1, H, W]``. ``point_dtype``: the points are cast to it before indexing; ``dtype``: the
     decorations are cast to it before ``layer0`` (None: no cast).
     """
-    if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
-        raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
-                         f"time_lag), got {tuple(points.shape)}")
-    if point_dtype is not None:
-        points = points.to(point_dtype)
-    points = drop_non_finite_points(points)
+    points = _checked_points(points, point_dtype)
     index = ops.pillar_index(points, grid, batch)
     kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
     segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
@@ -61,4 +66,49 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
     pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
     rows, cols = grid.shape
     canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
+    return Pillars(canvas, index)
+
+
+def pillar_capacity(num_points: int, grid: Grid, batch_size: int,
+                    max_pillars: Optional[int] = None) -> int:
+    """Pillars a bounded pillar net keeps for ``num_points`` points: ``max_pillars``, or when it
+    is None as many as can be occupied (``min(num_points, batch_size * rows * cols)``, at least
+    1), so that nothing is ever dropped. Known on the host before the points are looked at."""
+    rows, cols = grid.shape
+    # sym_min / sym_max keep a symbolic point count symbolic under torch.compile / torch.export
+    bound = torch.sym_max(1, torch.sym_min(num_points, batch_size * rows * cols))
+    return bound if max_pillars is None else torch.sym_min(bound, max_pillars)
+
+
+def bounded_pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
+                          batch_size: int = 1, batch: Optional[torch.Tensor] = None,
+                          max_pillars: Optional[int] = None,
+                          point_dtype: Optional[torch.dtype] = None,
+                          dtype: Optional[torch.dtype] = None) -> Pillars:
+    """:func:`pillar_canvas` with every shape fixed by N and the capacity
+    (:func:`pillar_capacity`) and no host synchronisation, for inference (``layer0`` and
+    ``layer1`` see all N rows, so they must not normalise over them: folded layers only).
+
+    Pillars beyond the capacity are dropped with their points (``index.stats`` counts them on the
+    device); with the default capacity the canvas equals :func:`pillar_canvas`'s. The N rows are
+    the points in pillar order, then padding rows (copies of a point) that no segment reads.
+    """
+    points = _checked_points(points, point_dtype)
+    capacity = pillar_capacity(points.shape[0], grid, batch_size, max_pillars)
+    index = ops.pillar_index_bounded(points, grid, batch_size, capacity, batch)
+    in_pillar_order = index.order.clamp(min=0)
+    segments = PillarSegments(torch.arange(points.shape[0], device=points.device), index.offsets)
+    inverse = index.inverse.index_select(0, in_pillar_order).clamp(min=0)
+    decorated = ops.pillar_decorations(points, index, grid, check=False)
+    decorated = decorated.index_select(0, in_pillar_order)
+    if dtype is not None:
+        decorated = decorated.to(dtype)
+    hidden = layer0(decorated)
+    pooled, _ = ops.dynamic_scatter(hidden, inverse, capacity, "max", segments, check=False)
+    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+    pillar_features, _ = ops.dynamic_scatter(hidden, inverse, capacity, "max", segments,
+                                             check=False)
+    rows, cols = grid.shape
+    canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols,
+                                   check=False)
     return Pillars(canvas, index)

@@ -26,6 +26,7 @@ class PillarFeatureNet(nn.Module):
         c0, c1 = config.channels
         norm = dict(eps=config.norm_eps, momentum=config.norm_momentum)
         self.out_channels = c1
+        self.max_pillars = config.max_pillars
         self.layer0 = nn.Sequential(nn.Linear(NUM_DECORATIONS, c0, bias=False),
                                     nn.BatchNorm1d(c0, **norm), nn.ReLU())
         self.layer1 = nn.Sequential(nn.Linear(2 * c0, c1, bias=False),
@@ -38,8 +39,9 @@ class PillarFeatureNet(nn.Module):
 
     def inference_form(self, memory_format: torch.memory_format,
                        output_dtype: torch.dtype) -> nn.Module:
-        """This net (eval mode) with its batch norms folded into the linears (points are
-        indexed at full precision; ``memory_format`` and ``output_dtype`` do not apply to it);
-        raises ``TypeError`` for a subclass, which it does not cover."""
+        """This net (eval mode) with its batch norms folded into the linears, on the bounded
+        pillar index (fixed shapes, no host synchronisation; points indexed at full precision;
+        ``memory_format`` and ``output_dtype`` do not apply to it); raises ``TypeError`` for a
+        subclass, which it does not cover."""
         require_type(self, PillarFeatureNet, "pillar_net")
         return InferencePillarNet(self)

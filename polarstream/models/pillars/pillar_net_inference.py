@@ -1,11 +1,12 @@
-"""Inference form of the pillar feature net: folded linears, points kept at full precision."""
+"""Inference form of the pillar feature net: folded linears on the bounded pillar index, points
+kept at full precision."""
 
 from typing import Optional
 
 import torch
 from torch import nn
 
-from polarstream.models.pillars.pillar_canvas import Pillars, pillar_canvas
+from polarstream.models.pillars.pillar_canvas import Pillars, bounded_pillar_canvas
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children
 from polarstream.ops import Grid
 
@@ -17,12 +18,16 @@ class InferencePillarNet(nn.Module):
     Pillar indices and decorations are computed from the points in float32 (float64 for a
     float64 network): a bf16 coordinate at 50 m is off by up to 0.1 m, a polar cell's
     width. The decorations are then cast to the compute dtype of the two folded Linear + ReLU.
+    Every shape is fixed by the point count and ``max_pillars``
+    (:func:`~polarstream.models.pillars.pillar_canvas.bounded_pillar_canvas`): no step waits for
+    the device, so a sector step can be captured in a CUDA graph.
     """
 
     def __init__(self, net: nn.Module):
         super().__init__()
         require_children(net, {"layer0", "layer1"}, "pillar_net")
         self.out_channels = net.out_channels
+        self.max_pillars = net.max_pillars
         self.layer0 = fold_chain(net.layer0, "pillar_net.layer0")
         self.layer1 = fold_chain(net.layer1, "pillar_net.layer1")
 
@@ -31,5 +36,7 @@ class InferencePillarNet(nn.Module):
         """``points [N, 5]`` in the grid's frame (any float dtype), ``batch [N]`` sample index
         (all 0 if None)."""
         dtype = parameter_dtype(self)
-        return pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch,
-                             point_dtype=torch.promote_types(dtype, torch.float32), dtype=dtype)
+        return bounded_pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch,
+                                     self.max_pillars,
+                                     point_dtype=torch.promote_types(dtype, torch.float32),
+                                     dtype=dtype)
