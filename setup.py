@@ -3,6 +3,11 @@
 The CPU kernels are always built. The CUDA kernels are added when torch was built with CUDA and
 nvcc is found; set ``POLARSTREAM_CUDA=1`` to require them (also on a machine without a GPU, e.g.
 for a compile check) or ``POLARSTREAM_CUDA=0`` to skip them. ``MAX_JOBS`` sets ninja's parallelism.
+
+The C++ sources are compiled in ``MAX_JOBS`` batches (a unity build: each batch is one translation
+unit that includes its sources, so torch's headers are parsed once per batch, about 3x faster on
+2 cores). ``POLARSTREAM_UNITY_BUILD=0`` compiles each source on its own, so that an edit rebuilds
+only its file.
 """
 
 import glob
@@ -45,8 +50,29 @@ def sources(pattern: str) -> list:
     return sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, pattern)))
 
 
+def unity_sources(files: list) -> list:
+    """``files`` as ``MAX_JOBS`` (default: all cores) generated batch files under build/unity/,
+    each including its share; a batch file is rewritten only when its content changes."""
+    jobs = max(1, int(os.environ.get("MAX_JOBS") or os.cpu_count() or 1))
+    count = min(jobs, len(files))
+    folder = os.path.join(ROOT, "build", "unity")
+    os.makedirs(folder, exist_ok=True)
+    batches = []
+    for b in range(count):
+        path = os.path.join(folder, f"batch_{b}_of_{count}.cpp")
+        text = "".join(f'#include "{os.path.join(ROOT, f)}"\n' for f in files[b::count])
+        if not os.path.exists(path) or open(path).read() != text:
+            with open(path, "w") as out:
+                out.write(text)
+        batches.append(os.path.relpath(path, ROOT))
+    return batches
+
+
 def extension():
-    cpp = sources("csrc/*.cpp") + sources("csrc/host/*.cpp") + sources("csrc/cpu/*.cpp")
+    cpp = (sources("csrc/*.cpp") + sources("csrc/host/*.cpp") + sources("csrc/cpu/*.cpp")
+           + sources("csrc/autograd/*.cpp"))
+    if os.environ.get("POLARSTREAM_UNITY_BUILD", "1").lower() not in ("0", "false", "off"):
+        cpp = unity_sources(cpp)
     # No floating-point contraction (fused multiply-add) on either backend: the box geometry and
     # grid math shared by the CPU and CUDA kernels then round alike (docs/nms.md).
     cxx_flags = ["-O3", "-fdiagnostics-color=always", "-ffp-contract=off"]

@@ -1,7 +1,11 @@
-"""Compiles every csrc/cuda/*.cu to PTX objects (no ptxas, no link, no GPU needed): a compile check.
+"""Compiles csrc/cuda/*.cu to PTX objects (no ptxas, no link, no GPU needed): a compile check.
 
+By default every source goes into one translation unit (a file that includes them all), so that
+torch's headers are parsed once: about a minute on 2 cores instead of five. ``--per-file``
+compiles each source on its own, which also finds a source that misses an include another one
+supplies (the CUDA build on a GPU machine compiles them one by one too).
 Uses torch's include folders and the shim for torch's CPU wheel; exits non-zero on any error.
-Usage: python .ci/check_cuda_compile.py [--arch 90] [--jobs N]
+Usage: python .ci/check_cuda_compile.py [--arch 90] [--per-file] [--jobs N]
 """
 
 import argparse
@@ -27,24 +31,48 @@ def nvcc_command(source, output, arch):
              "-DTORCH_EXTENSION_NAME=_C"] + [f"-I{p}" for p in includes])
 
 
+def compile_all(sources, out, arch, jobs):
+    """{label: CompletedProcess}: one nvcc run per source."""
+    with concurrent.futures.ThreadPoolExecutor(jobs) as pool:
+        runs = {os.path.relpath(src, ROOT): pool.submit(
+                    subprocess.run,
+                    nvcc_command(src, os.path.join(out, os.path.basename(src) + ".o"), arch),
+                    capture_output=True, text=True)
+                for src in sources}
+        return {label: future.result() for label, future in runs.items()}
+
+
+def compile_unity(sources, out, arch):
+    """{label: CompletedProcess}: one nvcc run over a file that includes every source."""
+    unity = os.path.join(out, "all_cuda_sources.cu")
+    with open(unity, "w") as f:
+        f.writelines(f'#include "{src}"\n' for src in sources)
+    result = subprocess.run(nvcc_command(unity, unity + ".o", arch), capture_output=True,
+                            text=True)
+    return {f"{len(sources)} sources in one translation unit": result}
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--arch", default="90", help="SM architecture to compile for (default 90)")
-    parser.add_argument("--jobs", type=int, default=os.cpu_count(), help="parallel nvcc processes")
+    parser.add_argument("--per-file", action="store_true",
+                        help="compile each source on its own (slower; also finds missing includes)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count(),
+                        help="parallel nvcc processes with --per-file")
     args = parser.parse_args()
     sources = sorted(glob.glob(os.path.join(ROOT, "csrc", "cuda", "*.cu")))
-    with tempfile.TemporaryDirectory() as out, concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        runs = {src: pool.submit(subprocess.run, nvcc_command(src, os.path.join(out, os.path.basename(src) + ".o"), args.arch),
-                                 capture_output=True, text=True) for src in sources}
-        failed = 0
-        for src, future in runs.items():
-            result = future.result()
-            status = "ok" if result.returncode == 0 else "FAILED"
-            print(f"{status:6s} {os.path.relpath(src, ROOT)}")
-            if result.returncode != 0:
-                failed += 1
-                print(result.stderr[-6000:])
-    print(f"{len(sources) - failed} of {len(sources)} CUDA sources compiled")
+    with tempfile.TemporaryDirectory() as out:
+        results = (compile_all(sources, out, args.arch, args.jobs) if args.per_file
+                   else compile_unity(sources, out, args.arch))
+    failed = 0
+    for label, result in results.items():
+        status = "ok" if result.returncode == 0 else "FAILED"
+        print(f"{status:6s} {label}")
+        if result.returncode != 0:
+            failed += 1
+            print(result.stderr[-6000:])
+    print(f"{len(results) - failed} of {len(results)} CUDA compilations passed "
+          f"({len(sources)} sources)")
     sys.exit(1 if failed else 0)
 
 

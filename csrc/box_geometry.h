@@ -22,10 +22,11 @@
 // on the CPU and on CUDA alike; tests/box_reference.py's overlap_as_kernels mirrors it.
 #pragma once
 
+// The geometry functions: inline on the host, force-inlined on the device.
 #if defined(__CUDACC__)
-#define PS_HOST_DEVICE __host__ __device__ __forceinline__
+#define PS_BOX_INLINE __host__ __device__ __forceinline__
 #else
-#define PS_HOST_DEVICE inline
+#define PS_BOX_INLINE inline
 #endif
 
 #include <math.h>
@@ -38,37 +39,37 @@ struct Box {
   T x, y, hl, hw, yaw;  // centre, half length, half width, yaw
 };
 
-PS_HOST_DEVICE float cos_of(float v) { return cosf(v); }
-PS_HOST_DEVICE double cos_of(double v) { return cos(v); }
-PS_HOST_DEVICE float sin_of(float v) { return sinf(v); }
-PS_HOST_DEVICE double sin_of(double v) { return sin(v); }
-PS_HOST_DEVICE float sqrt_of(float v) { return sqrtf(v); }
-PS_HOST_DEVICE double sqrt_of(double v) { return sqrt(v); }
-PS_HOST_DEVICE float ldexp_of(float v, int e) { return ldexpf(v, e); }
-PS_HOST_DEVICE double ldexp_of(double v, int e) { return ldexp(v, e); }
-PS_HOST_DEVICE int exponent_of(float v) {
+PS_BOX_INLINE float cos_of(float v) { return cosf(v); }
+PS_BOX_INLINE double cos_of(double v) { return cos(v); }
+PS_BOX_INLINE float sin_of(float v) { return sinf(v); }
+PS_BOX_INLINE double sin_of(double v) { return sin(v); }
+PS_BOX_INLINE float sqrt_of(float v) { return sqrtf(v); }
+PS_BOX_INLINE double sqrt_of(double v) { return sqrt(v); }
+PS_BOX_INLINE float ldexp_of(float v, int e) { return ldexpf(v, e); }
+PS_BOX_INLINE double ldexp_of(double v, int e) { return ldexp(v, e); }
+PS_BOX_INLINE int exponent_of(float v) {
   int e;
   frexpf(v, &e);
   return e;
 }
-PS_HOST_DEVICE int exponent_of(double v) {
+PS_BOX_INLINE int exponent_of(double v) {
   int e;
   frexp(v, &e);
   return e;
 }
 // Half sides in [1 / scale_window, scale_window] are used as they are (see rescale).
-PS_HOST_DEVICE float scale_window(float) { return 0x1p32f; }
-PS_HOST_DEVICE double scale_window(double) { return 0x1p256; }
+PS_BOX_INLINE float scale_window(float) { return 0x1p32f; }
+PS_BOX_INLINE double scale_window(double) { return 0x1p256; }
 
 // v - v is 0 for finite v and NaN for +-inf and NaN (valid without fast-math, which we never use).
 template <typename T>
-PS_HOST_DEVICE bool is_finite(T v) {
+PS_BOX_INLINE bool is_finite(T v) {
   return v - v == T(0);
 }
 
 // A box takes part in overlaps only when every field is finite and both sizes are positive.
 template <typename T>
-PS_HOST_DEVICE bool is_valid(const Box<T>& b) {
+PS_BOX_INLINE bool is_valid(const Box<T>& b) {
   return is_finite(b.x) && is_finite(b.y) && is_finite(b.yaw) && is_finite(b.hl) &&
          is_finite(b.hw) && b.hl > T(0) && b.hw > T(0);
 }
@@ -81,7 +82,7 @@ constexpr int kMaxVertices = 16;
 // Clips the convex polygon (ix, iy, n) by the half-plane sign * coord[axis] <= bound, writing the
 // result to (ox, oy) and returning its vertex count. Points on the boundary are inside.
 template <typename T>
-PS_HOST_DEVICE int clip_half_plane(const T* ix, const T* iy, int n, T* ox, T* oy, int axis, T sign,
+PS_BOX_INLINE int clip_half_plane(const T* ix, const T* iy, int n, T* ox, T* oy, int axis, T sign,
                                    T bound) {
   int m = 0;
   if (n == 0) return 0;
@@ -118,7 +119,7 @@ PS_HOST_DEVICE int clip_half_plane(const T* ix, const T* iy, int n, T* ox, T* oy
 
 // Area of the intersection of two valid boxes (0 when they are disjoint).
 template <typename T>
-PS_HOST_DEVICE T intersection_area(const Box<T>& a, const Box<T>& b) {
+PS_BOX_INLINE T intersection_area(const Box<T>& a, const Box<T>& b) {
   const T dx = a.x - b.x, dy = a.y - b.y;
   // Circumscribed circles apart: disjoint, no clipping needed.
   const T reach = sqrt_of(a.hl * a.hl + a.hw * a.hw) + sqrt_of(b.hl * b.hl + b.hw * b.hw);
@@ -153,7 +154,7 @@ PS_HOST_DEVICE T intersection_area(const Box<T>& a, const Box<T>& b) {
 // binary exponents of the smallest and largest half side. Overlaps are ratios of areas, so they
 // are unchanged; inside the window nothing is done (and dividing would not change a bit).
 template <typename T>
-PS_HOST_DEVICE void rescale(Box<T>& a, Box<T>& b) {
+PS_BOX_INLINE void rescale(Box<T>& a, Box<T>& b) {
   const T lo_a = a.hl < a.hw ? a.hl : a.hw, hi_a = a.hl < a.hw ? a.hw : a.hl;
   const T lo_b = b.hl < b.hw ? b.hl : b.hw, hi_b = b.hl < b.hw ? b.hw : b.hl;
   const T lo = lo_a < lo_b ? lo_a : lo_b, hi = hi_a < hi_b ? hi_b : hi_a;
@@ -174,7 +175,7 @@ PS_HOST_DEVICE void rescale(Box<T>& a, Box<T>& b) {
 // Always in [0, 1] and never NaN: invalid boxes (non-finite fields, non-positive sizes) and
 // degenerate unions give 0.
 template <typename T>
-PS_HOST_DEVICE T overlap(Box<T> a, Box<T> b, bool over_first) {
+PS_BOX_INLINE T overlap(Box<T> a, Box<T> b, bool over_first) {
   if (!is_valid(a) || !is_valid(b)) return T(0);
   rescale(a, b);
   const T area_a = T(4) * a.hl * a.hw, area_b = T(4) * b.hl * b.hw;

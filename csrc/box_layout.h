@@ -24,7 +24,7 @@ inline BoxLayout box_layout(const at::Tensor& boxes) {
 
 // Row i of a box tensor as a geometry::Box in the accumulation type acc_t.
 template <typename acc_t, typename scalar_t>
-PS_HOST_DEVICE geometry::Box<acc_t> load_box(const scalar_t* data, const BoxLayout& layout,
+PS_BOX_INLINE geometry::Box<acc_t> load_box(const scalar_t* data, const BoxLayout& layout,
                                              int64_t i) {
   const scalar_t* row = data + i * layout.row_stride;
   const int64_t cs = layout.col_stride;

@@ -15,7 +15,7 @@ namespace polarstream {
 
 // Unsigned key whose ascending order is the ascending order of scores; NaN maps to 0, below the
 // key of -inf, and -0 equals +0.
-PS_HOST_DEVICE uint64_t score_key(double score) {
+PS_BOX_INLINE uint64_t score_key(double score) {
   if (score != score) return 0;
   if (score == 0.0) score = 0.0;
   uint64_t bits;

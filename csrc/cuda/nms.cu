@@ -25,7 +25,7 @@
 namespace polarstream {
 namespace {
 
-constexpr int kTile = 64;           // candidates per mask word
+constexpr int kMaskTile = 64;       // candidates per mask word
 constexpr int kRankTile = 1024;     // keys per rank block
 constexpr int kScanThreads = 1024;  // threads of the single scan block
 constexpr int kScanWarps = kScanThreads / 32;
@@ -85,29 +85,29 @@ __global__ void gather_kernel(Sources<scalar_t> src, const int32_t* rank, int64_
   }
 }
 
-// Grid (column tiles, row tiles) of kTile threads; blocks below the diagonal exit at once.
+// Grid (column tiles, row tiles) of kMaskTile threads; blocks below the diagonal exit at once.
 template <typename acc_t>
 __global__ void mask_kernel(const geometry::Box<acc_t>* sorted, const int64_t* labels, int64_t n,
                             int64_t words, int64_t protect, acc_t threshold, uint64_t* mask) {
   const int64_t col_tile = blockIdx.x, row_tile = blockIdx.y;
   if (col_tile < row_tile) return;
-  __shared__ geometry::Box<acc_t> tile[kTile];
-  __shared__ int64_t tile_labels[kTile];
-  const int64_t j = col_tile * kTile + threadIdx.x;
+  __shared__ geometry::Box<acc_t> tile[kMaskTile];
+  __shared__ int64_t tile_labels[kMaskTile];
+  const int64_t j = col_tile * kMaskTile + threadIdx.x;
   if (j < n) {
     tile[threadIdx.x] = sorted[j];
     tile_labels[threadIdx.x] = labels ? labels[j] : 0;
   }
   __syncthreads();
-  const int64_t i = row_tile * kTile + threadIdx.x;
+  const int64_t i = row_tile * kMaskTile + threadIdx.x;
   if (i >= n) return;
   const geometry::Box<acc_t> box = sorted[i];
   const int64_t label = labels ? labels[i] : 0;
-  const int count = static_cast<int>(min(static_cast<int64_t>(kTile), n - col_tile * kTile));
+  const int count = static_cast<int>(min(static_cast<int64_t>(kMaskTile), n - col_tile * kMaskTile));
   int t = col_tile == row_tile ? static_cast<int>(threadIdx.x) + 1 : 0;
   // Fixed mode: candidates before `protect` (the state) are never suppressed.
-  const int64_t protected_in_tile = protect - col_tile * kTile;
-  if (protected_in_tile > t) t = static_cast<int>(min(protected_in_tile, static_cast<int64_t>(kTile)));
+  const int64_t protected_in_tile = protect - col_tile * kMaskTile;
+  if (protected_in_tile > t) t = static_cast<int>(min(protected_in_tile, static_cast<int64_t>(kMaskTile)));
   uint64_t bits = 0;
   for (; t < count; ++t) {
     if (labels && tile_labels[t] != label) continue;
@@ -163,7 +163,7 @@ __global__ void __launch_bounds__(kScanThreads)
   __shared__ int warp_sums[kScanWarps];
   int chunk_total = 0;
   const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
-  const int tail = static_cast<int>(n % kTile);
+  const int tail = static_cast<int>(n % kMaskTile);
   for (int64_t w = tid; w < words; w += kScanThreads) {
     removed[w] = (w == words - 1 && tail) ? ~uint64_t(0) << tail : 0;
   }
@@ -179,13 +179,13 @@ __global__ void __launch_bounds__(kScanThreads)
   __syncthreads();
 
   for (int64_t c = 0; c < words; ++c) {
-    const int64_t pairs = (words - c - 1) * kTile;  // (row of tile c, later tile) pairs
+    const int64_t pairs = (words - c - 1) * kMaskTile;  // (row of tile c, later tile) pairs
     uint64_t ahead[kPrefetch];
 #pragma unroll
     for (int k = 0; k < kPrefetch; ++k) {
       const int64_t p = tid + static_cast<int64_t>(k) * kScanThreads;
-      const int64_t row = c * kTile + (p & (kTile - 1));
-      ahead[k] = (p < pairs && row < n) ? mask[row * words + c + 1 + p / kTile] : 0;
+      const int64_t row = c * kMaskTile + (p & (kMaskTile - 1));
+      ahead[k] = (p < pairs && row < n) ? mask[row * words + c + 1 + p / kMaskTile] : 0;
     }
     if (warp == 0) {
       uint64_t candidates = ~removed[c];
@@ -198,7 +198,7 @@ __global__ void __launch_bounds__(kScanThreads)
       }
       if (lane == 0) tile_keep = kept;
       if (c + 1 < words) {
-        const int64_t row = (c + 1) * kTile + lane;
+        const int64_t row = (c + 1) * kMaskTile + lane;
         diag_lo = row < n ? mask[row * words + c + 1] : 0;
         diag_hi = row + 32 < n ? mask[(row + 32) * words + c + 1] : 0;
       }
@@ -211,18 +211,18 @@ __global__ void __launch_bounds__(kScanThreads)
     for (int k = 0; k < kPrefetch; ++k) {
       const int64_t p = tid + static_cast<int64_t>(k) * kScanThreads;
       if (p < pairs) {
-        const uint64_t bits = warp_or(((kept >> (p & (kTile - 1))) & 1) ? ahead[k] : 0);
-        if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kTile]),
+        const uint64_t bits = warp_or(((kept >> (p & (kMaskTile - 1))) & 1) ? ahead[k] : 0);
+        if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kMaskTile]),
                                         static_cast<unsigned long long>(bits));
       }
     }
     for (int64_t p = tid + static_cast<int64_t>(kPrefetch) * kScanThreads; p < pairs;
          p += kScanThreads) {
-      const int64_t row = c * kTile + (p & (kTile - 1));
+      const int64_t row = c * kMaskTile + (p & (kMaskTile - 1));
       const uint64_t word =
-          (((kept >> (p & (kTile - 1))) & 1) && row < n) ? mask[row * words + c + 1 + p / kTile] : 0;
+          (((kept >> (p & (kMaskTile - 1))) & 1) && row < n) ? mask[row * words + c + 1 + p / kMaskTile] : 0;
       const uint64_t bits = warp_or(word);
-      if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kTile]),
+      if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kMaskTile]),
                                       static_cast<unsigned long long>(bits));
     }
     __syncthreads();
@@ -236,7 +236,7 @@ __global__ void __launch_bounds__(kScanThreads)
     int64_t pos = running + block_exclusive_scan(__popcll(word), warp_sums, &chunk_total);
     for (uint64_t rest = word; rest; rest &= rest - 1, ++pos) {
       if (pos >= cap) break;
-      const int64_t original = perm[w * kTile + __ffsll(static_cast<long long>(rest)) - 1];
+      const int64_t original = perm[w * kMaskTile + __ffsll(static_cast<long long>(rest)) - 1];
       out.keep[pos] = original;
       if (split) out.in_keep[original] = 1;
     }
@@ -292,8 +292,8 @@ NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
   const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
-  const int64_t words = (n + kTile - 1) / kTile;
-  TORCH_CHECK(words <= kMaxWords, "CUDA NMS takes at most ", kMaxWords * kTile,
+  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
+  TORCH_CHECK(words <= kMaxWords, "CUDA NMS takes at most ", kMaxWords * kMaskTile,
               " boxes (state + new) at once, got ", n);
   const size_t scan_shared = static_cast<size_t>(words) * sizeof(uint64_t);
   const at::TensorOptions long_options = boxes.options().dtype(at::kLong);
@@ -330,7 +330,7 @@ NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
         src, rank.data_ptr<int32_t>(), perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
     const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));
-    mask_kernel<acc_t><<<mask_grid, kTile, 0, stream>>>(
+    mask_kernel<acc_t><<<mask_grid, kMaskTile, 0, stream>>>(
         sorted_ptr, labels_ptr, n, words, fixed ? first : 0, static_cast<acc_t>(iou_threshold),
         reinterpret_cast<uint64_t*>(mask.data_ptr<int64_t>()));
     C10_CUDA_KERNEL_LAUNCH_CHECK();

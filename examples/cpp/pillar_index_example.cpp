@@ -26,8 +26,10 @@ int main() {
   auto segment_max = c10::Dispatcher::singleton()
                          .findSchemaOrThrow("polarstream::segment_max", "")
                          .typed<std::tuple<at::Tensor, at::Tensor>(
-                             const at::Tensor&, const at::Tensor&, const at::Tensor&)>();
-  const auto [pooled, argmax] = segment_max.call(points, order, offsets);
+                             const at::Tensor&, const at::Tensor&, const at::Tensor&, bool)>();
+  // check = true: the segments are validated first (check = false skips that, for segments
+  // that are well formed by construction, such as pillar_index's)
+  const auto [pooled, argmax] = segment_max.call(points, order, offsets, true);
 
   std::cout << "coords (batch, azimuth row, range col):\n" << coords << "\ninverse: " << inverse
             << "\npillar max of (x, y, z):\n" << pooled << std::endl;

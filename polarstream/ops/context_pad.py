@@ -25,7 +25,9 @@ def context_pad(x: torch.Tensor, trailing: Optional[torch.Tensor] = None,
     ``[pad_rows, pad_rows + H)`` are ``x`` and the last ``pad_rows`` rows are
     ``leading [B, C, pad_rows, W]``; a missing source and the ``pad_cols`` range columns on each
     side are zeros. Sources must share x's dtype (fp16, bf16, fp32, fp64) and device; the output
-    is channels_last when x is. Differentiable with respect to x and both sources.
+    is channels_last when x is. Differentiable with respect to x and both sources (the
+    autograd formula is registered in C++, csrc/autograd/context_pad.cpp, so that an eager call
+    stays out of Python).
     """
     return ops.context_pad(x, trailing, leading, pad_rows, pad_cols)
 
@@ -45,7 +47,8 @@ def warped_rows(prev_map: torch.Tensor, rows: Union[torch.Tensor, Sequence[int]]
     of the centre of current cell ``(rows[k], col)`` in the previous frame; rows wrap across the
     azimuth seam with period H, range taps outside ``[0, W)`` read zero. Returns
     ``[B, C, R, W]`` in prev_map's dtype and memory format, ready to be ``context_pad``'s
-    ``leading``. Differentiable with respect to ``prev_map``.
+    ``leading``. Differentiable with respect to ``prev_map`` (the autograd formula is
+    registered in C++, csrc/autograd/warped_rows.cpp).
     """
     if not isinstance(grid, PolarGrid):
         raise TypeError(f"grid must be a PolarGrid, got {type(grid).__name__}")
@@ -79,39 +82,3 @@ def _(prev_map, rows, ego, low, high, azimuth_offset):
 def _(grad, rows, ego, low, high, azimuth_offset, height):
     shape = (grad.shape[0], grad.shape[1], height, grad.shape[3])
     return grad.new_empty(shape).contiguous(memory_format=suggest_memory_format(grad))
-
-
-def _context_pad_setup(ctx, inputs, output):
-    x, trailing, leading, pad_rows, pad_cols = inputs
-    ctx.shape = x.shape
-    ctx.pads = (pad_rows, pad_cols)
-    ctx.has_sources = (trailing is not None, leading is not None)
-
-
-def _context_pad_backward(ctx, grad):
-    p, q = ctx.pads
-    h, w = ctx.shape[2], ctx.shape[3]
-    inner = grad[:, :, :, q:q + w]
-    grad_x = inner[:, :, p:p + h]
-    grad_trailing = inner[:, :, :p] if ctx.has_sources[0] else None
-    grad_leading = inner[:, :, p + h:] if ctx.has_sources[1] else None
-    return grad_x, grad_trailing, grad_leading, None, None
-
-
-def _warped_rows_setup(ctx, inputs, output):
-    prev_map, rows, ego, low, high, azimuth_offset = inputs
-    ctx.save_for_backward(rows, ego)
-    ctx.args = (low, high, azimuth_offset, prev_map.shape[2])
-
-
-def _warped_rows_backward(ctx, grad):
-    rows, ego = ctx.saved_tensors
-    low, high, azimuth_offset, height = ctx.args
-    grad_map = ops.warped_rows_backward(grad, rows, ego, low, high, azimuth_offset, height)
-    return grad_map, None, None, None, None, None
-
-
-torch.library.register_autograd("polarstream::context_pad", _context_pad_backward,
-                                setup_context=_context_pad_setup)
-torch.library.register_autograd("polarstream::warped_rows", _warped_rows_backward,
-                                setup_context=_warped_rows_setup)

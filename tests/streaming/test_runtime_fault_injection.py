@@ -46,7 +46,7 @@ def test_a_long_stream_with_every_fault_class(rng):
     config = small_config(NUM_SECTORS)
     # random weights score most cells; a trained network's few candidates keep the NMS cheap
     config = dataclasses.replace(config, postprocess=dataclasses.replace(config.postprocess,
-                                                                         top_k=64))
+                                                                         top_k=16))
     model = PolarStreamModel(config).eval()
     runtime = StreamingRuntime(model)
     clouds = [lidar_points(rng, 1200) for _ in range(4)]
