@@ -44,6 +44,8 @@ def dynamic_scatter(
     malformed value never reads out of bounds, but its result is unspecified.
     Supports fp16, bf16, fp32 and fp64; sums accumulate in fp32 for the half types, and a mean
     divides in fp32 before it rounds back (a half-type sum may overflow where the mean does not).
+    The autograd formulas of the segment ops are registered in C++
+    (csrc/autograd/segment_reduce.cpp), so that an eager call stays out of Python.
     """
     if reduce not in ("max", "mean", "sum"):
         raise ValueError(f"reduce must be 'max', 'mean' or 'sum', got {reduce!r}")
@@ -79,47 +81,3 @@ def _(feats, order, offsets, check=True):
 @torch.library.register_fake("polarstream::segment_sum")
 def _(feats, order, offsets, check=True):
     return feats.new_empty((offsets.shape[0] - 1, feats.shape[1]))
-
-
-def _save_num_points(ctx, inputs, output):
-    feats, order, offsets = inputs[:3]
-    ctx.num_points = feats.shape[0]
-    if isinstance(output, tuple):
-        ctx.save_for_backward(output[1])
-    else:
-        ctx.save_for_backward(order, offsets)
-
-
-def _segment_max_backward(ctx, grad_out, _grad_argmax):
-    (argmax,) = ctx.saved_tensors
-    grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
-    hit = argmax >= 0
-    return grad.scatter_add(0, argmax.clamp(min=0), grad_out * hit), None, None, None
-
-
-def segment_positions(order: torch.Tensor, offsets: torch.Tensor, num_points: int):
-    """``(pillar [L], point [L], inside [L])`` of each position of ``order [L]``: its segment (M
-    after the last one), its point clamped into ``[0, num_points)``, and whether it is a point of
-    a segment. Static shapes, no synchronisation."""
-    positions = torch.arange(order.shape[0], device=order.device)
-    pillar = torch.searchsorted(offsets[1:], positions, right=True)
-    inside = (positions >= offsets[0]) & (pillar < offsets.shape[0] - 1)
-    inside = inside & (order >= 0) & (order < num_points)
-    return pillar, order.clamp(0, max(num_points - 1, 0)), inside
-
-
-def _segment_sum_backward(ctx, grad_out):
-    order, offsets = ctx.saved_tensors
-    grad = grad_out.new_zeros((ctx.num_points, grad_out.shape[1]))
-    if ctx.num_points == 0 or order.shape[0] == 0:
-        return grad, None, None, None
-    pillar, point, inside = segment_positions(order, offsets, ctx.num_points)
-    padded = torch.cat((grad_out, grad_out.new_zeros((1, grad_out.shape[1]))))
-    per_position = padded.index_select(0, pillar).where(inside.unsqueeze(1), 0)
-    return grad.index_add(0, point, per_position), None, None, None
-
-
-torch.library.register_autograd("polarstream::segment_max", _segment_max_backward,
-                                setup_context=_save_num_points)
-torch.library.register_autograd("polarstream::segment_sum", _segment_sum_backward,
-                                setup_context=_save_num_points)

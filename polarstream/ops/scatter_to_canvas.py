@@ -16,7 +16,8 @@ def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_si
     coordinate outside raises an error (int32 and int64 coords alike, checked before any
     narrowing): a read-back on CUDA. ``check=False`` skips that check and its synchronisation;
     every row outside the canvas is then skipped. Differentiable with respect to
-    ``pillar_feats`` (a skipped row gets a zero gradient).
+    ``pillar_feats`` (a skipped row gets a zero gradient; the autograd formula is registered in
+    C++, csrc/autograd/scatter_to_canvas.cpp).
     """
     return ops.scatter_to_canvas(pillar_feats, coords, batch_size, height, width, channels_last,
                                  check)
@@ -26,24 +27,3 @@ def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_si
 def _(pillar_feats, coords, batch_size, height, width, channels_last, check=True):
     out = pillar_feats.new_empty((batch_size, pillar_feats.shape[1], height, width))
     return out.contiguous(memory_format=torch.channels_last) if channels_last else out
-
-
-def _setup(ctx, inputs, output):
-    ctx.save_for_backward(inputs[1])
-
-
-def _backward(ctx, grad):
-    (coords,) = ctx.saved_tensors
-    coords = coords.long()
-    batch, channels, height, width = grad.shape
-    if grad.numel() == 0:
-        return grad.new_zeros((coords.shape[0], channels)), *(None,) * 6
-    axes = [(coords[:, k], size) for k, size in zip(range(3), (batch, height, width))]
-    inside = torch.stack([(c >= 0) & (c < size) for c, size in axes]).all(0)
-    b, row, col = (c.clamp(0, size - 1) for c, size in axes)
-    # grad[b, :, row, col] for every pillar -> [M, C], zero for the skipped rows
-    picked = grad[b, :, row, col]
-    return picked.where(inside.unsqueeze(1), 0), *(None,) * 6
-
-
-torch.library.register_autograd("polarstream::scatter_to_canvas", _backward, setup_context=_setup)

@@ -99,14 +99,6 @@ def test_opcheck(seed):
     torch.library.opcheck(torch.ops.polarstream.context_pad, (xc.requires_grad_(), tc, lc, 1, 1))
 
 
-@pytest.mark.parametrize("op", ["context_pad", "warped_rows"])
-def test_autograd_is_registered_in_cpp(op):
-    """The eager call stays out of Python: the Autograd kernel is the C++ one."""
-    dump = torch._C._dispatch_dump(f"polarstream::{op}")
-    autograd = [line for line in dump.splitlines() if line.startswith("Autograd")]
-    assert autograd and f"csrc/autograd/{op}.cpp" in autograd[0], dump
-
-
 def test_compile_fullgraph(seed):
     x, t, l = make((1, 4, 6, 8), 1, torch.float32, "cpu")
     compiled = torch.compile(lambda a, b, c: ops.context_pad(a, b, c) * 2, fullgraph=True)

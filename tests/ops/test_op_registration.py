@@ -70,3 +70,17 @@ def test_export_runs_and_matches_eager(rng):
     exported = torch.export.export(model, (points,), dynamic_shapes={"points": {0: n}})
     other, _ = sample(rng, "cpu", n=2500)
     torch.testing.assert_close(exported.module()(other), model(other))
+
+
+CPP_AUTOGRAD = {"context_pad": "context_pad", "warped_rows": "warped_rows",
+                "scatter_to_canvas": "scatter_to_canvas", "segment_max": "segment_reduce",
+                "segment_sum": "segment_reduce"}
+
+
+@pytest.mark.parametrize("op", sorted(CPP_AUTOGRAD))
+def test_autograd_of_the_sector_step_ops_is_registered_in_cpp(op):
+    """An eager call of these ops (many per sector) stays out of Python: their Autograd kernel
+    is the C++ one of csrc/autograd/."""
+    dump = torch._C._dispatch_dump(f"polarstream::{op}")
+    autograd = [line for line in dump.splitlines() if line.startswith("Autograd")]
+    assert autograd and f"csrc/autograd/{CPP_AUTOGRAD[op]}.cpp" in autograd[0], dump
