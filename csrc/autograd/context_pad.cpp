@@ -1,11 +1,12 @@
 // Autograd of polarstream::context_pad, in C++ so that an eager call (a backbone makes one per
 // conv and sector) never enters Python. The gradient of x and of each source is a slice of the
 // output's gradient.
-#include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/autograd.h>
 #include <torch/library.h>
 
 #include <optional>
+
+#include "dispatch.h"
 
 namespace polarstream {
 namespace {
@@ -16,11 +17,9 @@ using torch::autograd::variable_list;
 at::Tensor context_pad_below_autograd(const at::Tensor& x, const std::optional<at::Tensor>& trailing,
                                       const std::optional<at::Tensor>& leading, int64_t pad_rows,
                                       int64_t pad_cols) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::context_pad", "")
-                             .typed<decltype(context_pad_below_autograd)>();
-  const at::AutoDispatchBelowADInplaceOrView guard;
-  return op.call(x, trailing, leading, pad_rows, pad_cols);
+  static const auto op =
+      op_handle<decltype(context_pad_below_autograd)>("polarstream::context_pad");
+  return call_below_autograd(op, x, trailing, leading, pad_rows, pad_cols);
 }
 
 bool defined(const std::optional<at::Tensor>& t) { return t.has_value() && t->defined(); }

@@ -1,9 +1,10 @@
 // Autograd of polarstream::scatter_to_canvas, in C++ so that an eager call never enters Python.
 // The gradient of a pillar row is the canvas gradient at its cell (zero for a skipped row).
 #include <ATen/TensorIndexing.h>
-#include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/autograd.h>
 #include <torch/library.h>
+
+#include "dispatch.h"
 
 namespace polarstream {
 namespace {
@@ -14,12 +15,10 @@ using torch::autograd::variable_list;
 at::Tensor scatter_below_autograd(const at::Tensor& feats, const at::Tensor& coords,
                                   c10::SymInt batch_size, c10::SymInt height, c10::SymInt width,
                                   bool channels_last, bool check) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::scatter_to_canvas", "")
-                             .typed<decltype(scatter_below_autograd)>();
-  const at::AutoDispatchBelowADInplaceOrView guard;
-  return op.call(feats, coords, std::move(batch_size), std::move(height), std::move(width),
-                 channels_last, check);
+  static const auto op =
+      op_handle<decltype(scatter_below_autograd)>("polarstream::scatter_to_canvas");
+  return call_below_autograd(op, feats, coords, std::move(batch_size), std::move(height),
+                             std::move(width), channels_last, check);
 }
 
 class ScatterToCanvasFunction : public torch::autograd::Function<ScatterToCanvasFunction> {

@@ -2,11 +2,12 @@
 // never enters Python. max: each output's gradient goes to its argmax point; sum: each pillar's
 // gradient goes to every point of its segment. Both backward formulas are ATen ops (static
 // shapes, no synchronisation), so they are differentiable again.
-#include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/autograd.h>
 #include <torch/library.h>
 
 #include <tuple>
+
+#include "dispatch.h"
 
 namespace polarstream {
 namespace {
@@ -18,20 +19,16 @@ std::tuple<at::Tensor, at::Tensor> segment_max_below_autograd(const at::Tensor& 
                                                               const at::Tensor& order,
                                                               const at::Tensor& offsets,
                                                               bool check) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::segment_max", "")
-                             .typed<decltype(segment_max_below_autograd)>();
-  const at::AutoDispatchBelowADInplaceOrView guard;
-  return op.call(feats, order, offsets, check);
+  static const auto op =
+      op_handle<decltype(segment_max_below_autograd)>("polarstream::segment_max");
+  return call_below_autograd(op, feats, order, offsets, check);
 }
 
 at::Tensor segment_sum_below_autograd(const at::Tensor& feats, const at::Tensor& order,
                                       const at::Tensor& offsets, bool check) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::segment_sum", "")
-                             .typed<decltype(segment_sum_below_autograd)>();
-  const at::AutoDispatchBelowADInplaceOrView guard;
-  return op.call(feats, order, offsets, check);
+  static const auto op =
+      op_handle<decltype(segment_sum_below_autograd)>("polarstream::segment_sum");
+  return call_below_autograd(op, feats, order, offsets, check);
 }
 
 class SegmentMaxFunction : public torch::autograd::Function<SegmentMaxFunction> {

@@ -1,11 +1,12 @@
 // Autograd of polarstream::warped_rows, in C++ so that an eager call (one per conv and sector
 // with bidirectional context) never enters Python. The gradient of prev_map is
 // polarstream::warped_rows_backward of the output's gradient.
-#include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/autograd.h>
 #include <torch/library.h>
 
 #include <vector>
+
+#include "dispatch.h"
 
 namespace polarstream {
 namespace {
@@ -16,20 +17,17 @@ using torch::autograd::variable_list;
 at::Tensor warped_rows_below_autograd(const at::Tensor& prev_map, const at::Tensor& rows,
                                       const at::Tensor& ego, c10::ArrayRef<double> low,
                                       c10::ArrayRef<double> high, double azimuth_offset) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::warped_rows", "")
-                             .typed<decltype(warped_rows_below_autograd)>();
-  const at::AutoDispatchBelowADInplaceOrView guard;
-  return op.call(prev_map, rows, ego, low, high, azimuth_offset);
+  static const auto op =
+      op_handle<decltype(warped_rows_below_autograd)>("polarstream::warped_rows");
+  return call_below_autograd(op, prev_map, rows, ego, low, high, azimuth_offset);
 }
 
 at::Tensor call_warped_rows_backward(const at::Tensor& grad, const at::Tensor& rows,
                                      const at::Tensor& ego, c10::ArrayRef<double> low,
                                      c10::ArrayRef<double> high, double azimuth_offset,
                                      c10::SymInt height) {
-  static const auto op = c10::Dispatcher::singleton()
-                             .findSchemaOrThrow("polarstream::warped_rows_backward", "")
-                             .typed<decltype(call_warped_rows_backward)>();
+  static const auto op =
+      op_handle<decltype(call_warped_rows_backward)>("polarstream::warped_rows_backward");
   return op.call(grad, rows, ego, low, high, azimuth_offset, std::move(height));
 }
 

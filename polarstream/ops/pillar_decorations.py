@@ -44,7 +44,7 @@ def _(points, inverse, coords, order, offsets, polar, low, high, shape, azimuth_
 
 def _setup(ctx, inputs, output):
     points, inverse, coords, order, offsets = inputs[:5]
-    ctx.check = inputs[10] if len(inputs) > 10 else True
+    ctx.check = inputs[10]
     ctx.save_for_backward(points, inverse, order, offsets)
 
 

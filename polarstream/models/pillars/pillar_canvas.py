@@ -41,6 +41,27 @@ def _checked_points(points: torch.Tensor, point_dtype: Optional[torch.dtype]) ->
     return drop_non_finite_points(points)
 
 
+def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
+                   index: Union[PillarIndex, BoundedPillarIndex], rows: torch.Tensor,
+                   num_pillars: int, batch_size: int, dtype: Optional[torch.dtype]) -> Pillars:
+    """The two layers on ``points[rows]`` (``rows [K]``: the kept points in pillar order, so that
+    pillar p's segment is ``[offsets[p], offsets[p + 1])`` of them). The index comes from our own
+    pillar index, so its segments and coords are well formed by construction: the ops skip their
+    value checks (``check=False``) and with them every read-back."""
+    segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
+    inverse = index.inverse.index_select(0, rows).clamp(min=0)
+    decorated = ops.pillar_decorations(points, index, grid, check=False).index_select(0, rows)
+    if dtype is not None:
+        decorated = decorated.to(dtype)
+    hidden = layer0(decorated)
+    pooled, _ = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False)
+    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
+    features, _ = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False)
+    height, width = grid.shape
+    canvas = ops.scatter_to_canvas(features, index.coords, batch_size, height, width, check=False)
+    return Pillars(canvas, index)
+
+
 def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
                   batch_size: int = 1, batch: Optional[torch.Tensor] = None,
                   point_dtype: Optional[torch.dtype] = None,
@@ -54,19 +75,9 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
     """
     points = _checked_points(points, point_dtype)
     index = ops.pillar_index(points, grid, batch)
-    kept = index.order  # kept points grouped by pillar, so the CSR form is the identity
-    segments = PillarSegments(torch.arange(kept.shape[0], device=points.device), index.offsets)
-    inverse = index.inverse.index_select(0, kept)
-    decorated = ops.pillar_decorations(points, index, grid).index_select(0, kept)
-    if dtype is not None:
-        decorated = decorated.to(dtype)
-    hidden = layer0(decorated)
-    pooled, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
-    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-    pillar_features, _ = ops.dynamic_scatter(hidden, inverse, index.num_pillars, "max", segments)
-    rows, cols = grid.shape
-    canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols)
-    return Pillars(canvas, index)
+    # index.order lists the kept points grouped by pillar
+    return _pooled_canvas(layer0, layer1, points, grid, index, index.order, index.num_pillars,
+                          batch_size, dtype)
 
 
 def pillar_capacity(num_points: int, grid: Grid, batch_size: int,
@@ -96,19 +107,5 @@ def bounded_pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Te
     points = _checked_points(points, point_dtype)
     capacity = pillar_capacity(points.shape[0], grid, batch_size, max_pillars)
     index = ops.pillar_index_bounded(points, grid, batch_size, capacity, batch)
-    in_pillar_order = index.order.clamp(min=0)
-    segments = PillarSegments(torch.arange(points.shape[0], device=points.device), index.offsets)
-    inverse = index.inverse.index_select(0, in_pillar_order).clamp(min=0)
-    decorated = ops.pillar_decorations(points, index, grid, check=False)
-    decorated = decorated.index_select(0, in_pillar_order)
-    if dtype is not None:
-        decorated = decorated.to(dtype)
-    hidden = layer0(decorated)
-    pooled, _ = ops.dynamic_scatter(hidden, inverse, capacity, "max", segments, check=False)
-    hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-    pillar_features, _ = ops.dynamic_scatter(hidden, inverse, capacity, "max", segments,
-                                             check=False)
-    rows, cols = grid.shape
-    canvas = ops.scatter_to_canvas(pillar_features, index.coords, batch_size, rows, cols,
-                                   check=False)
-    return Pillars(canvas, index)
+    return _pooled_canvas(layer0, layer1, points, grid, index, index.order.clamp(min=0),
+                          capacity, batch_size, dtype)
