@@ -1,6 +1,7 @@
 # Builds polarstream's operators as a shared library for libtorch C++ users:
 #   cmake -S . -B build -DCMAKE_PREFIX_PATH="$(python -c 'import torch; print(torch.utils.cmake_prefix_path)')"
 #   cmake --build build -j && ./build/polarstream_example && cmake --install build --prefix <dir>
+# (and build/polarstream_stream_sectors, the C++ streaming of an exported sector package)
 # (-DCMAKE_UNITY_BUILD=ON compiles the sources in batches, about 3x faster.)
 # Then in a C++ project: find_package(polarstream) and link polarstream::polarstream; the ops are
 # registered with the dispatcher when the library loads (torch::Dispatcher / torch::jit).
@@ -37,6 +38,10 @@ target_link_options(polarstream INTERFACE "LINKER:--no-as-needed")
 
 add_executable(polarstream_example examples/cpp/pillar_index_example.cpp)
 target_link_libraries(polarstream_example PRIVATE polarstream)
+
+# Streams sweeps through a sector package of `polarstream export --format aoti` (docs/deployment.md).
+add_executable(polarstream_stream_sectors examples/cpp/stream_sectors.cpp)
+target_link_libraries(polarstream_stream_sectors PRIVATE polarstream)
 
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)

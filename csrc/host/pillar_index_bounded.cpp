@@ -25,8 +25,8 @@ BoundedPillarIndexOutputs pillar_index_bounded(BoundedPillarIndexKernel kernel,
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   constexpr int64_t kInt32Max = std::numeric_limits<int32_t>::max();
   TORCH_CHECK(batch_size >= 1, "batch_size must be >= 1, got ", batch_size);
-  TORCH_CHECK(max_pillars >= 1 && max_pillars <= kInt32Max,
-              "max_pillars must be in [1, 2^31 - 1] (coords and counts are int32), got ",
+  TORCH_CHECK(max_pillars >= 0 && max_pillars <= kInt32Max,
+              "max_pillars must be in [0, 2^31 - 1] (coords and counts are int32), got ",
               max_pillars);
   TORCH_CHECK(g.rows * g.cols <= kInt32Max / batch_size,
               "the dense pillar table batch_size * rows * cols = ", batch_size, " * ",

@@ -1,20 +1,33 @@
 """``polarstream export``: turn a training checkpoint into the shipped float16 weights file and its
 JSON record. The exported weights (restored to float32, as every user loads them) are streamed over
 the validation split and scored with the devkit; the record holds those scores, the training
-command, card and duration, the data recipe and seed, and the training options."""
+command, card and duration, the data recipe and seed, and the training options.
+
+``--format aoti`` instead compiles the sector network of a checkpoint or weights file into an
+AOTInductor package for C++ (docs/deployment.md)."""
 
 import argparse
 
 from polarstream.data.sector_counts import SECTOR_COUNTS
 from polarstream.demo.scoring import DEMO_SAMPLES
-from polarstream.models.choices import DEFAULT_NSWEEPS, SHIPPED_WEIGHTS, SWEEP_MEMORY_NSWEEPS
+from polarstream.models.choices import (DEFAULT_NSWEEPS, PRECISION_NAMES, SHIPPED_WEIGHTS,
+                                        SWEEP_MEMORY_NSWEEPS)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--format', choices=('weights', 'aoti'), default='weights',
+                        help='weights: the float16 weights file with its scored record (default); '
+                             'aoti: the sector network as an AOTInductor package (.pt2) for '
+                             'examples/cpp/stream_sectors.cpp, from a checkpoint or weights file')
     parser.add_argument('--checkpoint', required=True,
-                        help='training (or model) checkpoint, e.g. runs/paper_n4/last.pt')
-    parser.add_argument('--out', default=SHIPPED_WEIGHTS,
-                        help='weights file to write (default: the shipped path, %(default)s)')
+                        help='training (or model) checkpoint, e.g. runs/paper_n4/last.pt; with '
+                             '--format aoti also a weights file')
+    parser.add_argument('--out',
+                        help=f'file to write (default with --format weights: the shipped path, '
+                             f'{SHIPPED_WEIGHTS}; required with --format aoti, a .pt2)')
+    parser.add_argument('--precision', choices=PRECISION_NAMES, default='fp32',
+                        help='--format aoti: the precision the package computes in (default: '
+                             '%(default)s)')
     parser.add_argument('--record', help='record JSON to write (default: --out with .json)')
     parser.add_argument('--overwrite', action='store_true', help='replace existing --out / --record')
     parser.add_argument('--command', dest='train_command', metavar='COMMAND',
@@ -49,5 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.format == 'aoti':
+        from polarstream.export.run import export_package
+        return export_package(args)
     from polarstream.export.run import export_weights
     return export_weights(args)

@@ -17,13 +17,39 @@ from polarstream.demo.data import dataset_recipe
 from polarstream.demo.scoring import spread_samples
 from polarstream.eval.evaluate import headline_metrics
 from polarstream.export.record import missing_fields, write_record
-from polarstream.models.shipped_weights import (is_weights_file, model_from_contents,
-                                                plain_metadata, read_model_file,
+from polarstream.models.choices import SHIPPED_WEIGHTS
+from polarstream.models.config import MemoryMode
+from polarstream.models.shipped_weights import (is_weights_file, load_any_model,
+                                                model_from_contents, plain_metadata, read_model_file,
                                                 training_options, weights_contents, write_weights)
 from polarstream.streaming.dataset_stream import (check_device, sample_tokens, stream_and_score,
                                                   stream_nsweeps, streaming_dataset,
                                                   with_streaming)
 from polarstream.streaming.latency import format_latency
+
+
+def export_package(args: argparse.Namespace) -> int:
+    """``--format aoti``: the sector package of ``--checkpoint`` (docs/deployment.md)."""
+    from polarstream.export.sector_package import write_sector_package
+    from polarstream.models.inference import PRECISIONS
+
+    check_device(args.device)
+    if args.out is None or not args.out.endswith('.pt2'):
+        raise ValueError('--out: --format aoti writes an AOTInductor package, a .pt2 file')
+    if os.path.exists(args.out) and not args.overwrite:
+        raise FileExistsError(f'{args.out} exists; pass --overwrite to replace it')
+    model = load_any_model(args.checkpoint).model
+    if model.config.memory != MemoryMode.NONE:
+        raise ValueError(f'--checkpoint: a network with a streaming memory '
+                         f'({model.config.memory.value}) cannot be packaged; only context '
+                         'padding is kept outside the package')
+    device = torch.device(args.device or 'cpu')
+    started = time.perf_counter()
+    metadata = write_sector_package(model, args.out, PRECISIONS[args.precision], device)
+    print(f"wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB, {args.precision} on "
+          f"{device.type}, n={metadata['num_sectors']} {metadata['context']} context) and "
+          f"{args.out}.json in {time.perf_counter() - started:.0f} s")
+    return 0
 
 
 def export_weights(args: argparse.Namespace) -> int:
@@ -32,6 +58,7 @@ def export_weights(args: argparse.Namespace) -> int:
     from polarstream.eval.evaluate import format_summary
 
     check_device(args.device)
+    args.out = args.out or SHIPPED_WEIGHTS
     if min(args.demo_samples) < 0:
         raise ValueError('--demo-samples must be >= 0')
     record_path = args.record or os.path.splitext(args.out)[0] + '.json'
@@ -127,6 +154,8 @@ def command_line(command: str, args: argparse.Namespace) -> str:
     for key, value in vars(args).items():
         if key in ('run', 'command') or value is None or value is False or value == []:
             continue
+        if key in ('format', 'precision') and args.format == 'weights':
+            continue  # the weights file's options only
         flag = '--' + {'train_command': 'command'}.get(key, key).replace('_', '-')
         if value is True:
             words.append(flag)

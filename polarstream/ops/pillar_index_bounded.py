@@ -44,7 +44,7 @@ class BoundedPillarIndex(NamedTuple):
 def pillar_index_bounded(points: torch.Tensor, grid: Grid, batch_size: int, max_pillars: int,
                          batch: Optional[torch.Tensor] = None) -> BoundedPillarIndex:
     """Pillars of ``points [N, >=3]`` (x, y, z first; fp16/bf16/fp32/fp64), at most
-    ``max_pillars`` of them, for ``batch_size`` samples (``batch [N]`` int32/int64 sample index,
+    ``max_pillars`` (>= 0) of them, for ``batch_size`` samples (``batch [N]`` int32/int64 sample index,
     all 0 when omitted).
 
     The kept pillars and their points are exactly the first ``max_pillars`` pillars of

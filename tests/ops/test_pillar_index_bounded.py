@@ -54,7 +54,7 @@ def check_bounded(points, grid, batch_size, capacity, batch=None, device="cpu"):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("capacity", [1, 700, 100_000])
+@pytest.mark.parametrize("capacity", [0, 1, 700, 100_000])
 def test_random_cloud_is_the_pillar_index_cut_at_the_capacity(rng, device, capacity):
     got = check_bounded(random_cloud(rng, 5000), GRID, 1, capacity, device=device)
     if capacity == 700:  # the case does overflow
@@ -110,7 +110,7 @@ def test_non_contiguous_low_precision_and_float64(rng, device):
 
 
 @settings(max_examples=60, deadline=None, database=None)
-@given(n=st.integers(0, 300), capacity=st.integers(1, 40), batch_size=st.integers(1, 3),
+@given(n=st.integers(0, 300), capacity=st.integers(0, 40), batch_size=st.integers(1, 3),
        seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), cols=st.integers(1, 9))
 def test_property_matches_the_reference(n, capacity, batch_size, seed, rows, cols):
     rng = np.random.default_rng(seed)
@@ -123,8 +123,8 @@ def test_property_matches_the_reference(n, capacity, batch_size, seed, rows, col
 
 def test_bad_input_raises_clear_errors():
     points = torch.zeros(4, 3)
-    with pytest.raises(RuntimeError, match="max_pillars must be in"):
-        ops.pillar_index_bounded(points, GRID, 1, 0)
+    with pytest.raises(RuntimeError, match=r"max_pillars must be in \[0, 2\^31 - 1\]"):
+        ops.pillar_index_bounded(points, GRID, 1, -1)
     with pytest.raises(RuntimeError, match="batch_size must be >= 1"):
         ops.pillar_index_bounded(points, GRID, 0, 8)
     with pytest.raises(RuntimeError, match=r"dense pillar table .* exceeds 2\^31 - 1 cells"):

@@ -83,11 +83,11 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
 def pillar_capacity(num_points: int, grid: Grid, batch_size: int,
                     max_pillars: Optional[int] = None) -> int:
     """Pillars a bounded pillar net keeps for ``num_points`` points: ``max_pillars``, or when it
-    is None as many as can be occupied (``min(num_points, batch_size * rows * cols)``, at least
-    1), so that nothing is ever dropped. Known on the host before the points are looked at."""
+    is None as many as can be occupied (``min(num_points, batch_size * rows * cols)``), so that
+    nothing is ever dropped. Known on the host before the points are looked at."""
     rows, cols = grid.shape
-    # sym_min / sym_max keep a symbolic point count symbolic under torch.compile / torch.export
-    bound = torch.sym_max(1, torch.sym_min(num_points, batch_size * rows * cols))
+    # sym_min keeps a symbolic point count symbolic under torch.compile / torch.export
+    bound = torch.sym_min(num_points, batch_size * rows * cols)
     return bound if max_pillars is None else torch.sym_min(bound, max_pillars)
 
 

@@ -38,33 +38,52 @@ def decode_detections(maps: DetectionMaps, head_grid: Grid, config: PostprocessC
     Centre = cell centre + offset; yaw = atan2(sin, cos) (+ azimuth of the centre when
     ``rotation_invariant``), velocity likewise rotated; sizes from (log w, log l, log h).
     """
-    batch, num_classes, rows, cols = maps.heatmap.shape
-    centres = cell_centres(head_grid, maps.offset.dtype, maps.offset.device)
-    scores = torch.sigmoid(maps.heatmap).reshape(batch, -1)
-    k = min(config.top_k, scores.shape[1])
-    top_scores, top_index = scores.topk(k, dim=1)
+    top_scores, top_index = _top_cells(maps, config)
     out = []
-    for b in range(batch):
+    for b in range(maps.heatmap.shape[0]):
         keep = top_scores[b] > config.score_threshold
-        s, flat = top_scores[b][keep], top_index[b][keep]
-        labels, cell = flat // (rows * cols), flat % (rows * cols)
-
-        def at(t: torch.Tensor) -> torch.Tensor:
-            return t[b].reshape(t.shape[1], -1)[:, cell].transpose(0, 1)
-
-        offset, height, size = at(maps.offset), at(maps.height), at(maps.size)
-        rotation, velocity = at(maps.rotation), at(maps.velocity)
-        cx = centres.x.reshape(-1)[cell] + offset[:, 0]
-        cy = centres.y.reshape(-1)[cell] + offset[:, 1]
-        yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
-        if rotation_invariant:
-            azimuth = torch.atan2(cy, cx)
-            yaw = yaw + azimuth
-            cos, sin = torch.cos(azimuth), torch.sin(azimuth)
-            velocity = torch.stack((cos * velocity[:, 0] - sin * velocity[:, 1],
-                                    sin * velocity[:, 0] + cos * velocity[:, 1]), 1)
-        yaw = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
-        dims = torch.exp(size.clamp(max=6.0))
-        boxes = torch.stack((cx, cy, height[:, 0], dims[:, 1], dims[:, 0], dims[:, 2], yaw), 1)
-        out.append(Detections(boxes, velocity, s, labels))
+        out.append(_decode_cells(maps, b, top_scores[b][keep], top_index[b][keep], head_grid,
+                                 rotation_invariant))
     return out
+
+
+def decode_top_k(maps: DetectionMaps, head_grid: Grid, config: PostprocessConfig,
+                 rotation_invariant: bool) -> Detections:
+    """The top ``min(config.top_k, cells)`` cells of a batch of one, decoded as
+    :func:`decode_detections` decodes them but without the score threshold: a fixed number of
+    candidates (what an exported sector returns; the caller applies the threshold)."""
+    top_scores, top_index = _top_cells(maps, config)
+    return _decode_cells(maps, 0, top_scores[0], top_index[0], head_grid, rotation_invariant)
+
+
+def _top_cells(maps: DetectionMaps, config: PostprocessConfig):
+    """``(scores [B, k], flat index [B, k])`` of the k best (class, cell) pairs per sample."""
+    scores = torch.sigmoid(maps.heatmap).reshape(maps.heatmap.shape[0], -1)
+    return scores.topk(min(config.top_k, scores.shape[1]), dim=1)
+
+
+def _decode_cells(maps: DetectionMaps, b: int, scores: torch.Tensor, flat: torch.Tensor,
+                  head_grid: Grid, rotation_invariant: bool) -> Detections:
+    """Boxes of sample ``b`` at the flat (class, cell) indices ``flat [K]`` with ``scores [K]``."""
+    _, _, rows, cols = maps.heatmap.shape
+    centres = cell_centres(head_grid, maps.offset.dtype, maps.offset.device)
+    labels, cell = flat // (rows * cols), flat % (rows * cols)
+
+    def at(t: torch.Tensor) -> torch.Tensor:
+        return t[b].reshape(t.shape[1], -1)[:, cell].transpose(0, 1)
+
+    offset, height, size = at(maps.offset), at(maps.height), at(maps.size)
+    rotation, velocity = at(maps.rotation), at(maps.velocity)
+    cx = centres.x.reshape(-1)[cell] + offset[:, 0]
+    cy = centres.y.reshape(-1)[cell] + offset[:, 1]
+    yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
+    if rotation_invariant:
+        azimuth = torch.atan2(cy, cx)
+        yaw = yaw + azimuth
+        cos, sin = torch.cos(azimuth), torch.sin(azimuth)
+        velocity = torch.stack((cos * velocity[:, 0] - sin * velocity[:, 1],
+                                sin * velocity[:, 0] + cos * velocity[:, 1]), 1)
+    yaw = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
+    dims = torch.exp(size.clamp(max=6.0))
+    boxes = torch.stack((cx, cy, height[:, 0], dims[:, 1], dims[:, 0], dims[:, 2], yaw), 1)
+    return Detections(boxes, velocity, scores, labels)

@@ -1,0 +1,126 @@
+"""``SectorStep``: one streaming sector as a function of tensors alone, for ``torch.export``.
+
+The streaming runtime keeps its state in Python objects and branches on it (is there a previous
+sweep? is this sector 0?). ``SectorStep`` is the same sector with that state passed in and out
+as tensors, so that it exports as one graph (``polarstream export --format aoti``) and a caller in
+another language (``examples/cpp/stream_sectors.cpp``) keeps the state:
+
+- ``trailing[l]`` ``[1, C_l, 1, W_l]``: the last input row of 3x3 conv ``l`` in the sector just
+  processed; zeros when there is none (a stream's or a sweep's first sector, a missing sector);
+- ``previous[l]`` ``[1, C_l, H_l, W_l]``: conv ``l``'s full-sweep input of the previous sweep
+  (bidirectional context); zeros when there is none;
+- ``ego [1, 3]`` float64: (dx, dy, dyaw) from this sweep's frame to the previous one's (zeros
+  when there is none).
+
+Zeros stand for "no context" exactly: a missing padding source is zeros, and the bilinear
+warp of a zero map is zero. The outputs are this sector's conv inputs (the caller stores them
+into this sweep's maps and keeps their last rows as the next trailing rows), the top
+``top_k`` candidates in the canonical frame of sector 0 (the caller rotates them to the sweep
+frame, drops those with ``score <= score_threshold`` and runs the stateful NMS), and each
+point's segmentation label.
+"""
+
+from typing import List, NamedTuple, Sequence, Tuple
+
+import torch
+from torch import nn
+
+from polarstream import ops
+from polarstream.models.config import ContextMode, MemoryMode
+from polarstream.models.geometry import grid_at_stride
+from polarstream.models.heads.segmentation import point_cells, point_logits
+from polarstream.models.postprocess.decode import Detections, decode_top_k
+from polarstream.models.polarstream_model import SectorNetwork
+
+
+class SectorStepOutput(NamedTuple):
+    """Outputs of :class:`SectorStep` for N points, K = ``top_k`` candidates and L convs.
+
+    boxes [K, 7], velocities [K, 2], scores [K], labels [K] int64: the candidates in the
+    canonical frame (rank order, every one of them, including those under the score threshold);
+    point_labels [N] int64 in 1..16; conv_inputs: L tensors ``[1, C_l, h_l, W_l]``.
+    """
+
+    boxes: torch.Tensor
+    velocities: torch.Tensor
+    scores: torch.Tensor
+    labels: torch.Tensor
+    point_labels: torch.Tensor
+    conv_inputs: List[torch.Tensor]
+
+
+class StepPadding:
+    """The backbone's padding callback from tensor state (module docstring); records the conv
+    inputs."""
+
+    def __init__(self, mode: ContextMode, layer_grids, sector: torch.Tensor, ego: torch.Tensor,
+                 trailing: Sequence[torch.Tensor], previous: Sequence[torch.Tensor]):
+        self.mode = mode
+        self.layer_grids = layer_grids
+        self.sector = sector
+        self.ego = ego
+        self.trailing = trailing
+        self.previous = previous
+        self.conv_inputs: List[torch.Tensor] = []
+
+    def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
+        self.conv_inputs.append(x)
+        if self.mode == ContextMode.NONE:
+            return ops.context_pad(x, None, None)
+        trailing, leading = self.trailing[layer], None
+        if self.mode == ContextMode.BIDIRECTIONAL:
+            grid, previous = self.layer_grids[layer], self.previous[layer]
+            rows = (self.sector + 1) * x.shape[2]
+            leading = ops.warped_rows(previous, rows.reshape(1), self.ego, grid).to(x.dtype)
+            seam = ops.warped_rows(previous, torch.full_like(rows, -1).reshape(1), self.ego,
+                                   grid).to(x.dtype)
+            trailing = torch.where(self.sector == 0, seam, trailing)
+        return ops.context_pad(x, trailing, leading)
+
+
+class SectorStep(nn.Module):
+    """One sector of ``network`` (a :class:`SectorNetwork`, usually the inference form) with its
+    streaming state as tensors (module docstring).
+
+    ``forward(points [N, 5] canonical frame, sector [] int64, ego [1, 3] float64, trailing,
+    previous) -> SectorStepOutput``. ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's
+    full-sweep input, for the caller to allocate ``previous`` and the sweep's maps. A streaming
+    baseline's memory is not supported.
+    """
+
+    def __init__(self, network: SectorNetwork):
+        super().__init__()
+        config = network.config
+        if config.memory != MemoryMode.NONE:
+            raise ValueError(f"a network with a streaming memory ({config.memory.value}) keeps state "
+                             "SectorStep does not pass; only context padding is supported")
+        self.network = network
+        self.config = config
+        self.mode = ContextMode(config.context) if config.grid.polar else ContextMode.NONE
+        strides = network.backbone.conv_strides
+        self.layer_grids = [config.grid.downsampled(s) for s in strides] if config.grid.polar else []
+        self.head_grid = grid_at_stride(config.sector_grid, config.head_stride)
+        self._strides = strides
+
+    def layer_shapes(self) -> List[tuple]:
+        """``(C_l, H_l, W_l)`` of every 3x3 conv's full-sweep input (from a probe sector)."""
+        dtype = getattr(self.network, "point_dtype", next(self.network.parameters()).dtype)
+        device = next(self.network.parameters()).device
+        padding = StepPadding(ContextMode.NONE, [], None, None, [], [])
+        with torch.no_grad():
+            canvas = self.network.pillarize(torch.zeros(1, 5, dtype=dtype, device=device)).canvas
+            self.network.backbone(canvas, padding)
+        n = self.config.num_sectors
+        return [(x.shape[1], x.shape[2] * n, x.shape[3]) for x in padding.conv_inputs]
+
+    def forward(self, points: torch.Tensor, sector: torch.Tensor, ego: torch.Tensor,
+                trailing: List[torch.Tensor], previous: List[torch.Tensor]) -> Tuple[torch.Tensor, ...]:
+        padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous)
+        pillars = self.network.pillarize(points)
+        features = self.network.backbone(pillars.canvas, padding)
+        maps, seg_logits = self.network.heads(features, pillars.canvas)
+        candidates: Detections = decode_top_k(maps, self.head_grid, self.config.postprocess,
+                                              self.config.detection.rotation_invariant)
+        cells = point_cells(points, pillars.index, self.config.sector_grid)
+        point_labels = point_logits(seg_logits, cells).argmax(1) + 1
+        return (*candidates, point_labels, *padding.conv_inputs)
