@@ -1,0 +1,174 @@
+"""``SectorStep`` (one sector with its streaming state as tensors, the graph that
+``polarstream export --format aoti`` compiles) streams exactly as the StreamingRuntime does.
+
+``TensorStateStream`` below keeps the state the way a caller of the package does
+(examples/cpp/stream_sectors.cpp): zeros for "no context", the conv inputs written into the
+sweep's maps, the last rows kept as the next trailing rows, the maps swapped at the sweep's end.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from model_fixtures import lidar_points, pose, random_eval_model
+from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
+from polarstream.models import ContextMode, small_config
+from polarstream.models.inference import inference_model
+from polarstream.models.inference.sector_step import SectorStep
+from polarstream.models.postprocess import Detections, SweepDetections
+from polarstream.models.config import PostprocessConfig
+from polarstream.streaming import StreamingRuntime
+from polarstream.streaming.runtime import ego_motion
+
+
+class TensorStateStream:
+    """A stream over ``SectorStep`` with the state held as tensors (module docstring)."""
+
+    def __init__(self, step: SectorStep):
+        self.step = step
+        self.n = step.config.num_sectors
+        self.mode = step.mode
+        dtype = step.network.dtype if hasattr(step.network, "point_dtype") else torch.float64
+        shapes = step.layer_shapes()
+        self.trailing = [torch.zeros(1, c, 1, w, dtype=dtype) for c, _, w in shapes]
+        self.current = [torch.zeros(1, c, h, w, dtype=dtype) for c, h, w in shapes]
+        self.previous = [torch.zeros(1, c, h, w, dtype=dtype) for c, h, w in shapes]
+        self.detections = SweepDetections(step.config.postprocess)
+        self.previous_pose = None
+        self.point_dtype = getattr(step.network, "point_dtype", dtype)
+
+    def _zero_rows(self, first, end):
+        for m in self.current:
+            h = m.shape[2] // self.n
+            m[:, :, first * h:end * h] = 0
+
+    def stream(self, cloud, sectors, world_from_lidar):
+        """Streams the sectors ``sectors`` (a subset, increasing) of ``cloud``; (kept boxes,
+        their ids, labels [N] with 0 for points of missing sectors)."""
+        ego = (torch.zeros(1, 3, dtype=torch.float64) if self.previous_pose is None
+               else ego_motion(self.previous_pose, world_from_lidar))
+        self.detections.reset()
+        labels = torch.zeros(len(cloud), dtype=torch.long)
+        last = -1
+        for part in slice_points(cloud, self.n):
+            if part.sector not in sectors:
+                continue
+            if part.sector != last + 1:
+                for t in self.trailing:
+                    t.zero_()
+                self._zero_rows(last + 1, part.sector)
+            last = part.sector
+            angle = sector_angle(part.sector, self.n)
+            points = torch.from_numpy(cloud[part.indices]).to(self.point_dtype)
+            canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
+            with torch.no_grad():
+                out = self.step(canonical, torch.tensor(part.sector), ego,
+                                self.trailing if self.mode != ContextMode.NONE else [],
+                                self.previous if self.mode == ContextMode.BIDIRECTIONAL else [])
+            boxes, velocities, scores, classes, point_labels, *conv_inputs = out
+            if self.mode != ContextMode.NONE:
+                for layer, x in enumerate(conv_inputs):
+                    h = x.shape[2]
+                    self.trailing[layer].copy_(x[:, :, h - 1:])
+                    self.current[layer][:, :, part.sector * h:(part.sector + 1) * h] = x
+            keep = scores > self.step.config.postprocess.score_threshold
+            candidates = Detections(boxes[keep], velocities[keep], scores[keep], classes[keep])
+            self.detections.update(candidates.rotated(angle))
+            labels[torch.from_numpy(part.indices)] = point_labels
+        self._zero_rows(last + 1, self.n)
+        if self.mode == ContextMode.BIDIRECTIONAL:
+            self.previous, self.current = self.current, self.previous
+        for t in self.trailing:
+            t.zero_()
+        self.previous_pose = world_from_lidar
+        return self.detections.kept(), self.detections.kept_ids(), labels
+
+
+def runtime_sweep(runtime, cloud, sectors, world_from_lidar):
+    for part in slice_points(cloud, runtime.num_sectors):
+        if part.sector in sectors:
+            runtime.process_sector(cloud[part.indices], part.sector, world_from_lidar,
+                                   indices=part.indices)
+    return runtime.end_sweep()
+
+
+CASES = [(1, ContextMode.NONE, "union"), (4, ContextMode.TRAILING, "union"),
+         (4, ContextMode.BIDIRECTIONAL, "union"), (8, ContextMode.BIDIRECTIONAL, "fixed"),
+         (4, ContextMode.BIDIRECTIONAL, "sector")]
+
+
+@pytest.mark.parametrize("num_sectors, context, nms_mode", CASES)
+@pytest.mark.parametrize("inference_form", [False, True])
+def test_tensor_state_stream_equals_the_runtime(rng, one_thread, num_sectors, context, nms_mode,
+                                                inference_form):
+    config = small_config(num_sectors, context)
+    config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
+    model = random_eval_model(config)
+    network = inference_model(model, torch.float64) if inference_form else model
+    runtime = StreamingRuntime(network)
+    stream = TensorStateStream(SectorStep(network).eval())
+    everything = set(range(num_sectors))
+    # three sweeps of a moving sensor, the second with a missing sector and an empty one
+    sweeps = [(lidar_points(rng, 3000), everything, pose(0.0, 0.0, 0.0)),
+              (lidar_points(rng, 2500), everything - {1}, pose(1.2, -0.4, 0.05)),
+              (lidar_points(rng, 3000), everything, pose(2.5, -0.6, 0.11))]
+    if num_sectors > 1:
+        cloud = sweeps[1][0]
+        theta = np.arctan2(cloud[:, 1], cloud[:, 0])
+        sweeps[1] = (cloud[theta < 2.5], sweeps[1][1], sweeps[1][2])  # the last sector empty
+    for cloud, sectors, world_from_lidar in sweeps:
+        want = runtime_sweep(runtime, cloud, sectors, world_from_lidar)
+        kept, ids, labels = stream.stream(cloud, sectors, world_from_lidar)
+        assert len(want.box_ids) > 0
+        assert torch.equal(ids, want.box_ids)
+        for got_t, want_t in zip(kept, want.detections):
+            assert torch.equal(got_t, want_t)
+        delivered = torch.zeros(len(cloud), dtype=torch.bool)
+        delivered[want.point_indices] = True
+        assert torch.equal(labels[want.point_indices], want.labels)
+        assert (labels[~delivered] == 0).all()
+
+
+def test_decode_top_k_is_decode_detections_before_the_threshold(rng):
+    from polarstream.models.postprocess.decode import decode_detections, decode_top_k
+    from polarstream.models.geometry import grid_at_stride
+    config = small_config(4)
+    model = random_eval_model(config)
+    points = torch.from_numpy(lidar_points(rng, 2000)).double()
+    with torch.no_grad():
+        maps = model(points[points[:, 0] > 0]).detection
+    head_grid = grid_at_stride(config.sector_grid, config.head_stride)
+    post = PostprocessConfig(score_threshold=0.3, top_k=50)
+    every = decode_top_k(maps, head_grid, post, True)
+    kept = decode_detections(maps, head_grid, post, True)[0]
+    assert every.boxes.shape == (50, 7)
+    above = every.scores > 0.3
+    for a, b in zip(kept, every):
+        assert torch.equal(a, b[above])
+
+
+def test_a_streaming_memory_is_refused():
+    from polarstream.models.config import han_config
+    with pytest.raises(ValueError, match="streaming memory"):
+        SectorStep(random_eval_model(han_config(4)))
+
+
+def test_sector_step_exports_with_a_symbolic_point_count(rng):
+    from polarstream.export.sector_package import export_sector_step, sector_step_inputs
+    config = small_config(4)
+    step = SectorStep(inference_model(random_eval_model(config), torch.float32)).eval()
+    program = export_sector_step(step, torch.device("cpu"))
+    for count in (0, 1, 700):
+        points = torch.from_numpy(lidar_points(rng, count))
+        points = points[torch.atan2(points[:, 1], points[:, 0]) < -2.0]
+        inputs = sector_step_inputs(step, points, sector=2)
+        with torch.no_grad():
+            want = step(*inputs)
+            got = program.module()(*inputs)
+        assert len(got) == len(want) == 5 + len(step.layer_shapes())
+        for g, w in zip(got, want):
+            assert torch.equal(g, w)
+    assert math.isfinite(float(want[2].sum()))
