@@ -45,6 +45,7 @@ def _mistakes(root, tmp_path, bad):
     run = str(tmp_path / "run")
     os.makedirs(run)
     (pathlib.Path(run) / "last.pt").write_text("a previous run")
+    (pathlib.Path(run) / "last.pt2").write_text("a previous package")
     cpu = ["--device", "cpu"]
     return {
         "synth: an existing dataset": (["synth", "--dataroot", root, "--size", "tiny"], "--overwrite"),
@@ -66,6 +67,13 @@ def _mistakes(root, tmp_path, bad):
                                       "--out", str(tmp_path / "w.pt"), *cpu], bad),
         "demo: not a checkpoint": (["demo", "--checkpoint", bad, "--dataroot", root,
                                     "--out", str(tmp_path / "demo"), *cpu], bad),
+        "export aoti: not a checkpoint": (["export", "--format", "aoti", "--checkpoint", bad,
+                                           "--out", str(tmp_path / "s.pt2"), *cpu], bad),
+        "export aoti: not a package name": (["export", "--format", "aoti", "--checkpoint", bad,
+                                             "--out", str(tmp_path / "s.pt"), *cpu], "--out"),
+        "export aoti: an existing package": (["export", "--format", "aoti", "--checkpoint", bad,
+                                              "--out", str(pathlib.Path(run) / "last.pt2"), *cpu],
+                                             "--overwrite"),
     }
 
 
@@ -73,7 +81,8 @@ MISTAKES = [
     "synth: an existing dataset", "eval: an empty dataroot", "eval: no results",
     "stream: an empty dataroot", "stream: not a checkpoint", "train: a previous run",
     "train: zero epochs", "train: resume not a checkpoint", "export: an empty dataroot",
-    "export: not a checkpoint", "demo: not a checkpoint"]
+    "export: not a checkpoint", "demo: not a checkpoint", "export aoti: not a checkpoint",
+    "export aoti: not a package name", "export aoti: an existing package"]
 
 
 @pytest.mark.parametrize("mistake", MISTAKES)

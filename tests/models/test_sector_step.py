@@ -16,6 +16,7 @@ import torch
 from model_fixtures import lidar_points, pose, random_eval_model
 from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import ContextMode, small_config
+from polarstream.models.config import small_cartesian_config
 from polarstream.models.inference import inference_model
 from polarstream.models.inference.sector_step import SectorStep
 from polarstream.models.postprocess import Detections, SweepDetections
@@ -95,16 +96,19 @@ def runtime_sweep(runtime, cloud, sectors, world_from_lidar):
     return runtime.end_sweep()
 
 
-CASES = [(1, ContextMode.NONE, "union"), (4, ContextMode.TRAILING, "union"),
-         (4, ContextMode.BIDIRECTIONAL, "union"), (8, ContextMode.BIDIRECTIONAL, "fixed"),
-         (4, ContextMode.BIDIRECTIONAL, "sector")]
+CASES = {"n1-none": (small_config(1, ContextMode.NONE), "union"),
+         "n4-trailing": (small_config(4, ContextMode.TRAILING), "union"),
+         "n4-bidirectional": (small_config(4, ContextMode.BIDIRECTIONAL), "union"),
+         "n8-bidirectional-fixed": (small_config(8, ContextMode.BIDIRECTIONAL), "fixed"),
+         "n4-bidirectional-sector-nms": (small_config(4, ContextMode.BIDIRECTIONAL), "sector"),
+         "n4-cartesian": (small_cartesian_config(4), "union")}
 
 
-@pytest.mark.parametrize("num_sectors, context, nms_mode", CASES)
+@pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.parametrize("inference_form", [False, True])
-def test_tensor_state_stream_equals_the_runtime(rng, one_thread, num_sectors, context, nms_mode,
-                                                inference_form):
-    config = small_config(num_sectors, context)
+def test_tensor_state_stream_equals_the_runtime(rng, one_thread, case, inference_form):
+    config, nms_mode = CASES[case]
+    num_sectors = config.num_sectors
     config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
     model = random_eval_model(config)
     network = inference_model(model, torch.float64) if inference_form else model
