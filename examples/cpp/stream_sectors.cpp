@@ -345,7 +345,7 @@ class SectorStream {
     context_.append_inputs(inputs);
     const auto outputs = package_.run(inputs);
     if (context_.enabled())
-      context_.store({outputs.begin() + 5, outputs.end()}, sector);
+      context_.store({outputs.begin() + 6, outputs.end()}, sector);
 
     // Candidates above the threshold, rotated from the canonical frame into the sweep frame.
     const auto keep = torch::nonzero(outputs[2] > info_.score_threshold).flatten();

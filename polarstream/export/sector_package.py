@@ -10,8 +10,8 @@ Inputs, flattened in this order: ``points [N, 5]`` (canonical frame of sector 0,
 ``sector [] int64``, ``ego [1, 3] float64``, then ``trailing[l] [1, C_l, 1, W_l]`` for every conv
 unless the context is ``none``, then ``previous[l] [1, C_l, H_l, W_l]`` for every conv when it is
 ``bidirectional`` (activations in ``activation_dtype``, contiguous). Outputs: ``boxes [K, 7]``,
-``velocities [K, 2]``, ``scores [K]``, ``labels [K]``, ``point_labels [N]``, then (unless the
-context is ``none``) ``conv_inputs[l] [1, C_l, H_l / n, W_l]``.
+``velocities [K, 2]``, ``scores [K]``, ``labels [K]``, ``point_labels [N]``, ``pillar_stats [4]``,
+then (unless the context is ``none``) ``conv_inputs[l] [1, C_l, H_l / n, W_l]``.
 """
 
 import json

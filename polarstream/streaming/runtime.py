@@ -47,6 +47,7 @@ from polarstream.models.postprocess import (Detections, PanopticFusionTable, Swe
                                             decode_detections, panoptic_ids)
 from polarstream.streaming.context import StreamContext
 from polarstream.streaming.rollback import StateSnapshot
+from polarstream.streaming.static_sector import StaticSector
 from polarstream.streaming.timing import SWEEP_PERIOD_MS, SectorTiming, StageTimer
 
 MAX_INSTANCES = 999  # panoptic instance ids are 1..999
@@ -113,10 +114,17 @@ class StreamingRuntime:
     sweep), the sweep's stateful NMS, the previous sweep's pose and the sweep's per-point
     outputs. All of it is bounded by two sweeps. ``sweep_period_ms`` (one revolution of the
     lidar) sets each sector's capture time in its :class:`SectorTiming`.
+
+    ``max_points``: the static mode (:mod:`polarstream.streaming.static_sector`). The network runs
+    as one step over fixed buffers for sectors of at most that many points (more raise
+    ``ValueError`` before anything changes), captured in CUDA graphs on a GPU; its boxes and labels
+    are the staged mode's (floats up to rounding). Its timing reports the whole network as the backbone stage
+    (pillarization is then the rotation into the canonical frame, heads 0). Not for a streaming
+    baseline's memory.
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,
-                 sweep_period_ms: float = SWEEP_PERIOD_MS):
+                 sweep_period_ms: float = SWEEP_PERIOD_MS, max_points: Optional[int] = None):
         config = model.config
         self.model = model.eval()
         self.config = config
@@ -127,9 +135,15 @@ class StreamingRuntime:
         self.num_sectors = config.num_sectors
         self.sector_grid = config.sector_grid
         self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
-        self.context = (StreamContext(config.context, config.grid, config.num_sectors,
-                                      model.backbone.conv_strides) if config.grid.polar
-                        else StreamContext(ContextMode.NONE, config.grid, config.num_sectors, ()))
+        self.static: Optional[StaticSector] = None
+        if max_points is not None:
+            self.static = StaticSector(self.model, max_points, self.device)
+            self.context = self.static
+        elif config.grid.polar:
+            self.context = StreamContext(config.context, config.grid, config.num_sectors,
+                                         model.backbone.conv_strides)
+        else:
+            self.context = StreamContext(ContextMode.NONE, config.grid, config.num_sectors, ())
         self.memory = memory_state(config)
         self.detections = SweepDetections(config.postprocess)
         self.fusion_table = PanopticFusionTable.from_devkit()
@@ -216,23 +230,11 @@ class StreamingRuntime:
         angle = sector_angle(sector, self.num_sectors)
         points = points.to(self.device, self.dtype)
         canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
-        pillars = self.model.pillarize(canonical)
-        stats = getattr(pillars.index, "stats", None)  # only the bounded index counts drops
-        self.timer.mark()
-        self.context.begin_sector(sector, self.ego)
-        if self.memory is None:
-            features = self.model.backbone(pillars.canvas, self.context)
+        if self.static is None:
+            candidates, labels, stats = self._staged_network(canonical, sector)
         else:
-            self.memory.begin_sector(sector, self.ego)
-            features = self.model.backbone(pillars.canvas, self.context, self.memory)
-        self.timer.mark()
-        maps, seg_logits = self.model.heads(features, pillars.canvas)
-        self.timer.mark()
-        candidates = decode_detections(maps, self.head_grid, self.config.postprocess,
-                                       self.config.detection.rotation_invariant)[0]
+            candidates, labels, stats = self._static_network(canonical, sector)
         update = self.detections.update(candidates.rotated(angle))
-        cells = point_cells(canonical, pillars.index, self.sector_grid)
-        labels = point_logits(seg_logits, cells).argmax(1) + 1
         key = keyframe.to(self.device)
         panoptic = None
         if self.config.postprocess.panoptic_fusion == PanopticFusion.STATEFUL:
@@ -247,10 +249,42 @@ class StreamingRuntime:
         self.timings.append(timing)
         if stats is not None:
             self.pillar_stats.append(stats)
+        if self.static is not None:
+            self.static.commit()
         self.last_sector = sector
         self.next_index += n
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
                             result_labels, timing)
+
+    def _staged_network(self, canonical: torch.Tensor, sector: int):
+        """(candidates above the score threshold, point labels [N], pillar stats or None) of the
+        network run stage by stage, the context padding from ``StreamContext``."""
+        pillars = self.model.pillarize(canonical)
+        stats = getattr(pillars.index, "stats", None)  # only the bounded index counts drops
+        self.timer.mark()
+        self.context.begin_sector(sector, self.ego)
+        if self.memory is None:
+            features = self.model.backbone(pillars.canvas, self.context)
+        else:
+            self.memory.begin_sector(sector, self.ego)
+            features = self.model.backbone(pillars.canvas, self.context, self.memory)
+        self.timer.mark()
+        maps, seg_logits = self.model.heads(features, pillars.canvas)
+        self.timer.mark()
+        candidates = decode_detections(maps, self.head_grid, self.config.postprocess,
+                                       self.config.detection.rotation_invariant)[0]
+        cells = point_cells(canonical, pillars.index, self.sector_grid)
+        return candidates, point_logits(seg_logits, cells).argmax(1) + 1, stats
+
+    def _static_network(self, canonical: torch.Tensor, sector: int):
+        """The same from the static mode's one step (a CUDA graph replay on a GPU): its time is
+        reported as the backbone's, the pillarization's and the heads' are 0."""
+        self.timer.mark()
+        self.context.begin_sector(sector, self.ego)
+        out = self.static(canonical)
+        self.timer.mark()
+        self.timer.mark()
+        return out.candidates, out.labels, out.pillar_stats
 
     def _stateful_panoptic(self, xy: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Instance ids from the boxes kept so far; a box keeps its instance for the sweep."""

@@ -69,7 +69,7 @@ class TensorStateStream:
                 out = self.step(canonical, torch.tensor(part.sector), ego,
                                 self.trailing if self.mode != ContextMode.NONE else [],
                                 self.previous if self.mode == ContextMode.BIDIRECTIONAL else [])
-            boxes, velocities, scores, classes, point_labels, *conv_inputs = out
+            boxes, velocities, scores, classes, point_labels, _, *conv_inputs = out
             if self.mode != ContextMode.NONE:
                 for layer, x in enumerate(conv_inputs):
                     h = x.shape[2]
@@ -172,7 +172,75 @@ def test_sector_step_exports_with_a_symbolic_point_count(rng):
         with torch.no_grad():
             want = step(*inputs)
             got = program.module()(*inputs)
-        assert len(got) == len(want) == 5 + len(step.layer_shapes())
+        assert len(got) == len(want) == 6 + len(step.layer_shapes())
         for g, w in zip(got, want):
             assert torch.equal(g, w)
     assert math.isfinite(float(want[2].sum()))
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_static_mode_streams_as_the_staged_runtime(rng, one_thread, case):
+    config, nms_mode = CASES[case]
+    config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
+    network = inference_model(random_eval_model(config), torch.float64)
+    staged = StreamingRuntime(network)
+    static = StreamingRuntime(network, max_points=3000)
+    everything = set(range(config.num_sectors))
+    sweeps = [(lidar_points(rng, 3000), everything, pose(0.0, 0.0, 0.0)),
+              (lidar_points(rng, 2000), everything - {1}, pose(1.2, -0.4, 0.05)),
+              (lidar_points(rng, 3000), everything, pose(2.5, -0.6, 0.11))]
+    for cloud, sectors, world_from_lidar in sweeps:
+        want = runtime_sweep(staged, cloud, sectors, world_from_lidar)
+        got = runtime_sweep(static, cloud, sectors, world_from_lidar)
+        assert len(want.box_ids) > 0
+        assert torch.equal(got.box_ids, want.box_ids)
+        # the pillar net's matrix products see max_points rows: equal up to rounding
+        for g, w in zip(got.detections, want.detections):
+            torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+        assert torch.equal(got.labels, want.labels) and got.dropped == want.dropped == (0, 0)
+
+
+def test_static_mode_refuses_a_sector_over_its_capacity_and_keeps_its_state(rng, one_thread):
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    network = inference_model(random_eval_model(config), torch.float64)
+    staged, static = StreamingRuntime(network), StreamingRuntime(network, max_points=400)
+    cloud = lidar_points(rng, 1200)
+    parts = slice_points(cloud, 4)
+    for runtime in (staged, static):
+        runtime.process_sector(cloud[parts[0].indices], 0, np.eye(4))
+    big = lidar_points(rng, 401)
+    with pytest.raises(ValueError, match="more than max_points = 400"):
+        static.process_sector(big, 1, np.eye(4))
+    for runtime in (staged, static):  # the refused sector counts as missing
+        for part in parts[1:]:
+            runtime.process_sector(cloud[part.indices], part.sector, np.eye(4))
+    want, got = staged.end_sweep(), static.end_sweep()
+    assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
+    with pytest.raises(ValueError, match="max_points must be a positive integer"):
+        StreamingRuntime(network, max_points=0)
+
+
+def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_thread,
+                                                                      monkeypatch):
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    network = inference_model(random_eval_model(config), torch.float64)
+    staged, static = StreamingRuntime(network), StreamingRuntime(network, max_points=2000)
+    clouds = [lidar_points(rng, 2400) for _ in range(2)]
+    for runtime in (staged, static):
+        runtime_sweep(runtime, clouds[0], {0, 1, 2, 3}, np.eye(4))
+    parts = slice_points(clouds[1], 4)
+    for runtime in (staged, static):
+        runtime.process_sector(clouds[1][parts[0].indices], 0, np.eye(4))
+    update = static.detections.update
+    monkeypatch.setattr(static.detections, "update",
+                        lambda candidates: (_ for _ in ()).throw(RuntimeError("injected")))
+    with pytest.raises(RuntimeError, match="injected"):
+        static.process_sector(clouds[1][parts[1].indices], 1, np.eye(4))
+    monkeypatch.setattr(static.detections, "update", update)
+    for runtime in (staged, static):  # sector 1 arrives again: its trailing rows are sector 0's
+        for part in parts[1:]:
+            runtime.process_sector(clouds[1][part.indices], part.sector, np.eye(4))
+    want, got = staged.end_sweep(), static.end_sweep()
+    assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
+    for g, w in zip(got.detections, want.detections):
+        torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)

@@ -38,7 +38,9 @@ class SectorStepOutput(NamedTuple):
 
     boxes [K, 7], velocities [K, 2], scores [K], labels [K] int64: the candidates in the
     canonical frame (rank order, every one of them, including those under the score threshold);
-    point_labels [N] int64 in 1..16; conv_inputs: L tensors ``[1, C_l, h_l, W_l]``.
+    point_labels [N] int64 in 1..16; pillar_stats [4] int64: (pillars kept, points kept, pillars
+    dropped for lack of capacity, points dropped with them); conv_inputs: L tensors
+    ``[1, C_l, h_l, W_l]``. ``SectorStep.forward`` returns them flattened in this order.
     """
 
     boxes: torch.Tensor
@@ -46,7 +48,23 @@ class SectorStepOutput(NamedTuple):
     scores: torch.Tensor
     labels: torch.Tensor
     point_labels: torch.Tensor
+    pillar_stats: torch.Tensor
     conv_inputs: List[torch.Tensor]
+
+    @classmethod
+    def of(cls, outputs: Sequence[torch.Tensor]) -> "SectorStepOutput":
+        """The named outputs of ``SectorStep.forward``'s flat tuple."""
+        return cls(*outputs[:6], list(outputs[6:]))
+
+
+def pillar_stats(index) -> torch.Tensor:
+    """``[4]`` int64 (pillars kept, points kept, pillars dropped, points dropped) of a bounded
+    index (its ``stats``) or of an exact one (nothing dropped)."""
+    stats = getattr(index, "stats", None)
+    if stats is not None:
+        return stats
+    return torch.tensor([index.coords.shape[0], index.order.shape[0], 0, 0],
+                        device=index.coords.device)
 
 
 class StepPadding:
@@ -83,7 +101,8 @@ class SectorStep(nn.Module):
     streaming state as tensors (module docstring).
 
     ``forward(points [N, 5] canonical frame, sector [] int64, ego [1, 3] float64, trailing,
-    previous) -> SectorStepOutput``. ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's
+    previous)`` returns the fields of :class:`SectorStepOutput` as one flat tuple (what
+    ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them). ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's
     full-sweep input, for the caller to allocate ``previous`` and the sweep's maps. A streaming
     baseline's memory is not supported.
     """
@@ -123,4 +142,4 @@ class SectorStep(nn.Module):
                                               self.config.detection.rotation_invariant)
         cells = point_cells(points, pillars.index, self.config.sector_grid)
         point_labels = point_logits(seg_logits, cells).argmax(1) + 1
-        return (*candidates, point_labels, *padding.conv_inputs)
+        return (*candidates, point_labels, pillar_stats(pillars.index), *padding.conv_inputs)

@@ -1,0 +1,183 @@
+"""The runtime's static mode: the sector network as one :class:`SectorStep` over fixed buffers,
+captured in CUDA graphs on a GPU (``StreamingRuntime(model, max_points=P)``).
+
+Every shape is fixed by the point capacity ``P`` of a sector and the config: a sector's points are
+written into a ``[P, 5]`` buffer whose unused rows are NaN (dropped like any non-finite point, so
+the canvas is the same as with the sector's own points), and the context state lives in buffers
+the step reads and writes in place:
+
+- ``maps[0]``, ``maps[1]``: per conv, the full-sweep inputs of two sweeps; the step reads the
+  previous sweep's (``maps[parity]``) and writes its rows of the current one (``maps[1 - parity]``),
+  and ``end_sweep`` flips ``parity`` instead of copying;
+- ``trailing_in`` / ``trailing_out``: per conv, the last input row of the preceding sector, and the
+  one this sector writes; ``commit()`` copies the latter into the former once the whole sector
+  succeeded, so a failing sector leaves the context as it was (streaming/rollback.py).
+
+On CUDA each parity's step is captured once in a CUDA graph and replayed for every sector: no
+launch overhead and no host synchronisation inside the network. The same class runs on the CPU
+without graphs (same buffers), which is how CI tests it. Its boxes, ids and labels are those of
+the staged runtime; the floats agree up to rounding (the pillar net's matrix products see
+``max_points`` rows instead of the sector's N). It implements the
+interface of :class:`~polarstream.streaming.context.StreamContext` that the runtime uses
+(``reset``, ``begin_sector``, ``end_sweep``, ``nbytes``), with the same semantics for missing
+sectors and sweeps.
+"""
+
+from typing import List, NamedTuple, Optional
+
+import torch
+
+from polarstream.models.config import ContextMode
+from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
+from polarstream.models.postprocess import Detections
+
+
+class StaticSectorOutput(NamedTuple):
+    """One sector's results: ``candidates`` above the score threshold (canonical frame),
+    ``labels [N]`` of its points, ``pillar_stats [4]`` (see SectorStepOutput)."""
+
+    candidates: Detections
+    labels: torch.Tensor
+    pillar_stats: torch.Tensor
+
+
+class StaticSector:
+    """:class:`SectorStep` of ``network`` over fixed buffers for sectors of at most
+    ``max_points`` points on ``device`` (module docstring); ``graphs`` (default: on CUDA)
+    captures the step in CUDA graphs."""
+
+    def __init__(self, network, max_points: int, device: torch.device,
+                 graphs: Optional[bool] = None):
+        if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
+            raise ValueError(f"max_points must be a positive integer, got {max_points!r}")
+        self.step = SectorStep(network).eval()
+        self.device = torch.device(device)
+        self.graphs = self.device.type == "cuda" if graphs is None else graphs
+        if self.graphs and self.device.type != "cuda":
+            raise ValueError("CUDA graphs need a CUDA device")
+        self.max_points = max_points
+        self.num_sectors = self.step.config.num_sectors
+        self.mode = self.step.mode
+        self.score_threshold = self.step.config.postprocess.score_threshold
+        point_dtype = getattr(network, "point_dtype", next(network.parameters()).dtype)
+        dtype = getattr(network, "dtype", point_dtype)
+        on = dict(device=self.device)
+        self.points = torch.full((max_points, 5), float("nan"), dtype=point_dtype, **on)
+        self.sector_index = torch.zeros((), dtype=torch.long, **on)
+        self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
+        shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
+        self.trailing_in = [torch.zeros(1, c, 1, w, dtype=dtype, **on) for c, _, w in shapes]
+        self.trailing_out = [t.clone() for t in self.trailing_in]
+        two = 2 if self.mode == ContextMode.BIDIRECTIONAL else 0
+        self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
+                     for _ in range(two)]
+        self._graphs: List[Optional[torch.cuda.CUDAGraph]] = [None, None]
+        self._outputs: List[Optional[SectorStepOutput]] = [None, None]
+        self.reset()
+
+    # --- the context interface of the runtime ---------------------------------------------
+
+    def reset(self) -> None:
+        """Forgets everything: the next sector starts a stream (no previous sweep)."""
+        for buffer in self.trailing_in + [m for maps in self.maps for m in maps]:
+            buffer.zero_()
+        self.ego_motion.zero_()
+        self.parity = 0
+        self.sector = -1
+        self.last_sector = -1
+
+    def begin_sector(self, sector: int, ego: Optional[torch.Tensor]) -> None:
+        """Prepares sector ``sector`` of the current sweep; ``ego [1, 3]`` current -> previous
+        (None: no previous sweep)."""
+        if sector != self.last_sector + 1:
+            for rows in self.trailing_in:
+                rows.zero_()
+            self._zero_rows(range(self.last_sector + 1, sector))
+        self.sector = self.last_sector = sector
+        if ego is None:
+            self.ego_motion.zero_()
+        else:
+            self.ego_motion.copy_(ego.reshape(1, 3))
+
+    def end_sweep(self) -> None:
+        """Zeros the rows of sectors that never arrived; this sweep becomes the previous one."""
+        self._zero_rows(range(self.last_sector + 1, self.num_sectors))
+        if self.mode == ContextMode.BIDIRECTIONAL:
+            self.parity = 1 - self.parity
+        for rows in self.trailing_in:
+            rows.zero_()
+        self.sector = self.last_sector = -1
+
+    def nbytes(self) -> int:
+        """Bytes of the state buffers (both sweeps' maps and the trailing rows)."""
+        buffers = self.trailing_in + self.trailing_out + [m for maps in self.maps for m in maps]
+        return sum(t.numel() * t.element_size() for t in buffers)
+
+    # --- the sector ---------------------------------------------------------------------------
+
+    def __call__(self, points: torch.Tensor) -> StaticSectorOutput:
+        """Runs sector ``self.sector`` on its canonical-frame ``points [N, 5]`` (N <= max_points)."""
+        count = points.shape[0]
+        if count > self.max_points:
+            raise ValueError(f"the sector has {count} points, more than max_points = "
+                             f"{self.max_points} of the runtime's static mode")
+        self.points[:count].copy_(points)
+        self.points[count:].fill_(float("nan"))
+        self.sector_index.fill_(self.sector)
+        out = self._run(self.parity)
+        keep = out.scores > self.score_threshold
+        candidates = Detections(out.boxes[keep], out.velocities[keep], out.scores[keep],
+                                out.labels[keep])
+        return StaticSectorOutput(candidates, out.point_labels[:count].clone(),
+                                  out.pillar_stats.clone())
+
+    def commit(self) -> None:
+        """Keeps this sector's last conv input rows as the next sector's trailing rows (call once
+        the whole sector succeeded)."""
+        for rows, new in zip(self.trailing_in, self.trailing_out):
+            rows.copy_(new)
+
+    def _body(self, parity: int) -> SectorStepOutput:
+        previous = self.maps[parity] if self.maps else []
+        out = SectorStepOutput.of(self.step(self.points, self.sector_index, self.ego_motion,
+                                            self.trailing_in, previous))
+        if self.mode != ContextMode.NONE:
+            current = self.maps[1 - parity] if self.maps else []
+            for layer, x in enumerate(out.conv_inputs):
+                h = x.shape[2]
+                self.trailing_out[layer].copy_(x[:, :, h - 1:])
+                if current:
+                    rows = self.sector_index * h + torch.arange(h, device=self.device)
+                    current[layer].index_copy_(2, rows, x)
+        return out
+
+    def _run(self, parity: int) -> SectorStepOutput:
+        if not self.graphs:
+            with torch.no_grad():
+                return self._body(parity)
+        if self._graphs[parity] is None:
+            self._capture(parity)
+        self._graphs[parity].replay()
+        return self._outputs[parity]
+
+    def _capture(self, parity: int) -> None:
+        """Captures the step of ``parity`` (warm-up on a side stream first). The captured run
+        writes the current sector's rows and trailing_out, which the replay rewrites."""
+        stream = torch.cuda.Stream(self.device)
+        stream.wait_stream(torch.cuda.current_stream(self.device))
+        with torch.no_grad(), torch.cuda.stream(stream):
+            for _ in range(2):
+                self._body(parity)
+        torch.cuda.current_stream(self.device).wait_stream(stream)
+        graph = torch.cuda.CUDAGraph()
+        with torch.no_grad(), torch.cuda.graph(graph):
+            self._outputs[parity] = self._body(parity)
+        self._graphs[parity] = graph
+
+    def _zero_rows(self, sectors) -> None:
+        if not self.maps:
+            return
+        for buffer in self.maps[1 - self.parity]:
+            rows = buffer.shape[2] // self.num_sectors
+            for s in sectors:
+                buffer[:, :, s * rows:(s + 1) * rows] = 0
