@@ -63,6 +63,9 @@ class PlainStreamContext(StreamContext):
         ego = self.ego if self.ego is not None else prev.new_zeros(prev.shape[0], 3)
         return plain_warped_row(prev, row, ego, self.layer_grids[layer])
 
+    # Kept out of torch.compile graphs: its state is per-sector Python, which would make a
+    # compiled backbone recompile for every sector index.
+    @torch.compiler.disable
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         """Padded input ``[B, C, h + 2, W + 2]`` of conv ``layer`` for ``x [B, C, h, W]``."""
         if self.mode == ContextMode.NONE:

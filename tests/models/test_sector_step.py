@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from devices import requires_cuda
 from model_fixtures import lidar_points, pose, random_eval_model
 from polarstream.data.sectors import rotate_xy, sector_angle, slice_points
 from polarstream.models import ContextMode, small_config
@@ -244,3 +245,31 @@ def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_t
     assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
     for g, w in zip(got.detections, want.detections):
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+
+
+@requires_cuda
+def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    model = random_eval_model(config, torch.float32).cuda()
+    network = inference_model(model, torch.float32)
+    staged = StreamingRuntime(network)
+    static = StreamingRuntime(network, max_points=3000)
+    assert static.static.graphs
+    for sweep in range(3):  # both parities captured and replayed
+        cloud = lidar_points(rng, 3000)
+        world_from_lidar = pose(0.8 * sweep, 0.1 * sweep, 0.03 * sweep)
+        want = runtime_sweep(staged, cloud, set(range(4)), world_from_lidar)
+        got = runtime_sweep(static, cloud, set(range(4)), world_from_lidar)
+        assert torch.equal(got.box_ids, want.box_ids)
+        assert (got.labels == want.labels).float().mean() > 0.999
+        torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-4,
+                                   atol=1e-4)
+    step = static.static
+    step.begin_sector(0, torch.zeros(1, 3, dtype=torch.float64, device="cuda"))
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        step._run(step.parity)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    torch.cuda.synchronize()

@@ -1,0 +1,148 @@
+"""Per-sector latency of the runtime's modes against plain PyTorch (det + seg, bidirectional).
+
+For each sector count n, one nuScenes-like cloud (``--points``, default 250k) is streamed sweep after
+sweep by each mode, with the same random weights of the registry's network (``--network``; no
+trained weights are used, so the boxes are those of a random network):
+
+- ``static-bf16`` / ``static-fp32``: ``StreamingRuntime(inference form, max_points=P)``, the
+  static mode (one SectorStep over fixed buffers, replayed from CUDA graphs on a GPU);
+- ``eager-fp32``: ``StreamingRuntime(model)``, the staged eager runtime;
+- ``plain-fp32``: the same network with plain PyTorch ops (``plain_pytorch.PlainPolarStream``);
+- ``plain-compiled``: the same with its backbone and detection head under ``torch.compile``.
+
+Per mode: the median and p99 of one sector's runtime (CUDA events on a GPU, from the points on the
+device to the boxes and labels), the median sweep (the sum of its sectors), the end-to-end latency
+(the sector's capture time 50 / n ms plus its median runtime), the peak GPU memory and the speed-up
+over plain-fp32 in the same run; with the goals on an H100 beside the numbers. Usage::
+
+    python benchmarks/bench_sector_step.py --device cuda --sectors 1 4 32 --json out.json
+"""
+
+import argparse
+import copy
+import statistics
+
+import numpy as np
+import torch
+
+from common import device_name, lidar_like_cloud, print_table, write_json
+from plain_pytorch import PlainPolarStream
+from polarstream.data.sectors import slice_points
+from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models.inference import inference_model
+from polarstream.models.registry import NETWORKS, network_config
+from polarstream.streaming import StreamingRuntime
+from polarstream.streaming.timing import SWEEP_PERIOD_MS
+
+MODES = ("static-bf16", "static-fp32", "eager-fp32", "plain-fp32", "plain-compiled")
+# Goals on an H100 (median ms): one sector of n sectors, and the full sweep at n = 1.
+SECTOR_GOALS_MS = {1: 1.5, 4: 0.6, 32: 0.25}
+SPEEDUP_GOAL = 6.0  # full sweep, static-bf16 against plain-fp32
+
+
+def streamer(mode: str, model: PolarStreamModel, max_points: int):
+    """(process_sector, end_sweep) of ``mode`` over ``model``'s weights."""
+    if mode.startswith("static"):
+        dtype = torch.bfloat16 if mode.endswith("bf16") else torch.float32
+        runtime = StreamingRuntime(inference_model(model, dtype), max_points=max_points)
+        return runtime.process_sector, runtime.end_sweep
+    if mode == "eager-fp32":
+        runtime = StreamingRuntime(model)
+        return runtime.process_sector, runtime.end_sweep
+    if mode == "plain-fp32":
+        plain = PlainPolarStream(model)
+        return plain.process_sector, plain.end_sweep
+    compiled = copy.deepcopy(model)
+    # dynamic=False: one sector shape per n (dynamic shapes add nothing and fail in inductor)
+    compiled.backbone = torch.compile(compiled.backbone, dynamic=False)
+    compiled.detection_head = torch.compile(compiled.detection_head, dynamic=False)
+    plain = PlainPolarStream(compiled)
+    return plain.process_sector, plain.end_sweep
+
+
+def run_mode(mode, model, sectors, sweeps, warmup, device):
+    """Per-sector runtimes (ms) of ``sweeps`` timed sweeps after ``warmup`` untimed ones, and
+    the peak GPU memory (bytes; None on the CPU)."""
+    max_points = max(points.shape[0] for _, points in sectors)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+    process_sector, end_sweep = streamer(mode, model, max_points)
+    times = []
+    for sweep in range(warmup + sweeps):
+        timing = [process_sector(points, index, np.eye(4)).timing.runtime
+                  for index, points in sectors]
+        end_sweep()
+        if sweep >= warmup:
+            times.append(timing)
+    peak = torch.cuda.max_memory_allocated(device) if device.type == "cuda" else None
+    return times, peak
+
+
+def summary(times, num_sectors, peak):
+    """The row of one mode from its per-sweep lists of per-sector milliseconds."""
+    flat = sorted(t for sweep in times for t in sweep)
+    median = statistics.median(flat)
+    return {"sector_median_ms": round(median, 4),
+            "sector_p99_ms": round(flat[min(len(flat) - 1, int(0.99 * len(flat)))], 4),
+            "sweep_ms": round(statistics.median(sum(sweep) for sweep in times), 4),
+            "end_to_end_ms": round(SWEEP_PERIOD_MS / num_sectors + median, 4),
+            "peak_mib": None if peak is None else round(peak / 2**20, 1)}
+
+
+def bench(network, num_sectors, cloud, device, modes, sweeps, warmup):
+    """Rows of every mode for one sector count, with speed-ups over plain-fp32."""
+    torch.manual_seed(0)
+    config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
+    model = PolarStreamModel(config).to(device).eval()
+    sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
+               for s in slice_points(cloud, num_sectors)]
+    rows = []
+    for mode in modes:
+        times, peak = run_mode(mode, model, sectors, sweeps, warmup, device)
+        rows.append({"sectors": num_sectors, "mode": mode, **summary(times, num_sectors, peak)})
+    plain = next((r for r in rows if r["mode"] == "plain-fp32"), None)
+    for row in rows:
+        row["speedup_vs_plain"] = (None if plain is None
+                                   else round(plain["sweep_ms"] / row["sweep_ms"], 2))
+        goal = SECTOR_GOALS_MS.get(num_sectors)
+        row["goal_sector_ms"] = goal
+        row["meets_goal"] = None if goal is None else row["sector_median_ms"] <= goal
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
+    parser.add_argument("--points", type=int, default=250_000)
+    parser.add_argument("--sectors", type=int, nargs="+", default=[1, 4, 32])
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    parser.add_argument("--sweeps", type=int, default=20)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--json", action="store_true",
+                        help="write benchmarks/results/sector_step_<device>.json")
+    args = parser.parse_args()
+    device = torch.device(args.device)
+    cloud = lidar_like_cloud(args.points, num_extra=2).numpy()
+    cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
+    print(f"device: {device_name(device)}, {args.network} network with random weights, "
+          f"{args.points} points, bidirectional context, det + seg")
+    rows = []
+    for n in args.sectors:
+        rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup)
+    print_table(rows, ["sectors", "mode", "sector_median_ms", "sector_p99_ms", "sweep_ms",
+                       "end_to_end_ms", "peak_mib", "speedup_vs_plain", "goal_sector_ms",
+                       "meets_goal"])
+    full = next((r for r in rows if r["sectors"] == 1 and r["mode"] == "static-bf16"), None)
+    if full is not None and full["speedup_vs_plain"] is not None:
+        print(f"full sweep static-bf16: {full['sweep_ms']} ms, {full['speedup_vs_plain']}x "
+              f"plain-fp32 (goals on an H100: <= {SECTOR_GOALS_MS[1]} ms and >= {SPEEDUP_GOAL}x)")
+    if args.json:
+        write_json("sector_step", device, rows, {"network": args.network, "points": args.points,
+                                                 "sweeps": args.sweeps, "weights": "random"})
+    return rows
+
+
+if __name__ == "__main__":
+    main()
