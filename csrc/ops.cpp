@@ -56,4 +56,9 @@ TORCH_LIBRARY(polarstream, m) {
       "stateful_nms(Tensor kept_boxes, Tensor kept_scores, Tensor? kept_labels, Tensor boxes, "
       "Tensor scores, Tensor? labels, float iou_threshold, bool fixed, int? max_boxes=None) -> "
       "(Tensor keep, Tensor removed, Tensor added)");
+  m.def(
+      "stateful_nms_bounded(Tensor kept_boxes, Tensor kept_scores, Tensor? kept_labels, "
+      "Tensor kept_count, Tensor boxes, Tensor scores, Tensor? labels, float score_threshold, "
+      "float iou_threshold, bool fixed, Tensor cap) -> "
+      "(Tensor keep, Tensor removed, Tensor added, Tensor counts)");
 }

@@ -12,6 +12,7 @@
 
 #include "../host/nms.h"
 #include "../nms_order.h"
+#include "nms_cpu.h"
 
 namespace polarstream {
 namespace {
@@ -129,6 +130,8 @@ NmsOutputs run(const at::Tensor* box_sets[2], const at::Tensor* score_sets[2],
   return out;
 }
 
+}  // namespace
+
 NmsOutputs nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
                    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
                    const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
@@ -143,8 +146,6 @@ NmsOutputs nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
   });
   return out;
 }
-
-}  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
   m.impl("nms_bev", with_kernel<nms_bev, nms_cpu>);

@@ -1,8 +1,11 @@
-// Host functions of polarstream::nms_bev and polarstream::stateful_nms: argument checks, the empty
-// state of nms_bev and the cap on kept boxes.
+// Host functions of polarstream::nms_bev, polarstream::stateful_nms and
+// polarstream::stateful_nms_bounded: argument checks, the empty state of nms_bev, the cap on kept
+// boxes and the fixed-size outputs of the bounded op.
 #include "nms.h"
 
 #include <ATen/ops/empty.h>
+#include <ATen/ops/full.h>
+#include <ATen/ops/zeros.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -68,6 +71,32 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
   NmsOutputs out = kernel(kept_boxes, kept_scores, kept_labels, boxes, scores, labels,
                           iou_threshold, fixed, cap, true);
   return {out.keep, out.removed, out.added};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> stateful_nms_bounded(
+    BoundedNmsKernel kernel, const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& kept_count,
+    const at::Tensor& boxes, const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
+    double score_threshold, double iou_threshold, bool fixed, const at::Tensor& cap) {
+  check_nms_args(kept_boxes, kept_scores, kept_labels, boxes, scores, labels, iou_threshold,
+                 c10::nullopt);
+  TORCH_CHECK(!std::isnan(score_threshold), "score_threshold must not be NaN");
+  for (const auto& [t, name] : {std::pair<const at::Tensor&, const char*>{kept_count, "kept_count"},
+                                std::pair<const at::Tensor&, const char*>{cap, "cap"}}) {
+    TORCH_CHECK(t.dim() == 0 && t.scalar_type() == at::kLong,
+                name, " must be a 0-dim int64 tensor (on the boxes' device), got ", t.dim(),
+                "-dim ", t.scalar_type());
+    check_same_device(t, name, boxes, "boxes");
+  }
+  const c10::DeviceGuard guard(boxes.device());
+  const auto long_options = boxes.options().dtype(at::kLong);
+  const BoundedNmsOutputs out{at::full({kept_boxes.size(0)}, -1, long_options),
+                              at::full({kept_boxes.size(0)}, -1, long_options),
+                              at::full({boxes.size(0)}, -1, long_options),
+                              at::zeros({3}, long_options)};
+  kernel(kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels, score_threshold,
+         iou_threshold, fixed, cap, out);
+  return {out.keep, out.removed, out.added, out.counts};
 }
 
 }  // namespace polarstream

@@ -1,4 +1,4 @@
-// nms_bev and stateful_nms: the host functions shared by the backends and the NMS kernel each
+// nms_bev, stateful_nms and stateful_nms_bounded: the host functions shared by the backends and the NMS kernel each
 // backend supplies (one kernel serves both ops; csrc/nms_order.h gives the visiting order).
 #pragma once
 
@@ -36,5 +36,28 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
     const c10::optional<at::Tensor>& kept_labels, const at::Tensor& boxes,
     const at::Tensor& scores, const c10::optional<at::Tensor>& labels, double iou_threshold,
     bool fixed, c10::optional<int64_t> max_boxes);
+
+// stateful_nms_bounded: the same NMS over a state of capacity S whose first `kept_count` rows are
+// valid and the new candidates with a score above `score_threshold`, every output of fixed size
+// (keep [S], removed [S], added [K], padded with -1) and its counts on the device
+// (counts = kept, removed, added), so nothing is read back on a GPU. The kernel fills the
+// outputs, which the host function allocates.
+struct BoundedNmsOutputs {
+  at::Tensor keep, removed, added, counts;
+};
+
+using BoundedNmsKernel = void (*)(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                                  const c10::optional<at::Tensor>& kept_labels,
+                                  const at::Tensor& kept_count, const at::Tensor& boxes,
+                                  const at::Tensor& scores,
+                                  const c10::optional<at::Tensor>& labels, double score_threshold,
+                                  double iou_threshold, bool fixed, const at::Tensor& cap,
+                                  const BoundedNmsOutputs& out);
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> stateful_nms_bounded(
+    BoundedNmsKernel kernel, const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+    const c10::optional<at::Tensor>& kept_labels, const at::Tensor& kept_count,
+    const at::Tensor& boxes, const at::Tensor& scores, const c10::optional<at::Tensor>& labels,
+    double score_threshold, double iou_threshold, bool fixed, const at::Tensor& cap);
 
 }  // namespace polarstream

@@ -20,6 +20,8 @@ from polarstream.ops.range_stratified_norm import range_stratified_norm
 from polarstream.ops.scatter_to_canvas import scatter_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
                                          stateful_nms)
+from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, BoundedStatefulNMS,
+                                                 BoundedUpdate, stateful_nms_bounded)
 
 __all__ = [
     # grids and polar dynamic scatter
@@ -30,7 +32,8 @@ __all__ = [
     # context padding and range-stratified normalisation
     "context_pad", "range_stratified_norm", "warped_rows",
     # rotated IoU and NMS
-    "StatefulNMS", "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated",
-    "nms_bev", "nms_rotated", "stateful_nms",
+    "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS", "StatefulNMSResult",
+    "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "nms_bev", "nms_rotated", "stateful_nms",
+    "stateful_nms_bounded",
     "cuda_kernels_built",
 ]

@@ -1,0 +1,316 @@
+// The kernels of the CUDA NMS ops (csrc/cuda/nms.cu: nms_bev and stateful_nms;
+// csrc/cuda/stateful_nms_bounded.cu), greedy rotated NMS over (state, new) box sets entirely on
+// the device:
+//   1. rank_kernel:   rank of every candidate in the visiting order (descending score key, ties by
+//                     index) by counting, over a 2-D grid of (candidate, key tile) blocks;
+//   2. gather_kernel: the candidates in visiting order (boxes in the accumulation type, labels);
+//   3. mask_kernel:   64-bit suppression masks, block (row tile, column tile) with the column tile
+//                     in shared memory: bit t of mask[i][c] is set when the later candidate
+//                     64 * c + t has i's label and overlaps i by more than the threshold;
+//   4. scan_kernel:   one block walks the 64-candidate tiles in order. One warp resolves the
+//                     greedy choice inside a tile from the diagonal mask words (register
+//                     shuffles), then all threads OR the kept rows' masks into the later tiles'
+//                     removed words (prefetched while the warp works). It then compacts the kept
+//                     indices (capped), the removed state and the added new candidates, and writes
+//                     their counts (nms.cu reads them back once; the bounded op leaves them on
+//                     the device, and also reads its sizes from there: ScanBounds).
+#pragma once
+
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
+
+#include "../nms_order.h"
+#include "cuda_utils.cuh"
+
+namespace polarstream {
+namespace {
+
+constexpr int kMaskTile = 64;       // candidates per mask word
+constexpr int kRankTile = 1024;     // keys per rank block
+constexpr int kScanThreads = 1024;  // threads of the single scan block
+constexpr int kScanWarps = kScanThreads / 32;
+constexpr int kPrefetch = 4;        // mask words each scan thread loads ahead of the greedy step
+constexpr int64_t kMaxWords = 5632; // removed words in shared memory (44 KiB): 360448 candidates
+constexpr unsigned kFullWarp = 0xffffffffu;
+
+// The two candidate sets as one sequence: set 0 (the kept state) then set 1 (new candidates).
+template <typename scalar_t>
+struct Sources {
+  const scalar_t* boxes[2];
+  BoxLayout layout[2];
+  const scalar_t* scores[2];
+  int64_t score_stride[2];
+  const int64_t* labels[2];
+  int64_t label_stride[2];
+  int64_t first, total;
+  bool fixed, class_aware;
+  // Bounded op: only the first *state_count rows of the state and the candidates scoring above
+  // score_threshold are valid; the others get key 0 and rank after every valid entry.
+  const int64_t* state_count = nullptr;
+  double score_threshold = 0.0;
+
+  __device__ int set_of(int64_t i) const { return i >= first ? 1 : 0; }
+  __device__ int64_t local(int64_t i, int s) const { return s ? i - first : i; }
+  __device__ bool valid(int64_t i) const {
+    if (state_count == nullptr) return true;
+    const int s = set_of(i);
+    if (s == 0) return i < *state_count;
+    return static_cast<double>(scores[1][local(i, 1) * score_stride[1]]) > score_threshold;
+  }
+  __device__ uint64_t key(int64_t i) const {
+    if (!valid(i)) return 0;
+    const int s = set_of(i);
+    if (fixed && s == 0) return kFixedKey;
+    return score_key(static_cast<double>(scores[s][local(i, s) * score_stride[s]]));
+  }
+};
+
+template <typename scalar_t>
+__global__ void rank_kernel(Sources<scalar_t> src, int32_t* rank) {
+  __shared__ uint64_t keys[kRankTile];
+  const int64_t j0 = static_cast<int64_t>(blockIdx.y) * kRankTile;
+  const int64_t jn = min(static_cast<int64_t>(kRankTile), src.total - j0);
+  for (int t = threadIdx.x; t < jn; t += blockDim.x) keys[t] = src.key(j0 + t);
+  __syncthreads();
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= src.total) return;
+  const uint64_t ki = src.key(i);
+  int32_t before = 0;
+  for (int t = 0; t < jn; ++t) {
+    const uint64_t kj = keys[t];
+    before += (kj > ki) || (kj == ki && j0 + t < i);
+  }
+  if (before) atomicAdd(rank + i, before);
+}
+
+template <typename scalar_t, typename acc_t>
+__global__ void gather_kernel(Sources<scalar_t> src, const int32_t* rank, int64_t* perm,
+                              geometry::Box<acc_t>* sorted, int64_t* sorted_labels) {
+  PS_CUDA_LOOP(i, src.total) {
+    const int s = src.set_of(i);
+    const int64_t li = src.local(i, s);
+    const int32_t r = rank[i];
+    perm[r] = i;
+    sorted[r] = load_box<acc_t>(src.boxes[s], src.layout[s], li);
+    if (src.class_aware) sorted_labels[r] = src.labels[s][li * src.label_stride[s]];
+  }
+}
+
+// Grid (column tiles, row tiles) of kMaskTile threads; blocks below the diagonal exit at once.
+template <typename acc_t>
+__global__ void mask_kernel(const geometry::Box<acc_t>* sorted, const int64_t* labels, int64_t n,
+                            int64_t words, int64_t protect, const int64_t* protect_on_device,
+                            acc_t threshold, uint64_t* mask) {
+  const int64_t col_tile = blockIdx.x, row_tile = blockIdx.y;
+  if (col_tile < row_tile) return;
+  if (protect_on_device != nullptr) protect = *protect_on_device;
+  __shared__ geometry::Box<acc_t> tile[kMaskTile];
+  __shared__ int64_t tile_labels[kMaskTile];
+  const int64_t j = col_tile * kMaskTile + threadIdx.x;
+  if (j < n) {
+    tile[threadIdx.x] = sorted[j];
+    tile_labels[threadIdx.x] = labels ? labels[j] : 0;
+  }
+  __syncthreads();
+  const int64_t i = row_tile * kMaskTile + threadIdx.x;
+  if (i >= n) return;
+  const geometry::Box<acc_t> box = sorted[i];
+  const int64_t label = labels ? labels[i] : 0;
+  const int count = static_cast<int>(min(static_cast<int64_t>(kMaskTile), n - col_tile * kMaskTile));
+  int t = col_tile == row_tile ? static_cast<int>(threadIdx.x) + 1 : 0;
+  // Fixed mode: candidates before `protect` (the state) are never suppressed.
+  const int64_t protected_in_tile = protect - col_tile * kMaskTile;
+  if (protected_in_tile > t) t = static_cast<int>(min(protected_in_tile, static_cast<int64_t>(kMaskTile)));
+  uint64_t bits = 0;
+  for (; t < count; ++t) {
+    if (labels && tile_labels[t] != label) continue;
+    if (geometry::overlap(box, tile[t], false) > threshold) bits |= uint64_t(1) << t;
+  }
+  mask[i * words + col_tile] = bits;
+}
+
+__device__ __forceinline__ uint64_t warp_or(uint64_t v) {
+  for (int offset = 16; offset > 0; offset >>= 1) v |= __shfl_xor_sync(kFullWarp, v, offset);
+  return v;
+}
+
+// Exclusive prefix sum of v over the block; *total gets the block's sum. All threads must call.
+__device__ int block_exclusive_scan(int v, int* warp_sums, int* total) {
+  const int lane = threadIdx.x & 31, warp = threadIdx.x >> 5;
+  int x = v;
+  for (int offset = 1; offset < 32; offset <<= 1) {
+    const int y = __shfl_up_sync(kFullWarp, x, offset);
+    if (lane >= offset) x += y;
+  }
+  if (lane == 31) warp_sums[warp] = x;
+  __syncthreads();
+  if (warp == 0) {
+    int w = lane < kScanWarps ? warp_sums[lane] : 0;
+    for (int offset = 1; offset < 32; offset <<= 1) {
+      const int y = __shfl_up_sync(kFullWarp, w, offset);
+      if (lane >= offset) w += y;
+    }
+    if (lane < kScanWarps) warp_sums[lane] = w;
+  }
+  __syncthreads();
+  const int result = x - v + (warp > 0 ? warp_sums[warp - 1] : 0);
+  *total = warp_sums[kScanWarps - 1];
+  __syncthreads();
+  return result;
+}
+
+struct ScanOutputs {
+  int64_t* keep;     // [min(n, cap)]
+  int64_t* removed;  // [first]
+  int64_t* added;    // [n - first]
+  uint8_t* in_keep;  // [n] scratch, by original index
+  int64_t* counts;   // [3]: kept, removed, added
+};
+
+// The bounded op's sizes on the device (all nullptr for the other ops): the number of valid
+// entries (they come first in visiting order), the cap, and the valid state rows.
+struct ScanBounds {
+  const int64_t* num_valid = nullptr;
+  const int64_t* cap = nullptr;
+  const int64_t* state_count = nullptr;
+};
+
+// One block of kScanThreads; dynamic shared memory: `words` uint64 words.
+__global__ void __launch_bounds__(kScanThreads)
+    scan_kernel(const uint64_t* mask, int64_t n, int64_t words, const int64_t* perm, int64_t first,
+                int64_t cap, bool split, ScanOutputs out, ScanBounds bounds) {
+  extern __shared__ uint64_t removed[];  // becomes the keep word once a tile is resolved
+  __shared__ uint64_t tile_keep;
+  __shared__ int warp_sums[kScanWarps];
+  int chunk_total = 0;
+  const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
+  // Visiting positions from `valid` on are removed from the start (past n, or invalid entries).
+  const int64_t valid = bounds.num_valid ? min(*bounds.num_valid, n) : n;
+  if (bounds.cap) cap = min(cap, *bounds.cap);
+  const int64_t valid_state = bounds.state_count ? min(*bounds.state_count, first) : first;
+  for (int64_t w = tid; w < words; w += kScanThreads) {
+    const int64_t bit = valid - w * kMaskTile;  // first removed bit of word w
+    removed[w] = bit <= 0 ? ~uint64_t(0) : bit >= kMaskTile ? 0 : ~uint64_t(0) << bit;
+  }
+  if (split) {
+    for (int64_t i = tid; i < n; i += kScanThreads) out.in_keep[i] = 0;
+  }
+  // Diagonal words of tile 0: row lane and row lane + 32.
+  uint64_t diag_lo = 0, diag_hi = 0;
+  if (warp == 0) {
+    if (lane < n) diag_lo = mask[lane * words];
+    if (lane + 32 < n) diag_hi = mask[(lane + 32) * words];
+  }
+  __syncthreads();
+
+  for (int64_t c = 0; c < words; ++c) {
+    const int64_t pairs = (words - c - 1) * kMaskTile;  // (row of tile c, later tile) pairs
+    uint64_t ahead[kPrefetch];
+#pragma unroll
+    for (int k = 0; k < kPrefetch; ++k) {
+      const int64_t p = tid + static_cast<int64_t>(k) * kScanThreads;
+      const int64_t row = c * kMaskTile + (p & (kMaskTile - 1));
+      ahead[k] = (p < pairs && row < n) ? mask[row * words + c + 1 + p / kMaskTile] : 0;
+    }
+    if (warp == 0) {
+      uint64_t candidates = ~removed[c];
+      uint64_t kept = 0;
+      while (candidates) {
+        const int j = __ffsll(static_cast<long long>(candidates)) - 1;
+        kept |= uint64_t(1) << j;
+        const uint64_t row_mask = __shfl_sync(kFullWarp, j < 32 ? diag_lo : diag_hi, j & 31);
+        candidates &= ~row_mask & ~(uint64_t(1) << j);
+      }
+      if (lane == 0) tile_keep = kept;
+      if (c + 1 < words) {
+        const int64_t row = (c + 1) * kMaskTile + lane;
+        diag_lo = row < n ? mask[row * words + c + 1] : 0;
+        diag_hi = row + 32 < n ? mask[(row + 32) * words + c + 1] : 0;
+      }
+    }
+    __syncthreads();
+    const uint64_t kept = tile_keep;
+    if (tid == 0) removed[c] = kept;
+    // pairs is a multiple of 64 and so is kScanThreads: each warp's lanes agree on p < pairs.
+#pragma unroll
+    for (int k = 0; k < kPrefetch; ++k) {
+      const int64_t p = tid + static_cast<int64_t>(k) * kScanThreads;
+      if (p < pairs) {
+        const uint64_t bits = warp_or(((kept >> (p & (kMaskTile - 1))) & 1) ? ahead[k] : 0);
+        if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kMaskTile]),
+                                        static_cast<unsigned long long>(bits));
+      }
+    }
+    for (int64_t p = tid + static_cast<int64_t>(kPrefetch) * kScanThreads; p < pairs;
+         p += kScanThreads) {
+      const int64_t row = c * kMaskTile + (p & (kMaskTile - 1));
+      const uint64_t word =
+          (((kept >> (p & (kMaskTile - 1))) & 1) && row < n) ? mask[row * words + c + 1 + p / kMaskTile] : 0;
+      const uint64_t bits = warp_or(word);
+      if (lane == 0 && bits) atomicOr(reinterpret_cast<unsigned long long*>(&removed[c + 1 + p / kMaskTile]),
+                                      static_cast<unsigned long long>(bits));
+    }
+    __syncthreads();
+  }
+
+  // Kept candidates in visiting order, the first `cap` of them.
+  int64_t running = 0;
+  for (int64_t base = 0; base < words; base += kScanThreads) {
+    const int64_t w = base + tid;
+    const uint64_t word = w < words ? removed[w] : 0;
+    int64_t pos = running + block_exclusive_scan(__popcll(word), warp_sums, &chunk_total);
+    for (uint64_t rest = word; rest; rest &= rest - 1, ++pos) {
+      if (pos >= cap) break;
+      const int64_t original = perm[w * kMaskTile + __ffsll(static_cast<long long>(rest)) - 1];
+      out.keep[pos] = original;
+      if (split) out.in_keep[original] = 1;
+    }
+    running += chunk_total;
+  }
+  const int64_t num_kept = min(running, cap);
+  int64_t num_removed = 0;
+  if (split) {
+    __syncthreads();  // in_keep complete
+    int64_t num_added = 0;
+    for (int64_t base = 0; base < n; base += kScanThreads) {
+      const int64_t i = base + tid;
+      const bool lost = i < valid_state && !out.in_keep[i];
+      const bool gained = i >= first && i < n && out.in_keep[i];
+      const int64_t r = num_removed + block_exclusive_scan(lost, warp_sums, &chunk_total);
+      num_removed += chunk_total;
+      const int64_t a = num_added + block_exclusive_scan(gained, warp_sums, &chunk_total);
+      num_added += chunk_total;
+      if (lost) out.removed[r] = i;
+      if (gained) out.added[a] = i - first;
+    }
+  }
+  if (tid == 0) {
+    out.counts[0] = num_kept;
+    out.counts[1] = num_removed;
+    out.counts[2] = num_kept - (valid_state - num_removed);
+  }
+}
+
+template <typename scalar_t>
+Sources<scalar_t> make_sources(const at::Tensor* boxes[2], const at::Tensor* scores[2],
+                               const at::Tensor labels[2], bool fixed, bool class_aware) {
+  Sources<scalar_t> src;
+  for (int s = 0; s < 2; ++s) {
+    src.boxes[s] = boxes[s]->data_ptr<scalar_t>();
+    src.layout[s] = box_layout(*boxes[s]);
+    src.scores[s] = scores[s]->data_ptr<scalar_t>();
+    src.score_stride[s] = scores[s]->stride(0);
+    src.labels[s] = class_aware ? labels[s].data_ptr<int64_t>() : nullptr;
+    src.label_stride[s] = class_aware ? labels[s].stride(0) : 0;
+  }
+  src.first = boxes[0]->size(0);
+  src.total = src.first + boxes[1]->size(0);
+  src.fixed = fixed;
+  src.class_aware = class_aware;
+  return src;
+}
+
+}  // namespace
+}  // namespace polarstream

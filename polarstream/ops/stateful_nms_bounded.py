@@ -1,0 +1,143 @@
+"""Stateful NMS with fixed capacities and device-side counts: ``stateful_nms_bounded`` and
+:class:`BoundedStatefulNMS`, the sweep's kept boxes in fixed buffers with nothing read back."""
+
+from typing import NamedTuple, Optional
+
+import torch
+
+from polarstream.ops._library import ops
+
+
+class BoundedNMSStep(NamedTuple):
+    """Result of :func:`stateful_nms_bounded` for a state of capacity S and K candidates (int64).
+
+    keep [S]: indices of the boxes kept after the step into the sequence (state rows ``0..S-1``,
+    candidates ``S..S+K-1``), in rank order, then -1; removed [S]: ascending indices of the valid
+    state rows no longer kept, then -1; added [K]: ascending indices of the candidates now kept,
+    then -1; counts [3]: how many of each (kept, removed, added), on the device.
+    """
+
+    keep: torch.Tensor
+    removed: torch.Tensor
+    added: torch.Tensor
+    counts: torch.Tensor
+
+
+def stateful_nms_bounded(kept_boxes: torch.Tensor, kept_scores: torch.Tensor,
+                         kept_labels: Optional[torch.Tensor], kept_count: torch.Tensor,
+                         boxes: torch.Tensor, scores: torch.Tensor,
+                         labels: Optional[torch.Tensor], score_threshold: float,
+                         iou_threshold: float, mode: str, cap: torch.Tensor) -> BoundedNMSStep:
+    """:func:`~polarstream.ops.stateful_nms` with every size fixed.
+
+    The state is the first ``kept_count`` (0-dim int64 tensor) rows of ``kept_boxes [S, 5|7]``,
+    ``kept_scores [S]`` and ``kept_labels [S]``; the candidates are the rows of ``boxes [K, 5|7]``
+    with ``scores > score_threshold`` (NaN is not above it), in their order. The decisions are
+    those of ``stateful_nms`` on these rows with ``max_boxes = min(cap, S)`` (``cap`` a 0-dim
+    int64 tensor), so the state never outgrows its capacity. ``mode``: ``"union"`` or
+    ``"fixed"``. Nothing is read back to the host on a GPU: the outputs have fixed sizes and
+    their counts stay on the device.
+    """
+    if mode not in ("union", "fixed"):
+        raise ValueError(f"mode must be 'union' or 'fixed', got {mode!r}")
+    return BoundedNMSStep(*ops.stateful_nms_bounded(
+        kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels,
+        float(score_threshold), float(iou_threshold), mode == "fixed", cap))
+
+
+@torch.library.register_fake("polarstream::stateful_nms_bounded")
+def _(kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels, score_threshold,
+      iou_threshold, fixed, cap):
+    long = dict(dtype=torch.long)
+    return (kept_boxes.new_empty((kept_boxes.shape[0],), **long),
+            kept_boxes.new_empty((kept_boxes.shape[0],), **long),
+            boxes.new_empty((boxes.shape[0],), **long), boxes.new_empty((3,), **long))
+
+
+class BoundedUpdate(NamedTuple):
+    """What one :meth:`BoundedStatefulNMS.update` changed, on the device, with fixed sizes.
+
+    added [K]: ascending indices into the update's candidates now kept, then -1; added_ids [K]:
+    their stable ids, then -1; removed_ids [S]: ids of earlier boxes removed, then -1;
+    counts [3]: (kept, removed, added) after the update.
+    """
+
+    added: torch.Tensor
+    added_ids: torch.Tensor
+    removed_ids: torch.Tensor
+    counts: torch.Tensor
+
+
+class BoundedStatefulNMS:
+    """The boxes kept in one sweep in fixed buffers of ``capacity`` rows, on the device.
+
+    The state ``boxes [S, D]``, ``extra [S, E]`` (carried along, e.g. velocities), ``scores``,
+    ``labels`` and ``ids`` holds ``count`` valid rows in rank order (``count`` a 0-dim device
+    tensor), then padding. ``update`` takes a sector's fixed-size candidates, keeps those above
+    ``score_threshold`` and runs :func:`stateful_nms_bounded` with the cap
+    ``max_boxes_per_sector * (i + 1)`` after sector i (at most ``capacity``). A candidate's stable
+    id is its position among all valid candidates of the sweep so far, as in
+    :class:`~polarstream.ops.StatefulNMS`, whose decisions it makes: a kept box is the same box
+    with the same id in the same rank. Nothing is read back to the host.
+    """
+
+    def __init__(self, capacity: int, box_dim: int, extra_dim: int, dtype: torch.dtype,
+                 device: torch.device, score_threshold: float, iou_threshold: float = 0.1,
+                 per_class: bool = True, mode: str = "union",
+                 max_boxes_per_sector: Optional[int] = 83, num_sectors: int = 1):
+        if mode not in ("union", "fixed"):
+            raise ValueError(f"mode must be 'union' or 'fixed', got {mode!r}")
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.mode = mode
+        self.per_class = per_class
+        self.score_threshold = float(score_threshold)
+        self.iou_threshold = float(iou_threshold)
+        on = dict(device=device)
+        per_sector = capacity if max_boxes_per_sector is None else max_boxes_per_sector
+        self.caps = torch.tensor([min(per_sector * (i + 1), capacity) for i in range(num_sectors)],
+                                 dtype=torch.long, **on)
+        self.boxes = torch.zeros(capacity, box_dim, dtype=dtype, **on)
+        self.extra = torch.zeros(capacity, extra_dim, dtype=dtype, **on)
+        self.scores = torch.zeros(capacity, dtype=dtype, **on)
+        self.labels = torch.zeros(capacity, dtype=torch.long, **on)
+        self.ids = torch.full((capacity,), -1, dtype=torch.long, **on)
+        self.count = torch.zeros((), dtype=torch.long, **on)
+        self.num_candidates = torch.zeros((), dtype=torch.long, **on)
+        self.num_updates = 0
+
+    def reset(self) -> None:
+        """Starts a new sweep."""
+        self.count.zero_()
+        self.num_candidates.zero_()
+        self.ids.fill_(-1)
+        self.num_updates = 0
+
+    def update(self, boxes: torch.Tensor, extra: torch.Tensor, scores: torch.Tensor,
+               labels: torch.Tensor) -> BoundedUpdate:
+        """Adds the candidates ``boxes [K, D]``, ``extra [K, E]``, ``scores [K]``, ``labels [K]``
+        of the next sector (sweep frame; those under the score threshold are ignored)."""
+        if self.num_updates >= self.caps.shape[0]:
+            raise ValueError(f"more updates than the {self.caps.shape[0]} sectors of a sweep; "
+                             "call reset()")
+        labels = labels.long()
+        step = stateful_nms_bounded(self.boxes, self.scores, self.labels if self.per_class else None,
+                                    self.count, boxes, scores,
+                                    labels if self.per_class else None, self.score_threshold,
+                                    self.iou_threshold, self.mode, self.caps[self.num_updates])
+        valid = scores > self.score_threshold
+        new_ids = torch.where(valid, self.num_candidates + torch.cumsum(valid, 0) - 1, -1)
+        rows = step.keep.clamp(min=0)
+        kept = step.keep >= 0
+        for state, new in ((self.boxes, boxes), (self.extra, extra), (self.scores, scores),
+                           (self.labels, labels)):
+            state.copy_(torch.cat((state, new.to(state.dtype))).index_select(0, rows))
+        removed_ids = torch.where(step.removed >= 0,
+                                  self.ids.index_select(0, step.removed.clamp(min=0)), -1)
+        added_ids = torch.where(step.added >= 0, new_ids.index_select(0, step.added.clamp(min=0)),
+                                -1)
+        self.ids.copy_(torch.where(kept, torch.cat((self.ids, new_ids)).index_select(0, rows), -1))
+        self.count.copy_(step.counts[0])
+        self.num_candidates.add_(valid.sum())
+        self.num_updates += 1
+        return BoundedUpdate(step.added, added_ids, removed_ids, step.counts)
