@@ -68,17 +68,31 @@ class BoundedUpdate(NamedTuple):
     counts: torch.Tensor
 
 
+class _BoundedState(NamedTuple):
+    boxes: torch.Tensor
+    extra: torch.Tensor
+    scores: torch.Tensor
+    labels: torch.Tensor
+    ids: torch.Tensor
+    count: torch.Tensor
+    num_candidates: torch.Tensor
+
+
 class BoundedStatefulNMS:
     """The boxes kept in one sweep in fixed buffers of ``capacity`` rows, on the device.
 
     The state ``boxes [S, D]``, ``extra [S, E]`` (carried along, e.g. velocities), ``scores``,
     ``labels`` and ``ids`` holds ``count`` valid rows in rank order (``count`` a 0-dim device
-    tensor), then padding. ``update`` takes a sector's fixed-size candidates, keeps those above
-    ``score_threshold`` and runs :func:`stateful_nms_bounded` with the cap
+    tensor), then padding (ids -1). ``update`` takes a sector's fixed-size candidates, keeps those
+    above ``score_threshold`` and runs :func:`stateful_nms_bounded` with the cap
     ``max_boxes_per_sector * (i + 1)`` after sector i (at most ``capacity``). A candidate's stable
     id is its position among all valid candidates of the sweep so far, as in
     :class:`~polarstream.ops.StatefulNMS`, whose decisions it makes: a kept box is the same box
     with the same id in the same rank. Nothing is read back to the host.
+
+    The state is double-buffered: an update reads one buffer set and writes the other, then
+    ``side`` flips. Restoring ``side`` (and ``num_updates``) therefore undoes an update, which
+    the runtime's all-or-nothing sectors rely on (streaming/rollback.py).
     """
 
     def __init__(self, capacity: int, box_dim: int, extra_dim: int, dtype: torch.dtype,
@@ -97,21 +111,40 @@ class BoundedStatefulNMS:
         per_sector = capacity if max_boxes_per_sector is None else max_boxes_per_sector
         self.caps = torch.tensor([min(per_sector * (i + 1), capacity) for i in range(num_sectors)],
                                  dtype=torch.long, **on)
-        self.boxes = torch.zeros(capacity, box_dim, dtype=dtype, **on)
-        self.extra = torch.zeros(capacity, extra_dim, dtype=dtype, **on)
-        self.scores = torch.zeros(capacity, dtype=dtype, **on)
-        self.labels = torch.zeros(capacity, dtype=torch.long, **on)
-        self.ids = torch.full((capacity,), -1, dtype=torch.long, **on)
-        self.count = torch.zeros((), dtype=torch.long, **on)
-        self.num_candidates = torch.zeros((), dtype=torch.long, **on)
-        self.num_updates = 0
+        self._states = [_BoundedState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
+                                      torch.zeros(capacity, extra_dim, dtype=dtype, **on),
+                                      torch.zeros(capacity, dtype=dtype, **on),
+                                      torch.zeros(capacity, dtype=torch.long, **on),
+                                      torch.full((capacity,), -1, dtype=torch.long, **on),
+                                      torch.zeros((), dtype=torch.long, **on),
+                                      torch.zeros((), dtype=torch.long, **on))
+                        for _ in range(2)]
+        self.reset()
+
+    @property
+    def state(self) -> _BoundedState:
+        """The current buffer set: ``boxes``, ``extra``, ``scores``, ``labels``, ``ids``,
+        ``count`` and ``num_candidates`` (valid candidates given to the sweep so far)."""
+        return self._states[self.side]
+
+    boxes = property(lambda self: self.state.boxes)
+    extra = property(lambda self: self.state.extra)
+    scores = property(lambda self: self.state.scores)
+    labels = property(lambda self: self.state.labels)
+    ids = property(lambda self: self.state.ids)
+    count = property(lambda self: self.state.count)
 
     def reset(self) -> None:
         """Starts a new sweep."""
-        self.count.zero_()
-        self.num_candidates.zero_()
-        self.ids.fill_(-1)
+        self.side = 0
+        self.state.count.zero_()
+        self.state.num_candidates.zero_()
+        self.state.ids.fill_(-1)
         self.num_updates = 0
+
+    def nbytes(self) -> int:
+        """Bytes of both buffer sets."""
+        return sum(t.numel() * t.element_size() for state in self._states for t in state)
 
     def update(self, boxes: torch.Tensor, extra: torch.Tensor, scores: torch.Tensor,
                labels: torch.Tensor) -> BoundedUpdate:
@@ -120,24 +153,28 @@ class BoundedStatefulNMS:
         if self.num_updates >= self.caps.shape[0]:
             raise ValueError(f"more updates than the {self.caps.shape[0]} sectors of a sweep; "
                              "call reset()")
+        state, out = self.state, self._states[1 - self.side]
         labels = labels.long()
-        step = stateful_nms_bounded(self.boxes, self.scores, self.labels if self.per_class else None,
-                                    self.count, boxes, scores,
-                                    labels if self.per_class else None, self.score_threshold,
-                                    self.iou_threshold, self.mode, self.caps[self.num_updates])
+        step = stateful_nms_bounded(state.boxes, state.scores,
+                                    state.labels if self.per_class else None, state.count, boxes,
+                                    scores, labels if self.per_class else None,
+                                    self.score_threshold, self.iou_threshold, self.mode,
+                                    self.caps[self.num_updates])
         valid = scores > self.score_threshold
-        new_ids = torch.where(valid, self.num_candidates + torch.cumsum(valid, 0) - 1, -1)
+        new_ids = torch.where(valid, state.num_candidates + torch.cumsum(valid, 0) - 1, -1)
         rows = step.keep.clamp(min=0)
-        kept = step.keep >= 0
-        for state, new in ((self.boxes, boxes), (self.extra, extra), (self.scores, scores),
-                           (self.labels, labels)):
-            state.copy_(torch.cat((state, new.to(state.dtype))).index_select(0, rows))
+        for old, new, result in ((state.boxes, boxes, out.boxes), (state.extra, extra, out.extra),
+                                 (state.scores, scores, out.scores),
+                                 (state.labels, labels, out.labels)):
+            torch.index_select(torch.cat((old, new.to(old.dtype))), 0, rows, out=result)
         removed_ids = torch.where(step.removed >= 0,
-                                  self.ids.index_select(0, step.removed.clamp(min=0)), -1)
+                                  state.ids.index_select(0, step.removed.clamp(min=0)), -1)
         added_ids = torch.where(step.added >= 0, new_ids.index_select(0, step.added.clamp(min=0)),
                                 -1)
-        self.ids.copy_(torch.where(kept, torch.cat((self.ids, new_ids)).index_select(0, rows), -1))
-        self.count.copy_(step.counts[0])
-        self.num_candidates.add_(valid.sum())
+        out.ids.copy_(torch.where(step.keep >= 0,
+                                  torch.cat((state.ids, new_ids)).index_select(0, rows), -1))
+        out.count.copy_(step.counts[0])
+        torch.add(state.num_candidates, valid.sum(), out=out.num_candidates)
+        self.side = 1 - self.side
         self.num_updates += 1
         return BoundedUpdate(step.added, added_ids, removed_ids, step.counts)

@@ -32,18 +32,19 @@ Defined behaviour for imperfect streams:
 
 import math
 import operator
-from typing import List, NamedTuple, Optional, Tuple
+from typing import Callable, List, NamedTuple, Optional, Tuple
 
 import numpy as np
 import torch
 
 from polarstream.data.frames import is_rigid_pose
 from polarstream.data.sectors import rotate_xy, sector_angle
-from polarstream.models import ContextMode, PanopticFusion, PolarStreamModel
+from polarstream.models import ContextMode, NMSMode, PanopticFusion, PolarStreamModel
 from polarstream.models.registry import memory_state
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
-from polarstream.models.postprocess import (Detections, PanopticFusionTable, SweepDetections,
+from polarstream.models.postprocess import (BoundedSweepDetections, Detections,
+                                            PanopticFusionTable, SweepDetections,
                                             decode_detections, panoptic_ids)
 from polarstream.streaming.context import StreamContext
 from polarstream.streaming.rollback import StateSnapshot
@@ -92,10 +93,52 @@ class SweepResult(NamedTuple):
 
 
 class _SectorPoints(NamedTuple):
+    """A sector's key-frame points: rows, labels, x and y, panoptic ids (stateful fusion); with
+    ``keyframe`` (deferred results) labels and xy are those of all its points, on the device."""
+
     indices: torch.Tensor
     labels: torch.Tensor
     xy: torch.Tensor
     panoptic: Optional[torch.Tensor]
+    keyframe: Optional[torch.Tensor] = None
+
+    def keyframe_labels(self) -> torch.Tensor:
+        return self.labels if self.keyframe is None else self.labels.cpu()[self.keyframe]
+
+    def keyframe_xy(self) -> torch.Tensor:
+        return self.xy if self.keyframe is None else self.xy[self.keyframe.to(self.xy.device)]
+
+
+class PendingSectorResult:
+    """A :class:`SectorResult` of the static mode whose tensors stay on the device until one of
+    them is asked for: the first access waits for the sector and reads them all (one
+    synchronisation); ``sector`` is known at once."""
+
+    _FIELDS = ("added", "added_ids", "removed_ids", "labels", "timing")
+
+    def __init__(self, sector: int, candidates: Detections, update, labels: torch.Tensor,
+                 timing: Callable[[], SectorTiming]):
+        self.sector = sector
+        self._pending = (candidates, update, labels, timing)
+        self._result: Optional[SectorResult] = None
+
+    def result(self) -> SectorResult:
+        """The plain :class:`SectorResult` (CPU tensors)."""
+        if self._result is None:
+            candidates, update, labels, timing = self._pending
+            _, removed, added = update.counts.tolist()
+            index = update.added[:added]
+            self._result = SectorResult(
+                self.sector, Detections(*(t.index_select(0, index).cpu() for t in candidates)),
+                update.added_ids[:added].cpu(), update.removed_ids[:removed].cpu(), labels.cpu(),
+                timing())
+            self._pending = None
+        return self._result
+
+    def __getattr__(self, name: str):
+        if name in PendingSectorResult._FIELDS:
+            return getattr(self.result(), name)
+        raise AttributeError(name)
 
 
 def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
@@ -145,7 +188,14 @@ class StreamingRuntime:
         else:
             self.context = StreamContext(ContextMode.NONE, config.grid, config.num_sectors, ())
         self.memory = memory_state(config)
-        self.detections = SweepDetections(config.postprocess)
+        # Deferred results: the static mode with an NMS that keeps its state on the device.
+        self.deferred = (self.static is not None
+                         and config.postprocess.nms_mode in (NMSMode.UNION, NMSMode.FIXED)
+                         and config.postprocess.panoptic_fusion != PanopticFusion.STATEFUL)
+        self.detections = (BoundedSweepDetections(config.postprocess, config.num_sectors,
+                                                  getattr(model, "output_dtype", self.dtype),
+                                                  self.device)
+                           if self.deferred else SweepDetections(config.postprocess))
         self.fusion_table = PanopticFusionTable.from_devkit()
         self.timer = StageTimer(self.device, config.num_sectors, sweep_period_ms)
         self.reset()
@@ -196,6 +246,10 @@ class StreamingRuntime:
                        keyframe=None) -> SectorResult:
         """Runs one sector.
 
+        In the static mode with union or fixed NMS (and no stateful panoptic fusion) the result
+        is a :class:`PendingSectorResult`: the same fields, read from the device when first
+        asked for, so that streaming sectors never waits on the host.
+
         points [N, 5]: x, y, z, intensity, time_lag in the sweep's lidar frame (numpy or torch);
         ego_pose [4, 4]: world_from_lidar of that frame; indices [N]: rows of the points in the
         sweep's cloud (default: consecutive over the sectors fed); keyframe [N] bool: points that
@@ -228,12 +282,16 @@ class StreamingRuntime:
                 self.ego = ego_motion(self.previous_pose, pose).to(self.device)
         self.timer.start()
         angle = sector_angle(sector, self.num_sectors)
+        if self.deferred:
+            return self._run_deferred_sector(points, sector, angle, indices, keyframe)
         points = points.to(self.device, self.dtype)
         canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
         if self.static is None:
             candidates, labels, stats = self._staged_network(canonical, sector)
         else:
             candidates, labels, stats = self._static_network(canonical, sector)
+            keep = candidates.scores > self.config.postprocess.score_threshold
+            candidates = Detections(*(t[keep] for t in candidates))
         update = self.detections.update(candidates.rotated(angle))
         key = keyframe.to(self.device)
         panoptic = None
@@ -255,6 +313,27 @@ class StreamingRuntime:
         self.next_index += n
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
                             result_labels, timing)
+
+    def _run_deferred_sector(self, points: torch.Tensor, sector: int, angle: float,
+                             indices: torch.Tensor, keyframe: torch.Tensor) -> PendingSectorResult:
+        """The static mode's sector with nothing read back: pinned upload, the step (a graph
+        replay on a GPU), the bounded NMS, and a result resolved when asked for."""
+        points = self.static.upload(points)
+        canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
+        candidates, labels, stats = self._static_network(canonical, sector)
+        candidates = candidates.rotated(angle)
+        update = self.detections.update(candidates)
+        self.timer.mark()
+        timing = self.timer.finish_later()
+        self.sector_points.append(_SectorPoints(indices[keyframe], labels, points[:, :2].clone(),
+                                                None, keyframe))
+        self.sectors.append(sector)
+        self.timings.append(timing)
+        self.pillar_stats.append(stats)
+        self.static.commit()
+        self.last_sector = sector
+        self.next_index += points.shape[0]
+        return PendingSectorResult(sector, candidates, update, labels, timing)
 
     def _staged_network(self, canonical: torch.Tensor, sector: int):
         """(candidates above the score threshold, point labels [N], pillar stats or None) of the
@@ -308,12 +387,10 @@ class StreamingRuntime:
     def state_nbytes(self) -> int:
         """Bytes of tensors held between calls: context, memory, NMS state and the sweep's point
         outputs."""
-        kept = [t for t in (self.detections.nms.boxes, self.detections.nms.scores,
-                            self.detections.nms.labels, self.detections.nms.ids) if t is not None]
-        points = [t for p in self.sector_points for t in p if t is not None]
+        points = [t for p in self.sector_points for t in p if isinstance(t, torch.Tensor)]
         memory = 0 if self.memory is None else self.memory.nbytes()
-        return (self.context.nbytes() + memory
-                + sum(t.numel() * t.element_size() for t in kept + points))
+        return (self.context.nbytes() + memory + self.detections.nbytes()
+                + sum(t.numel() * t.element_size() for t in points))
 
     @torch.no_grad()
     def end_sweep(self) -> SweepResult:
@@ -323,11 +400,11 @@ class StreamingRuntime:
         kept = self.detections.kept()
         box_ids = self.detections.kept_ids()
         indices = torch.cat([p.indices for p in self.sector_points])
-        labels = torch.cat([p.labels for p in self.sector_points])
+        labels = torch.cat([p.keyframe_labels() for p in self.sector_points])
         if self.config.postprocess.panoptic_fusion == PanopticFusion.STATEFUL:
             panoptic = torch.cat([p.panoptic for p in self.sector_points])
         else:
-            xy = torch.cat([p.xy for p in self.sector_points])
+            xy = torch.cat([p.keyframe_xy() for p in self.sector_points])
             score_ok = kept.scores > self.config.postprocess.panoptic_score
             usable = score_ok.nonzero().flatten()[:MAX_INSTANCES]
             instance = torch.arange(1, usable.shape[0] + 1, device=kept.boxes.device)
@@ -335,7 +412,8 @@ class StreamingRuntime:
                                     self.fusion_table, self.config.postprocess.panoptic_score).cpu()
         order = torch.argsort(indices)
         result = SweepResult(Detections(*(t.cpu() for t in kept)), box_ids.cpu(), indices[order],
-                             labels[order], panoptic[order], list(self.sectors), list(self.timings),
+                             labels[order], panoptic[order], list(self.sectors),
+                             [t if isinstance(t, SectorTiming) else t() for t in self.timings],
                              None if self.ego is None else self.ego.cpu(), self._dropped())
         self.context.end_sweep()
         if self.memory is not None:

@@ -33,7 +33,8 @@ from polarstream.models.postprocess import Detections
 
 
 class StaticSectorOutput(NamedTuple):
-    """One sector's results: ``candidates`` above the score threshold (canonical frame),
+    """One sector's results (copies, so that the next sector may run before they are read):
+    the top-k ``candidates`` (canonical frame, those under the score threshold included),
     ``labels [N]`` of its points, ``pillar_stats [4]`` (see SectorStepOutput)."""
 
     candidates: Detections
@@ -58,7 +59,6 @@ class StaticSector:
         self.max_points = max_points
         self.num_sectors = self.step.config.num_sectors
         self.mode = self.step.mode
-        self.score_threshold = self.step.config.postprocess.score_threshold
         point_dtype = getattr(network, "point_dtype", next(network.parameters()).dtype)
         dtype = getattr(network, "dtype", point_dtype)
         on = dict(device=self.device)
@@ -72,6 +72,14 @@ class StaticSector:
         self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
                      for _ in range(two)]
         self._graphs: List[Optional[torch.cuda.CUDAGraph]] = [None, None]
+        # pinned staging of CPU points (two buffers, each with the event of its last copy)
+        staged = self.graphs or self.device.type == "cuda"
+        self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
+                         for _ in range(2)] if staged else [])
+        self._uploaded = [torch.empty(max_points, 5, dtype=point_dtype, **on)
+                          for _ in range(2)] if staged else []
+        self._copied: List[Optional[torch.cuda.Event]] = [None, None]
+        self._slot = 0
         self._outputs: List[Optional[SectorStepOutput]] = [None, None]
         self.reset()
 
@@ -125,11 +133,30 @@ class StaticSector:
         self.points[count:].fill_(float("nan"))
         self.sector_index.fill_(self.sector)
         out = self._run(self.parity)
-        keep = out.scores > self.score_threshold
-        candidates = Detections(out.boxes[keep], out.velocities[keep], out.scores[keep],
-                                out.labels[keep])
+        candidates = Detections(out.boxes.clone(), out.velocities.clone(), out.scores.clone(),
+                                out.labels.clone())
         return StaticSectorOutput(candidates, out.point_labels[:count].clone(),
                                   out.pillar_stats.clone())
+
+    def upload(self, points: torch.Tensor) -> torch.Tensor:
+        """``points [N, 5]`` on the device in the network's point dtype. From the CPU to a GPU
+        the copy goes through one of two pinned buffers without waiting for the device (it only
+        waits, if at all, for the copy two sectors earlier from the same buffer)."""
+        count = points.shape[0]
+        if count > self.max_points:
+            raise ValueError(f"the sector has {count} points, more than max_points = "
+                             f"{self.max_points} of the runtime's static mode")
+        if points.device == self.device or self.device.type != "cuda" or points.device.type != "cpu":
+            return points.to(self.device, self.points.dtype)
+        slot = self._slot = 1 - self._slot
+        if self._copied[slot] is not None:
+            self._copied[slot].synchronize()
+        self._pinned[slot][:count].copy_(points)
+        target = self._uploaded[slot][:count]
+        target.copy_(self._pinned[slot][:count], non_blocking=True)
+        event = self._copied[slot] = torch.cuda.Event()
+        event.record()
+        return target
 
     def commit(self) -> None:
         """Keeps this sector's last conv input rows as the next sector's trailing rows (call once

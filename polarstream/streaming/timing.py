@@ -1,7 +1,7 @@
 """Per-stage latency of one sector: CUDA events on GPU, the host clock on CPU."""
 
 import time
-from typing import Dict, List, NamedTuple
+from typing import Callable, Dict, List, NamedTuple
 
 import torch
 
@@ -50,12 +50,21 @@ class StageTimer:
             self._marks.append(time.perf_counter())
 
     def finish(self) -> SectorTiming:
+        """The timing of the marked stages (waits for the device once)."""
+        return self.finish_later()()
+
+    def finish_later(self) -> Callable[[], SectorTiming]:
+        """The timing without waiting now: a function that waits for the device and returns it."""
         if len(self._marks) != len(STAGES) + 1:
             raise RuntimeError(f"expected {len(STAGES) + 1} marks, got {len(self._marks)}")
-        if self.cuda:
-            self._marks[-1].synchronize()
-            spans = [a.elapsed_time(b) for a, b in zip(self._marks, self._marks[1:])]
-        else:
-            spans = [(b - a) * 1e3 for a, b in zip(self._marks, self._marks[1:])]
-        runtime = sum(spans)
-        return SectorTiming(*spans, runtime, self.capture, self.capture + runtime)
+        marks, cuda, capture = list(self._marks), self.cuda, self.capture
+
+        def timing() -> SectorTiming:
+            if cuda:
+                marks[-1].synchronize()
+                spans = [a.elapsed_time(b) for a, b in zip(marks, marks[1:])]
+            else:
+                spans = [(b - a) * 1e3 for a, b in zip(marks, marks[1:])]
+            runtime = sum(spans)
+            return SectorTiming(*spans, runtime, capture, capture + runtime)
+        return timing

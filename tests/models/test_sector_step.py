@@ -273,3 +273,55 @@ def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
     finally:
         torch.cuda.set_sync_debug_mode("default")
     torch.cuda.synchronize()
+
+
+@pytest.mark.parametrize("nms_mode", ["union", "fixed"])
+def test_deferred_sector_results_equal_the_staged_ones_when_read_later(rng, one_thread,
+                                                                        nms_mode):
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
+    network = inference_model(random_eval_model(config), torch.float64)
+    staged, static = StreamingRuntime(network), StreamingRuntime(network, max_points=3000)
+    assert static.deferred and not staged.deferred
+    for sweep in range(2):
+        cloud = lidar_points(rng, 3000)
+        parts = slice_points(cloud, 4)
+        world_from_lidar = pose(0.5 * sweep, 0.0, 0.02 * sweep)
+        want = [staged.process_sector(cloud[p.indices], p.sector, world_from_lidar)
+                for p in parts]
+        got = [static.process_sector(cloud[p.indices], p.sector, world_from_lidar)
+               for p in parts]
+        assert [g.sector for g in got] == [p.sector for p in parts]
+        for g, w in zip(got, want):  # read after every sector of the sweep ran
+            assert torch.equal(g.added_ids, w.added_ids)
+            assert torch.equal(g.removed_ids, w.removed_ids)
+            assert torch.equal(g.labels, w.labels)
+            for a, b in zip(g.added, w.added):
+                torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+            assert g.timing.runtime > 0
+        assert sum(len(w.added_ids) for w in want) > 0
+        staged.end_sweep()
+        static.end_sweep()
+
+
+@requires_cuda
+def test_deferred_sectors_on_cuda_never_wait_on_the_host(rng):
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    network = inference_model(random_eval_model(config, torch.float32).cuda(), torch.bfloat16)
+    static = StreamingRuntime(network, max_points=3000)
+    clouds = [lidar_points(rng, 3000) for _ in range(3)]
+    results = []
+    for sweep, cloud in enumerate(clouds):
+        parts = slice_points(cloud, 4)
+        world_from_lidar = pose(0.5 * sweep, 0.0, 0.02 * sweep)
+        # the first sector of a sweep computes the ego motion (one copy per sweep); the first two
+        # sweeps capture the graphs
+        static.process_sector(cloud[parts[0].indices], 0, world_from_lidar)
+        torch.cuda.set_sync_debug_mode("error" if sweep == 2 else "default")
+        try:
+            results += [static.process_sector(cloud[p.indices], p.sector, world_from_lidar)
+                        for p in parts[1:]]
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+        sweep_result = static.end_sweep()
+    assert all(r.labels.shape[0] > 0 for r in results) and len(sweep_result.timings) == 4

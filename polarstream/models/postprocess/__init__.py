@@ -2,7 +2,7 @@
 
 from polarstream.models.postprocess.decode import Detections, decode_detections
 from polarstream.models.postprocess.panoptic import PanopticFusionTable, panoptic_ids
-from polarstream.models.postprocess.sweep_nms import SweepDetections
+from polarstream.models.postprocess.sweep_nms import BoundedSweepDetections, SweepDetections
 
-__all__ = ["Detections", "PanopticFusionTable", "SweepDetections", "decode_detections",
+__all__ = ["BoundedSweepDetections", "Detections", "PanopticFusionTable", "SweepDetections", "decode_detections",
            "panoptic_ids"]

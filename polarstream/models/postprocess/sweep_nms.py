@@ -6,7 +6,7 @@ import torch
 
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.postprocess.decode import Detections
-from polarstream.ops import StatefulNMS
+from polarstream.ops import BoundedStatefulNMS, BoundedUpdate, StatefulNMS
 
 
 class SectorUpdate(NamedTuple):
@@ -55,3 +55,44 @@ class SweepDetections:
 
     def kept_ids(self) -> torch.Tensor:
         return self.nms.ids
+
+    def nbytes(self) -> int:
+        """Bytes of the kept boxes' tensors."""
+        kept = [self.nms.boxes, self.nms.scores, self.nms.labels, self.nms.ids, self._velocities]
+        return sum(t.numel() * t.element_size() for t in kept if t is not None)
+
+
+class BoundedSweepDetections:
+    """:class:`SweepDetections` in fixed buffers with nothing read back per sector
+    (:class:`~polarstream.ops.BoundedStatefulNMS`; union or fixed NMS mode): the velocities ride
+    along as the boxes' payload, ``update`` returns device tensors of fixed size, and only
+    ``kept()`` / ``kept_ids()`` (at the end of a sweep) read the count."""
+
+    def __init__(self, config: PostprocessConfig, num_sectors: int, dtype: torch.dtype,
+                 device: torch.device):
+        per_sector = config.max_boxes_per_sector
+        capacity = (per_sector if per_sector is not None else config.top_k) * num_sectors
+        self.nms = BoundedStatefulNMS(capacity, 7, 2, dtype, device, config.score_threshold,
+                                      config.nms_iou, config.per_class_nms,
+                                      config.nms_mode.value, per_sector, num_sectors)
+
+    def reset(self) -> None:
+        self.nms.reset()
+
+    def update(self, candidates: Detections) -> BoundedUpdate:
+        """Runs the NMS of a sector's fixed-size ``candidates`` (sweep frame, those under the
+        score threshold included) against the boxes kept so far."""
+        return self.nms.update(candidates.boxes, candidates.velocities, candidates.scores,
+                               candidates.labels)
+
+    def kept(self) -> Detections:
+        """Copies of the kept boxes (the buffers are reused by the next sweep)."""
+        count = int(self.nms.count)
+        return Detections(self.nms.boxes[:count].clone(), self.nms.extra[:count].clone(),
+                          self.nms.scores[:count].clone(), self.nms.labels[:count].clone())
+
+    def kept_ids(self) -> torch.Tensor:
+        return self.nms.ids[:int(self.nms.count)].clone()
+
+    def nbytes(self) -> int:
+        return self.nms.nbytes()
