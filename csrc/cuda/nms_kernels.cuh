@@ -312,5 +312,58 @@ Sources<scalar_t> make_sources(const at::Tensor* boxes[2], const at::Tensor* sco
   return src;
 }
 
+// Steps 1-3 over the (state, new) sets: the visiting order perm [n] and the suppression words
+// mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
+// (which fixed mode protects) and score_threshold the valid candidates; nullptr otherwise.
+struct SortedMasks {
+  at::Tensor perm, mask;
+};
+
+inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
+                                 const c10::optional<at::Tensor>& kept_labels,
+                                 const at::Tensor& boxes, const at::Tensor& scores,
+                                 const c10::optional<at::Tensor>& labels, double iou_threshold,
+                                 bool fixed, const int64_t* state_count, double score_threshold,
+                                 cudaStream_t stream) {
+  const int64_t first = kept_boxes.size(0);
+  const int64_t n = first + boxes.size(0);
+  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
+  const at::TensorOptions long_options = boxes.options().dtype(at::kLong);
+  const bool class_aware = labels.has_value();
+  const at::Tensor label_sets[2] = {class_aware ? kept_labels->to(at::kLong) : at::Tensor(),
+                                    class_aware ? labels->to(at::kLong) : at::Tensor()};
+  const at::Tensor* box_sets[2] = {&kept_boxes, &boxes};
+  const at::Tensor* score_sets[2] = {&kept_scores, &scores};
+  at::Tensor rank = at::zeros({n}, boxes.options().dtype(at::kInt));
+  SortedMasks out{at::empty({n}, long_options), at::empty({n, words}, long_options)};
+  at::Tensor sorted_labels = at::empty({class_aware ? n : 0}, long_options);
+
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, boxes.scalar_type(), "nms_bev", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    Sources<scalar_t> src =
+        make_sources<scalar_t>(box_sets, score_sets, label_sets, fixed, class_aware);
+    src.state_count = state_count;
+    src.score_threshold = score_threshold;
+    at::Tensor sorted = at::empty({n * static_cast<int64_t>(sizeof(geometry::Box<acc_t>))},
+                                  boxes.options().dtype(at::kByte));
+    auto* sorted_ptr = reinterpret_cast<geometry::Box<acc_t>*>(sorted.data_ptr<uint8_t>());
+    int64_t* labels_ptr = class_aware ? sorted_labels.data_ptr<int64_t>() : nullptr;
+
+    const dim3 rank_grid(blocks_for(n), static_cast<unsigned>((n + kRankTile - 1) / kRankTile));
+    rank_kernel<scalar_t><<<rank_grid, kThreads, 0, stream>>>(src, rank.data_ptr<int32_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+    gather_kernel<scalar_t, acc_t><<<blocks_for(n), kThreads, 0, stream>>>(
+        src, rank.data_ptr<int32_t>(), out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+    // Fixed mode: the (valid) state rows rank first and are never suppressed.
+    const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));
+    mask_kernel<acc_t><<<mask_grid, kMaskTile, 0, stream>>>(
+        sorted_ptr, labels_ptr, n, words, fixed ? first : 0, fixed ? state_count : nullptr,
+        static_cast<acc_t>(iou_threshold), reinterpret_cast<uint64_t*>(out.mask.data_ptr<int64_t>()));
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  return out;
+}
+
 }  // namespace
 }  // namespace polarstream
