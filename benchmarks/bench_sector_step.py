@@ -101,6 +101,7 @@ def bench(network, num_sectors, cloud, device, modes, sweeps, warmup):
     for mode in modes:
         times, peak = run_mode(mode, model, sectors, sweeps, warmup, device)
         rows.append({"sectors": num_sectors, "mode": mode, **summary(times, num_sectors, peak)})
+        print(rows[-1], flush=True)  # as it comes, in case a time limit stops the run
     plain = next((r for r in rows if r["mode"] == "plain-fp32"), None)
     for row in rows:
         row["speedup_vs_plain"] = (None if plain is None
