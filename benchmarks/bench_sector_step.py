@@ -108,7 +108,9 @@ def bench(network, num_sectors, cloud, device, modes, sweeps, warmup):
                                    else round(plain["sweep_ms"] / row["sweep_ms"], 2))
         goal = SECTOR_GOALS_MS.get(num_sectors)
         row["goal_sector_ms"] = goal
-        row["meets_goal"] = None if goal is None else row["sector_median_ms"] <= goal
+        # the goals are an H100's: judged on a GPU only
+        row["meets_goal"] = (None if goal is None or device.type != "cuda"
+                             else row["sector_median_ms"] <= goal)
     return rows
 
 

@@ -25,5 +25,5 @@ def test_every_mode_streams_and_is_reported_against_plain_pytorch(one_thread):
         assert 0 < row["sector_median_ms"] <= row["sector_p99_ms"]
         assert row["sweep_ms"] > 0 and row["peak_mib"] is None
         assert np.isclose(row["end_to_end_ms"], 50 / 4 + row["sector_median_ms"])
-        assert row["goal_sector_ms"] == 0.6 and isinstance(row["meets_goal"], bool)
+        assert row["goal_sector_ms"] == 0.6 and row["meets_goal"] is None  # judged on a GPU
     assert rows[3]["speedup_vs_plain"] == 1.0
