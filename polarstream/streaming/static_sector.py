@@ -73,12 +73,14 @@ class StaticSector:
                      for _ in range(two)]
         self._graphs: List[Optional[torch.cuda.CUDAGraph]] = [None, None]
         # pinned staging of CPU points (two buffers, each with the event of its last copy)
-        staged = self.graphs or self.device.type == "cuda"
+        pinned_upload = self.device.type == "cuda"
         self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
-                         for _ in range(2)] if staged else [])
+                         for _ in range(2)] if pinned_upload else [])
         self._uploaded = [torch.empty(max_points, 5, dtype=point_dtype, **on)
-                          for _ in range(2)] if staged else []
+                          for _ in range(2)] if pinned_upload else []
         self._copied: List[Optional[torch.cuda.Event]] = [None, None]
+        self._released: List[Optional[torch.cuda.Event]] = [None, None]
+        self._copy_stream = torch.cuda.Stream(self.device) if pinned_upload else None
         self._slot = 0
         self._outputs: List[Optional[SectorStepOutput]] = [None, None]
         self.reset()
@@ -140,7 +142,8 @@ class StaticSector:
 
     def upload(self, points: torch.Tensor) -> torch.Tensor:
         """``points [N, 5]`` on the device in the network's point dtype. From the CPU to a GPU
-        the copy goes through one of two pinned buffers without waiting for the device (it only
+        the copy goes through one of two pinned buffers on a copy stream of its own, so it runs
+        while the previous sector still computes; nothing waits for the device (the host only
         waits, if at all, for the copy two sectors earlier from the same buffer)."""
         count = points.shape[0]
         if count > self.max_points:
@@ -153,9 +156,13 @@ class StaticSector:
             self._copied[slot].synchronize()
         self._pinned[slot][:count].copy_(points)
         target = self._uploaded[slot][:count]
-        target.copy_(self._pinned[slot][:count], non_blocking=True)
-        event = self._copied[slot] = torch.cuda.Event()
-        event.record()
+        with torch.cuda.stream(self._copy_stream):
+            if self._released[slot] is not None:  # the sector that last read this slot is done
+                self._copy_stream.wait_event(self._released[slot])
+            target.copy_(self._pinned[slot][:count], non_blocking=True)
+            copied = self._copied[slot] = torch.cuda.Event()
+            copied.record(self._copy_stream)
+        torch.cuda.current_stream(self.device).wait_event(copied)
         return target
 
     def commit(self) -> None:
@@ -163,6 +170,9 @@ class StaticSector:
         the whole sector succeeded)."""
         for rows, new in zip(self.trailing_in, self.trailing_out):
             rows.copy_(new)
+        if self._uploaded:  # the sector's uploaded points may be overwritten after this
+            released = self._released[self._slot] = torch.cuda.Event()
+            released.record(torch.cuda.current_stream(self.device))
 
     def _body(self, parity: int) -> SectorStepOutput:
         previous = self.maps[parity] if self.maps else []

@@ -129,3 +129,19 @@ def test_package_metadata_describes_the_stream(package):
     assert metadata["classes"].split(",") == list(DETECTION_CLASSES)
     loaded = torch._inductor.aoti_load_package(package)
     assert loaded.loader.get_metadata()["layer_shapes"] == metadata["layer_shapes"]
+
+
+def test_latency_benchmark_times_both_paths_over_the_same_clouds(program, package, tmp_path):
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import bench_cpp_stream
+
+    model = load_any_model(INTERIM_WEIGHTS).model.eval()
+    sweeps = bench_cpp_stream.clouds(3, 4000)
+    cpp = bench_cpp_stream.cpp_sector_ms(program, package, sweeps, str(tmp_path))
+    python = bench_cpp_stream.python_sector_ms(model, sweeps, torch.device("cpu"))
+    n = model.config.num_sectors
+    assert [len(s) for s in cpp] == [len(s) for s in python] == [n] * 3
+    for times in (cpp, python):
+        median, p90 = bench_cpp_stream.stats(times, warmup=1)
+        assert 0 < median <= p90
