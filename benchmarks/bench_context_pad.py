@@ -4,9 +4,11 @@ Per sector count n, for the inputs of the 16 convs of the PointPillars backbone 
 convs, channels 128/128/256, first conv of each block at stride 2; DESIGN.md §2), times:
   ours       context_pad(x, trailing, leading) for each conv
   reference  F.pad(torch.cat([trailing, x, leading], dim=2), (1, 1)), as the released code does
+  halo       fill_context_halo_(padded, trailing, leading): the edges only, what the inference
+             backbone pays when the previous conv's ReLU wrote the interior (padded_relu)
   copy       dst.copy_(src) of tensors of the padded size: the plain copy of the same bytes
 On CUDA each path is timed eagerly and replayed from a CUDA graph (device time without host
-launch overhead); the goal is ours within 1.2x of copy.
+launch overhead); the goal is padding within 1.2x of copy.
 
 Usage: python benchmarks/bench_context_pad.py [--device cuda] [--dtype float16] [--batch 1]
        [--sectors 1 2 4 8 16 32] [--channels-last] [--repeats 50]
@@ -39,8 +41,10 @@ def sector_tensors(n, batch, dtype, device, channels_last):
 def paths(tensors):
     outs = [torch.empty_like(ops.context_pad(x, t, l)) for x, t, l in tensors]
     srcs = [torch.randn_like(o) for o in outs]
+    padded = [ops.padded_buffer(x.shape, x) for x, _, _ in tensors]
     return {
         "ours": lambda: [ops.context_pad(x, t, l) for x, t, l in tensors],
+        "halo": lambda: [ops.fill_context_halo_(p, t, l) for p, (_, t, l) in zip(padded, tensors)],
         "reference": lambda: [F.pad(torch.cat([t, x, l], dim=2), (1, 1)) for x, t, l in tensors],
         "copy": lambda: [o.copy_(s) for o, s in zip(outs, srcs)],
     }
@@ -82,6 +86,7 @@ def main():
             for name, fn in paths(tensors).items():
                 row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)
             row[f"ours/copy_{mode}"] = round(row[f"ours_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
+            row[f"halo/copy_{mode}"] = round(row[f"halo_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
             row[f"ref/ours_{mode}"] = round(row[f"reference_{mode}_ms"] / row[f"ours_{mode}_ms"], 3)
         rows.append(row)
     print(f"device: {device_name(device)}  dtype: {args.dtype}  batch: {args.batch}  "

@@ -32,6 +32,52 @@ def context_pad(x: torch.Tensor, trailing: Optional[torch.Tensor] = None,
     return ops.context_pad(x, trailing, leading, pad_rows, pad_cols)
 
 
+def padded_buffer(x_shape: Sequence[int], like: torch.Tensor, pad_rows: int = 1,
+                  pad_cols: int = 1) -> torch.Tensor:
+    """An uninitialised ``[B, C, H + 2 * pad_rows, W + 2 * pad_cols]`` buffer for an input of
+    shape ``x_shape`` ``[B, C, H, W]`` in ``like``'s dtype, device and memory format, to be filled
+    as :func:`context_pad`'s output: its interior (:func:`padded_interior`) by the producer of
+    the input, its edges by :func:`fill_context_halo_`."""
+    b, c, h, w = x_shape
+    return like.new_empty((b, c, h + 2 * pad_rows, w + 2 * pad_cols)).contiguous(
+        memory_format=suggest_memory_format(like))
+
+
+def padded_interior(padded: torch.Tensor, pad_rows: int = 1, pad_cols: int = 1) -> torch.Tensor:
+    """The view ``[B, C, H, W]`` of ``padded``'s interior (where :func:`context_pad` puts x)."""
+    h, w = padded.shape[2] - 2 * pad_rows, padded.shape[3] - 2 * pad_cols
+    return padded[:, :, pad_rows:pad_rows + h, pad_cols:pad_cols + w]
+
+
+def fill_context_halo_(padded: torch.Tensor, trailing: Optional[torch.Tensor] = None,
+                       leading: Optional[torch.Tensor] = None, pad_rows: int = 1,
+                       pad_cols: int = 1) -> torch.Tensor:
+    """Writes the edges of ``padded [B, C, H + 2 * pad_rows, W + 2 * pad_cols]`` as
+    :func:`context_pad` would (``trailing`` / ``leading [B, C, pad_rows, W]`` above and below the
+    interior, zeros for a missing one and in the side columns) and leaves its interior as it is;
+    returns ``padded``. With the interior written by the layer that produced the conv input,
+    ``context_pad``'s copy of the whole input is saved (inference only: no autograd)."""
+    if padded.dim() != 4:
+        raise ValueError(f"padded must be [B, C, H + 2 * pad_rows, W + 2 * pad_cols], got "
+                         f"{tuple(padded.shape)}")
+    b, c, hp, wp = padded.shape
+    h, w = hp - 2 * pad_rows, wp - 2 * pad_cols
+    if h < 0 or w < 0:
+        raise ValueError(f"padded {tuple(padded.shape)} is smaller than its padding")
+    for name, rows, start in (("trailing", trailing, 0), ("leading", leading, pad_rows + h)):
+        target = padded[:, :, start:start + pad_rows, pad_cols:pad_cols + w]
+        if rows is None:
+            target.zero_()
+            continue
+        if tuple(rows.shape) != (b, c, pad_rows, w) or rows.dtype != padded.dtype:
+            raise ValueError(f"{name} must be [B, C, pad_rows, W] = {[b, c, pad_rows, w]} in "
+                             f"{padded.dtype}, got {tuple(rows.shape)} {rows.dtype}")
+        target.copy_(rows)
+    padded[:, :, :, :pad_cols].zero_()
+    padded[:, :, :, pad_cols + w:].zero_()
+    return padded
+
+
 def warped_rows(prev_map: torch.Tensor, rows: Union[torch.Tensor, Sequence[int]],
                 ego: torch.Tensor, grid: PolarGrid) -> torch.Tensor:
     """Rows of the current frame sampled from the previous sweep's map ``prev_map [B, C, H, W]``.

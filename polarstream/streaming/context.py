@@ -94,6 +94,17 @@ class StreamContext:
         """Padded input of conv ``layer`` for sector ``self.sector``'s input ``x [B, C, h, W]``."""
         if self.mode == ContextMode.NONE:
             return ops.context_pad(x, None, None)
+        return ops.context_pad(x, *self._edges(layer, x))
+
+    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
+        """The same for an input already in the interior of ``padded`` (only the edges are
+        written)."""
+        if self.mode == ContextMode.NONE:
+            return ops.fill_context_halo_(padded)
+        return ops.fill_context_halo_(padded, *self._edges(layer, ops.padded_interior(padded)))
+
+    def _edges(self, layer: int, x: torch.Tensor):
+        """(trailing, leading) rows of conv ``layer``'s input ``x``; keeps x in the state."""
         h = x.shape[2]
         trailing = self.trailing[layer]
         leading = None
@@ -104,7 +115,7 @@ class StreamContext:
                 if self.sector == 0:
                     trailing = self._warped(layer, -1, x)
         self.trailing[layer] = x[:, :, h - 1:].clone()
-        return ops.context_pad(x, trailing, leading)
+        return trailing, leading
 
     def _store(self, layer: int, x: torch.Tensor) -> None:
         b, c, h, w = x.shape

@@ -396,3 +396,31 @@ def test_unknown_modules_raise_instead_of_being_skipped():
             inference_model(PolarStreamModel(small_cartesian_config(2, memory)))
     with pytest.raises(ValueError, match="dtype must be one of"):
         inference_model(PolarStreamModel(small_config()), torch.int8)
+
+
+class _CopyingPadding:
+    """A padding without ``halo``: the backbone then pads every input with a copy."""
+
+    def __init__(self, padding):
+        self.padding = padding
+
+    def __call__(self, layer, x):
+        return self.padding(layer, x)
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_relu_written_into_the_padded_input_equals_padding_a_copy(rng, channels_last):
+    from polarstream.models.backbone.padding import CircularPadding, ConvInputs, ZeroPadding
+    config = small_config(1)
+    network = inference_model(random_eval_model(config), torch.float32, channels_last)
+    canvas = torch.from_numpy(rng.normal(size=(1, network.pillar_net.out_channels, 256, 32)))
+    canvas = canvas.float().relu()
+    with torch.no_grad():
+        for make in (ZeroPadding, lambda: CircularPadding(ConvInputs())):
+            direct, copied = make(), make()
+            want = network.backbone(canvas, _CopyingPadding(copied))
+            got = network.backbone(canvas, direct)
+            assert torch.equal(got, want)
+            if isinstance(direct, CircularPadding):
+                for a, b in zip(direct.record.maps, copied.record.maps):
+                    assert torch.equal(a, b)

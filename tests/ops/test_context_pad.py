@@ -265,3 +265,35 @@ def test_hostile_arguments_raise_a_clear_error(device, defect, which, shape, pad
     args = (x, source, None) if which == "trailing" else (x, None, source)
     with pytest.raises(RuntimeError, match=pattern):
         ops.context_pad(*args, p, q)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_halo_fill_of_a_written_interior_is_context_pad(rng, device, dtype, channels_last):
+    for b, c, h, w, pad_rows, pad_cols in ((2, 5, 7, 9, 1, 1), (1, 8, 3, 4, 2, 3), (1, 3, 0, 5, 1, 1)):
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
+        x = torch.from_numpy(rng.normal(size=(b, c, h, w))).to(device, dtype).contiguous(
+            memory_format=fmt)
+        sources = [torch.from_numpy(rng.normal(size=(b, c, pad_rows, w))).to(device, dtype)
+                   for _ in range(2)]
+        for trailing, leading in ((None, None), (sources[0], None), tuple(sources)):
+            want = ops.context_pad(x, trailing, leading, pad_rows, pad_cols)
+            padded = ops.padded_buffer(x.shape, x, pad_rows, pad_cols)
+            padded.fill_(float("nan"))  # every edge element must be written
+            ops.padded_interior(padded, pad_rows, pad_cols).copy_(x)
+            got = ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols)
+            assert got is padded
+            assert torch.equal(got, want)
+
+
+def test_halo_fill_rejects_bad_shapes():
+    padded = torch.zeros(1, 2, 5, 6)
+    with pytest.raises(ValueError, match="trailing must be"):
+        ops.fill_context_halo_(padded, torch.zeros(1, 2, 1, 3))
+    with pytest.raises(ValueError, match="leading must be"):
+        ops.fill_context_halo_(padded, None, torch.zeros(1, 2, 1, 4, dtype=torch.float64))
+    with pytest.raises(ValueError, match="smaller than its padding"):
+        ops.fill_context_halo_(torch.zeros(1, 2, 1, 6))
+    with pytest.raises(ValueError, match="padded must be"):
+        ops.fill_context_halo_(torch.zeros(2, 5, 6))

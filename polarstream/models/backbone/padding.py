@@ -4,6 +4,11 @@ The backbone calls ``padding(layer, x)`` before its 3x3 conv number ``layer`` wi
 input ``x [B, C, H, W]`` and uses the result ``[B, C, H + 2, W + 2]`` with no further padding.
 Range edges are always zero. :class:`ZeroPadding` and :class:`CircularPadding` serve a full sweep
 (or an isolated sector); the streaming runtime has its own padding that reads and writes its state.
+
+A padding may also offer ``halo(layer, padded)``: the same for an input that its producer already
+wrote into the interior of ``padded`` (``ops.padded_buffer``), filling only the edges. The
+inference backbone then writes each conv's ReLU straight into the next conv's padded input
+(:func:`padded_relu`), which saves ``context_pad``'s copy of the whole input.
 """
 
 from typing import List, Optional, Protocol
@@ -16,6 +21,17 @@ from polarstream import ops
 class Padding(Protocol):
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         """Padded input ``[B, C, H + 2, W + 2]`` of 3x3 conv ``layer`` for its input ``x``."""
+
+
+def padded_relu(padding: Padding, layer: int, y: torch.Tensor) -> torch.Tensor:
+    """``padding(layer, relu(y))``: with a padding that offers ``halo``, the ReLU writes into the
+    interior of the padded buffer and only its edges are filled (the same values, no copy)."""
+    halo = getattr(padding, "halo", None)
+    if halo is None:
+        return padding(layer, torch.relu(y))
+    padded = ops.padded_buffer(y.shape, y)
+    torch.clamp_min(y, 0, out=ops.padded_interior(padded))  # what torch.relu computes
+    return halo(layer, padded)
 
 
 class ConvInputs:
@@ -36,6 +52,9 @@ class ZeroPadding:
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         return ops.context_pad(x, None, None)
 
+    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
+        return ops.fill_context_halo_(padded)
+
 
 class CircularPadding:
     """A full sweep with circular padding along azimuth (the row above row 0 is row H-1).
@@ -50,3 +69,9 @@ class CircularPadding:
         if self.record is not None:
             self.record.store(layer, x)
         return ops.context_pad(x, x[:, :, -1:], x[:, :, :1])
+
+    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
+        x = ops.padded_interior(padded)
+        if self.record is not None:
+            self.record.store(layer, x)
+        return ops.fill_context_halo_(padded, x[:, :, -1:], x[:, :, :1])

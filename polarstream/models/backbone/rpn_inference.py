@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from polarstream.models.backbone.conv_block import PaddedConvBlock
-from polarstream.models.backbone.padding import Padding
+from polarstream.models.backbone.padding import Padding, padded_relu
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
 
 
@@ -15,8 +15,9 @@ class InferenceBackbone(nn.Module):
     :class:`RPNBackbone` (without memory fusion) in eval mode computes it, with the same
     ``padding(layer, x)`` contract.
 
-    ``blocks[b][i]`` is 3x3 conv i of block b with its batch norm folded and an in-place ReLU;
-    the canvas is cast to the weights' dtype and ``memory_format`` on entry.
+    ``blocks[b][i]`` is (3x3 conv i of block b with its batch norm folded, ReLU); inside a block
+    each ReLU writes straight into the next conv's padded input when the padding allows it
+    (``padded_relu``). The canvas is cast to the weights' dtype and ``memory_format`` on entry.
     """
 
     def __init__(self, backbone: nn.Module, memory_format: torch.memory_format):
@@ -37,6 +38,9 @@ class InferenceBackbone(nn.Module):
             blocks.append(nn.ModuleList(
                 fold_chain((conv, norm, nn.ReLU()), f"{where}.convs[{i}]")
                 for i, (conv, norm) in enumerate(zip(block.convs, block.norms))))
+        for chain in (chain for block in blocks for chain in block):
+            if len(chain) != 2 or not isinstance(chain[1], nn.ReLU):
+                raise TypeError(f"a folded backbone conv must be (conv, ReLU), got {chain}")
         self.blocks = nn.ModuleList(blocks)
         self.deblocks = nn.ModuleList(fold_chain(deblock, f"backbone.deblocks[{i}]")
                                       for i, deblock in enumerate(backbone.deblocks))
@@ -53,8 +57,12 @@ class InferenceBackbone(nn.Module):
         x = canvas.to(parameter_dtype(self), memory_format=self.memory_format)
         layer, outputs = 0, []
         for block in self.blocks:
-            for conv in block:
-                x = conv(padding(layer, x))
+            padded = padding(layer, x)
+            for i, (conv, relu) in enumerate(block):
+                if i + 1 < len(block):  # the ReLU writes into the next conv's padded input
+                    padded = padded_relu(padding, layer + 1, conv(padded))
+                else:
+                    x = relu(conv(padded))
                 layer += 1
             outputs.append(x)
         return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)

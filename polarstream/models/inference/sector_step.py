@@ -85,6 +85,17 @@ class StepPadding:
         self.conv_inputs.append(x)
         if self.mode == ContextMode.NONE:
             return ops.context_pad(x, None, None)
+        return ops.context_pad(x, *self._edges(layer, x))
+
+    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
+        """The same for an input already in the interior of ``padded``."""
+        x = ops.padded_interior(padded)
+        self.conv_inputs.append(x)
+        if self.mode == ContextMode.NONE:
+            return ops.fill_context_halo_(padded)
+        return ops.fill_context_halo_(padded, *self._edges(layer, x))
+
+    def _edges(self, layer: int, x: torch.Tensor):
         trailing, leading = self.trailing[layer], None
         if self.mode == ContextMode.BIDIRECTIONAL:
             grid, previous = self.layer_grids[layer], self.previous[layer]
@@ -93,7 +104,7 @@ class StepPadding:
             seam = ops.warped_rows(previous, torch.full_like(rows, -1).reshape(1), self.ego,
                                    grid).to(x.dtype)
             trailing = torch.where(self.sector == 0, seam, trailing)
-        return ops.context_pad(x, trailing, leading)
+        return trailing, leading
 
 
 class SectorStep(nn.Module):
