@@ -127,12 +127,29 @@ class BoundedStatefulNMS:
         ``count`` and ``num_candidates`` (valid candidates given to the sweep so far)."""
         return self._states[self.side]
 
-    boxes = property(lambda self: self.state.boxes)
-    extra = property(lambda self: self.state.extra)
-    scores = property(lambda self: self.state.scores)
-    labels = property(lambda self: self.state.labels)
-    ids = property(lambda self: self.state.ids)
-    count = property(lambda self: self.state.count)
+    @property
+    def boxes(self) -> torch.Tensor:
+        return self.state.boxes
+
+    @property
+    def extra(self) -> torch.Tensor:
+        return self.state.extra
+
+    @property
+    def scores(self) -> torch.Tensor:
+        return self.state.scores
+
+    @property
+    def labels(self) -> torch.Tensor:
+        return self.state.labels
+
+    @property
+    def ids(self) -> torch.Tensor:
+        return self.state.ids
+
+    @property
+    def count(self) -> torch.Tensor:
+        return self.state.count
 
     def reset(self) -> None:
         """Starts a new sweep."""
