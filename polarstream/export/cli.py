@@ -55,7 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--sector-counts', type=int, nargs='+', default=[], choices=SECTOR_COUNTS,
                         metavar='N', help='also score the same weights streamed with each of these '
                                           'sector counts (e.g. 1 2 4 8 16 32), on the same key frames')
-    parser.add_argument('--device', choices=('cuda', 'cpu'))
+    parser.add_argument('--device', choices=('cuda', 'cpu'),
+                        help='where the record is scored (default: cuda when available, else '
+                             'cpu); with --format aoti, the device the package is compiled for '
+                             '(default there: cpu)')
     parser.add_argument('--results', help='keep the devkit-format results of the split in this '
                                           'folder (default: a temporary folder)')
     parser.add_argument('--cache-dir', help='sample index cache folder')

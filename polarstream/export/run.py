@@ -70,7 +70,7 @@ def export_weights(args: argparse.Namespace) -> int:
     if is_weights_file(contents):
         raise ValueError(f'{args.checkpoint} is already an exported weights file')
     weights = weights_contents(model_from_contents(contents, args.checkpoint).model)
-    device = torch.device(args.device)
+    device = torch.device(args.device or ('cuda' if torch.cuda.is_available() else 'cpu'))
     shipped = model_from_contents(weights, args.out).model.to(device)  # what users will load
     config = shipped.config
     options = training_options(contents)
@@ -85,7 +85,7 @@ def export_weights(args: argparse.Namespace) -> int:
         scores = stream_and_score(shipped, nusc, dataset, indices, out, device)
         entry = {'split': args.split, 'samples': len(indices), 'split_samples': len(dataset),
                  'sample_tokens': sample_tokens(dataset, indices), 'sectors': config.num_sectors,
-                 'context': config.context.value, 'nsweeps': nsweeps, 'device': args.device,
+                 'context': config.context.value, 'nsweeps': nsweeps, 'device': device.type,
                  'device_name': device_name(device),
                  'seconds': round(time.perf_counter() - started, 1),
                  'scores': headline_metrics(scores.metrics), 'metrics': scores.metrics,

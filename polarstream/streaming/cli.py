@@ -58,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "channels_last on CUDA) in this precision; default: the network as "
                              "trained, float32. Not for the baselines with a memory (han, strobe): "
                              "the inference form does not cover it")
+    parser.add_argument("--max-points", type=int, metavar="P",
+                        help="the runtime's static mode: each sector runs as one step over fixed "
+                             "buffers for at most P points (replayed from CUDA graphs on a GPU, "
+                             "nothing read back per sector); P must cover the largest sector. "
+                             "Default: the staged runtime. Not for the baselines with a memory")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--device", choices=("cuda", "cpu"))
     parser.add_argument("--nsweeps", type=int,
@@ -124,7 +129,7 @@ def stream_split(args: argparse.Namespace, model, nsweeps: int) -> None:
     dataset = streaming_dataset(args.dataroot, args.version, args.split, model.config, nsweeps,
                                 args.cache_dir, nusc)
     scores = stream_and_score(model, nusc, dataset, range(len(dataset)), args.out,
-                              torch.device(args.device))
+                              torch.device(args.device), max_points=args.max_points)
     print(format_summary(scores.metrics))
     print(format_latency(scores.latency))
 
@@ -136,7 +141,8 @@ def stream_points(args: argparse.Namespace, model, nsweeps: int) -> None:
     from polarstream.streaming.folder_stream import folder_sweeps, stream_sweep
     from polarstream.streaming.latency import format_latency, latency_summary
 
-    runtime = StreamingRuntime(model, sweep_period_ms=args.sweep_period * 1e3)
+    runtime = StreamingRuntime(model, sweep_period_ms=args.sweep_period * 1e3,
+                               max_points=args.max_points)
     records = []
     for sweep in folder_sweeps(args.points, args.poses, args.layout, nsweeps, args.sweep_period):
         recorder = SweepRecorder(sweep.points, sweep.num_own) if args.picture else None

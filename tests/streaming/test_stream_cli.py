@@ -144,3 +144,40 @@ def test_stream_nsweeps_takes_the_flag_then_the_training_value_then_the_memorys(
     assert stream_nsweeps(None, small_config(1), {"seed": 3}) == 10
     with pytest.raises(ValueError, match="--nsweeps must be >= 1"):
         stream_nsweeps(0, strobe, {})
+
+
+def test_stream_in_the_static_mode_writes_the_staged_results(tiny_dataroot, cache_dir, tmp_path,
+                                                             seed):
+    checkpoint = str(tmp_path / "small_n4.pt")
+    torch.manual_seed(seed)
+    save_checkpoint(checkpoint, PolarStreamModel(small_config(4)))
+    outs = {}
+    for name, extra in (("staged", []), ("static", ["--max-points", "200000"])):
+        outs[name] = tmp_path / name
+        assert main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
+                     checkpoint, "--precision", "fp64", "--out", str(outs[name]), "--device",
+                     "cpu", "--cache-dir", cache_dir, *extra]) == 0
+    staged, static = (json.load(open(outs[n] / "detection_results.json"))["results"]
+                      for n in ("staged", "static"))
+    assert staged.keys() == static.keys()
+    assert sum(len(boxes) for boxes in staged.values()) > 0
+    for token, boxes in staged.items():
+        assert len(static[token]) == len(boxes)
+        for a, b in zip(static[token], boxes):
+            assert a["detection_name"] == b["detection_name"]
+            np.testing.assert_allclose(a["translation"], b["translation"], atol=1e-6)
+    for name in os.listdir(outs["staged"] / "lidarseg" / "mini_val"):
+        a, b = (np.fromfile(outs[n] / "lidarseg" / "mini_val" / name, dtype=np.uint8)
+                for n in ("staged", "static"))
+        assert np.array_equal(a, b)
+
+
+def test_stream_static_mode_refuses_a_sector_over_its_capacity(tiny_dataroot, cache_dir,
+                                                               tmp_path, capsys):
+    checkpoint = str(tmp_path / "small_n4.pt")
+    save_checkpoint(checkpoint, PolarStreamModel(small_config(4)))
+    code = main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
+                 checkpoint, "--out", str(tmp_path / "o"), "--device", "cpu", "--cache-dir",
+                 cache_dir, "--max-points", "10"])
+    assert code == 2
+    assert "more than max_points = 10" in capsys.readouterr().err
