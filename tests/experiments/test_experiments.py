@@ -92,3 +92,26 @@ def test_strata_that_do_not_divide_the_head_fail_before_training(tiny_dataroot, 
         ablations.main(["--dataroot", tiny_dataroot, "--out", str(out), "--studies", "strata",
                         "--strata", "2", "16", *SMOKE])
     assert not (out / "runs").exists()
+
+
+def test_precision_parity_of_the_static_mode(tiny_dataroot, cache_dir, tmp_path, one_thread):
+    import argparse
+
+    import precision_parity
+    from polarstream.models.choices import INTERIM_WEIGHTS
+
+    args = argparse.Namespace(dataroot=tiny_dataroot, version="v1.0-mini", split="mini_val",
+                              checkpoint=INTERIM_WEIGHTS, precision="fp64", max_points=200_000,
+                              device="cpu", max_samples=3, match_m=0.1, cache_dir=cache_dir,
+                              out=str(tmp_path / "parity"))
+    report = precision_parity.parity(args)
+    assert report["samples"] == 3
+    assert set(report["scores"]["reference"]) >= set(METRICS)
+    # float64 against float32: the same boxes and labels up to float32 rounding
+    assert report["box_agreement"] > 0.99 and report["label_agreement"] > 0.999
+    assert all(abs(d) < 0.01 for d in report["deltas"].values())
+    assert json.load(open(tmp_path / "parity" / "parity.json"))["samples"] == 3
+    assert precision_parity.box_agreement({"s": [{"detection_name": "car",
+                                                  "translation": [0, 0, 0]}]},
+                                          {"s": [{"detection_name": "car",
+                                                  "translation": [0.5, 0, 0]}]}, 0.1) == 0.0
