@@ -1,7 +1,7 @@
 """Per-sector latency of the runtime's modes against plain PyTorch (det + seg, bidirectional).
 
-For each sector count n, one nuScenes-like cloud (``--points``, default 250k) is streamed sweep after
-sweep by each mode, with the same random weights of the registry's network (``--network``; no
+For each sector count n, one nuScenes-like cloud (``--points``, default 250k) is streamed sweep
+after sweep by each mode, with the same random weights of the registry's network (``--network``; no
 trained weights are used, so the boxes are those of a random network):
 
 - ``static-bf16`` / ``static-fp32``: ``StreamingRuntime(inference form, max_points=P)``, the

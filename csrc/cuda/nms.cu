@@ -20,9 +20,7 @@ NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
   const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
-  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
-  TORCH_CHECK(words <= kMaxWords, "CUDA NMS takes at most ", kMaxWords * kMaskTile,
-              " boxes (state + new) at once, got ", n);
+  const int64_t words = mask_words(n);
   const size_t scan_shared = static_cast<size_t>(words) * sizeof(uint64_t);
   const at::TensorOptions long_options = boxes.options().dtype(at::kLong);
   NmsOutputs out{at::empty({std::min(n, cap)}, long_options),

@@ -312,6 +312,14 @@ Sources<scalar_t> make_sources(const at::Tensor* boxes[2], const at::Tensor* sco
   return src;
 }
 
+// Mask words (64 candidates each) of n candidates; the scan keeps them in shared memory.
+inline int64_t mask_words(int64_t n) {
+  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
+  TORCH_CHECK(words <= kMaxWords, "CUDA NMS takes at most ", kMaxWords * kMaskTile,
+              " boxes (state + new) at once, got ", n);
+  return words;
+}
+
 // Steps 1-3 over the (state, new) sets: the visiting order perm [n] and the suppression words
 // mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
 // (which fixed mode protects) and score_threshold the valid candidates; nullptr otherwise.
@@ -327,7 +335,7 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
                                  cudaStream_t stream) {
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
-  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
+  const int64_t words = mask_words(n);
   const at::TensorOptions long_options = boxes.options().dtype(at::kLong);
   const bool class_aware = labels.has_value();
   const at::Tensor label_sets[2] = {class_aware ? kept_labels->to(at::kLong) : at::Tensor(),

@@ -25,9 +25,7 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
   const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
-  const int64_t words = (n + kMaskTile - 1) / kMaskTile;
-  TORCH_CHECK(words <= kMaxWords, "CUDA NMS takes at most ", kMaxWords * kMaskTile,
-              " boxes (state capacity + candidates) at once, got ", n);
+  const int64_t words = mask_words(n);  // state capacity + candidates
   if (n == 0) return;
   // Device-side sizes: the valid state rows, all valid entries, and the cap (at most the state
   // capacity, which bounds keep).

@@ -76,13 +76,10 @@ def package_metadata(step: SectorStep) -> Dict[str, str]:
 
 def export_sector_step(step: SectorStep, device: torch.device) -> torch.export.ExportedProgram:
     """``torch.export`` of ``step`` (on ``device``) with a symbolic point count."""
-    generator = torch.Generator().manual_seed(0)
-    count = 1000
-    radius = torch.rand(count, generator=generator) * 40 + 1
-    azimuth = torch.rand(count, generator=generator) * 0.5 - 3.0
-    points = torch.stack((radius * azimuth.cos(), radius * azimuth.sin(),
-                          torch.rand(count, generator=generator) - 1, torch.rand(count, generator=generator),
-                          torch.zeros(count)), 1)
+    uniform = torch.rand(4, 1000, generator=torch.Generator().manual_seed(0))
+    radius, azimuth = uniform[0] * 40 + 1, uniform[1] * 0.5 - 3.0
+    points = torch.stack((radius * azimuth.cos(), radius * azimuth.sin(), uniform[2] - 1,
+                          uniform[3], torch.zeros(1000)), 1)
     inputs = sector_step_inputs(step, points.to(device, step.network.point_dtype))
     count_dim = torch.export.Dim("points", min=0, max=2 ** 31 - 1)
     dynamic = ({0: count_dim}, None, None, [None] * len(inputs[3]), [None] * len(inputs[4]))

@@ -160,10 +160,10 @@ class StreamingRuntime:
 
     ``max_points``: the static mode (:mod:`polarstream.streaming.static_sector`). The network runs
     as one step over fixed buffers for sectors of at most that many points (more raise
-    ``ValueError`` before anything changes), captured in CUDA graphs on a GPU; its boxes and labels
-    are the staged mode's (floats up to rounding). Its timing reports the whole network as the backbone stage
-    (pillarization is then the rotation into the canonical frame, heads 0). Not for a streaming
-    baseline's memory.
+    ``ValueError`` before anything changes), captured in CUDA graphs on a GPU; its boxes and
+    labels are the staged mode's (floats up to rounding). Its timing reports the whole network as
+    the backbone stage (pillarization is then the rotation into the canonical frame, heads 0).
+    Not for a streaming baseline's memory.
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,

@@ -126,11 +126,9 @@ class StaticSector:
     # --- the sector ---------------------------------------------------------------------------
 
     def __call__(self, points: torch.Tensor) -> StaticSectorOutput:
-        """Runs sector ``self.sector`` on its canonical-frame ``points [N, 5]`` (N <= max_points)."""
-        count = points.shape[0]
-        if count > self.max_points:
-            raise ValueError(f"the sector has {count} points, more than max_points = "
-                             f"{self.max_points} of the runtime's static mode")
+        """Runs sector ``self.sector`` on its canonical-frame ``points [N, 5]``
+        (N <= max_points)."""
+        count = self._checked_count(points)
         self.points[:count].copy_(points)
         self.points[count:].fill_(float("nan"))
         self.sector_index.fill_(self.sector)
@@ -145,11 +143,8 @@ class StaticSector:
         the copy goes through one of two pinned buffers on a copy stream of its own, so it runs
         while the previous sector still computes; nothing waits for the device (the host only
         waits, if at all, for the copy two sectors earlier from the same buffer)."""
-        count = points.shape[0]
-        if count > self.max_points:
-            raise ValueError(f"the sector has {count} points, more than max_points = "
-                             f"{self.max_points} of the runtime's static mode")
-        if points.device == self.device or self.device.type != "cuda" or points.device.type != "cpu":
+        count = self._checked_count(points)
+        if not self._pinned or points.device.type != "cpu":
             return points.to(self.device, self.points.dtype)
         slot = self._slot = 1 - self._slot
         if self._copied[slot] is not None:
@@ -164,6 +159,13 @@ class StaticSector:
             copied.record(self._copy_stream)
         torch.cuda.current_stream(self.device).wait_event(copied)
         return target
+
+    def _checked_count(self, points: torch.Tensor) -> int:
+        count = points.shape[0]
+        if count > self.max_points:
+            raise ValueError(f"the sector has {count} points, more than max_points = "
+                             f"{self.max_points} of the runtime's static mode")
+        return count
 
     def commit(self) -> None:
         """Keeps this sector's last conv input rows as the next sector's trailing rows (call once

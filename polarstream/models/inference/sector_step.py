@@ -20,7 +20,7 @@ frame, drops those with ``score <= score_threshold`` and runs the stateful NMS),
 point's segmentation label.
 """
 
-from typing import List, NamedTuple, Sequence, Tuple
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 from torch import nn
@@ -113,38 +113,45 @@ class SectorStep(nn.Module):
 
     ``forward(points [N, 5] canonical frame, sector [] int64, ego [1, 3] float64, trailing,
     previous)`` returns the fields of :class:`SectorStepOutput` as one flat tuple (what
-    ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them). ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's
-    full-sweep input, for the caller to allocate ``previous`` and the sweep's maps. A streaming
-    baseline's memory is not supported.
+    ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them).
+    ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's full-sweep input, for the caller
+    to allocate ``previous`` and the sweep's maps. A streaming baseline's memory is not
+    supported.
     """
 
     def __init__(self, network: SectorNetwork):
         super().__init__()
         config = network.config
         if config.memory != MemoryMode.NONE:
-            raise ValueError(f"a network with a streaming memory ({config.memory.value}) keeps state "
-                             "SectorStep does not pass; only context padding is supported")
+            raise ValueError(f"a network with a streaming memory ({config.memory.value}) keeps "
+                             "state SectorStep does not pass; only context padding is supported")
         self.network = network
         self.config = config
         self.mode = ContextMode(config.context) if config.grid.polar else ContextMode.NONE
         strides = network.backbone.conv_strides
-        self.layer_grids = [config.grid.downsampled(s) for s in strides] if config.grid.polar else []
+        self.layer_grids = ([config.grid.downsampled(s) for s in strides] if config.grid.polar
+                            else [])
         self.head_grid = grid_at_stride(config.sector_grid, config.head_stride)
-        self._strides = strides
+        self._layer_shapes: Optional[List[tuple]] = None
 
     def layer_shapes(self) -> List[tuple]:
-        """``(C_l, H_l, W_l)`` of every 3x3 conv's full-sweep input (from a probe sector)."""
-        dtype = getattr(self.network, "point_dtype", next(self.network.parameters()).dtype)
-        device = next(self.network.parameters()).device
-        padding = StepPadding(ContextMode.NONE, [], None, None, [], [])
-        with torch.no_grad():
-            canvas = self.network.pillarize(torch.zeros(1, 5, dtype=dtype, device=device)).canvas
-            self.network.backbone(canvas, padding)
-        n = self.config.num_sectors
-        return [(x.shape[1], x.shape[2] * n, x.shape[3]) for x in padding.conv_inputs]
+        """``(C_l, H_l, W_l)`` of every 3x3 conv's full-sweep input (from one probe sector, run
+        on the first call)."""
+        if self._layer_shapes is None:
+            dtype = getattr(self.network, "point_dtype", next(self.network.parameters()).dtype)
+            device = next(self.network.parameters()).device
+            padding = StepPadding(ContextMode.NONE, [], None, None, [], [])
+            with torch.no_grad():
+                points = torch.zeros(1, 5, dtype=dtype, device=device)
+                self.network.backbone(self.network.pillarize(points).canvas, padding)
+            n = self.config.num_sectors
+            self._layer_shapes = [(x.shape[1], x.shape[2] * n, x.shape[3])
+                                  for x in padding.conv_inputs]
+        return self._layer_shapes
 
     def forward(self, points: torch.Tensor, sector: torch.Tensor, ego: torch.Tensor,
-                trailing: List[torch.Tensor], previous: List[torch.Tensor]) -> Tuple[torch.Tensor, ...]:
+                trailing: List[torch.Tensor],
+                previous: List[torch.Tensor]) -> Tuple[torch.Tensor, ...]:
         padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous)
         pillars = self.network.pillarize(points)
         features = self.network.backbone(pillars.canvas, padding)
