@@ -61,4 +61,12 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor kept_count, Tensor boxes, Tensor scores, Tensor? labels, float score_threshold, "
       "float iou_threshold, bool fixed, Tensor cap) -> "
       "(Tensor keep, Tensor removed, Tensor added, Tensor counts)");
+  m.def(
+      "gather_nms_state(Tensor keep, Tensor removed, Tensor added, Tensor counts, "
+      "Tensor kept_boxes, Tensor kept_extra, Tensor kept_scores, Tensor kept_labels, "
+      "Tensor kept_ids, Tensor num_candidates, Tensor boxes, Tensor extra, Tensor scores, "
+      "Tensor labels, float score_threshold, Tensor(a!) next_boxes, Tensor(b!) next_extra, "
+      "Tensor(c!) next_scores, Tensor(d!) next_labels, Tensor(e!) next_ids, "
+      "Tensor(f!) next_count, Tensor(g!) next_num_candidates) -> (Tensor added_ids, "
+      "Tensor removed_ids)");
 }

@@ -46,10 +46,10 @@ struct Sources {
   int64_t label_stride[2];
   int64_t first, total;
   bool fixed, class_aware;
-  // Bounded op: only the first *state_count rows of the state and the candidates scoring above
-  // score_threshold are valid; the others get key 0 and rank after every valid entry.
+  // Bounded op: only the first *state_count rows of the state and the candidates marked in
+  // candidate_valid are valid; the others get key 0 and rank after every valid entry.
   const int64_t* state_count = nullptr;
-  double score_threshold = 0.0;
+  const bool* candidate_valid = nullptr;
 
   __device__ int set_of(int64_t i) const { return i >= first ? 1 : 0; }
   __device__ int64_t local(int64_t i, int s) const { return s ? i - first : i; }
@@ -57,7 +57,7 @@ struct Sources {
     if (state_count == nullptr) return true;
     const int s = set_of(i);
     if (s == 0) return i < *state_count;
-    return static_cast<double>(scores[1][local(i, 1) * score_stride[1]]) > score_threshold;
+    return candidate_valid[local(i, 1)];
   }
   __device__ uint64_t key(int64_t i) const {
     if (!valid(i)) return 0;
@@ -322,7 +322,7 @@ inline int64_t mask_words(int64_t n) {
 
 // Steps 1-3 over the (state, new) sets: the visiting order perm [n] and the suppression words
 // mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
-// (which fixed mode protects) and score_threshold the valid candidates; nullptr otherwise.
+// (which fixed mode protects) and candidate_valid [K] the valid candidates; nullptr otherwise.
 struct SortedMasks {
   at::Tensor perm, mask;
 };
@@ -331,7 +331,8 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
                                  const c10::optional<at::Tensor>& kept_labels,
                                  const at::Tensor& boxes, const at::Tensor& scores,
                                  const c10::optional<at::Tensor>& labels, double iou_threshold,
-                                 bool fixed, const int64_t* state_count, double score_threshold,
+                                 bool fixed, const int64_t* state_count,
+                                 const bool* candidate_valid,
                                  cudaStream_t stream) {
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
@@ -351,7 +352,7 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
     Sources<scalar_t> src =
         make_sources<scalar_t>(box_sets, score_sets, label_sets, fixed, class_aware);
     src.state_count = state_count;
-    src.score_threshold = score_threshold;
+    src.candidate_valid = candidate_valid;
     at::Tensor sorted = at::empty({n * static_cast<int64_t>(sizeof(geometry::Box<acc_t>))},
                                   boxes.options().dtype(at::kByte));
     auto* sorted_ptr = reinterpret_cast<geometry::Box<acc_t>*>(sorted.data_ptr<uint8_t>());

@@ -28,14 +28,17 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
   const int64_t words = mask_words(n);  // state capacity + candidates
   if (n == 0) return;
   // Device-side sizes: the valid state rows, all valid entries, and the cap (at most the state
-  // capacity, which bounds keep).
+  // capacity, which bounds keep). A candidate is valid by the CPU kernel's rule (at::gt: the
+  // threshold in the scores' dtype).
   const at::Tensor state_count = kept_count.clamp(0, first);
-  const at::Tensor num_valid = state_count.add(scores.gt(score_threshold).sum());
+  const at::Tensor candidate_valid = scores.gt(score_threshold).contiguous();
+  const at::Tensor num_valid = state_count.add(candidate_valid.sum());
   const at::Tensor max_kept = cap.clamp(0, first);
 
   const SortedMasks sorted =
       sort_and_mask(kept_boxes, kept_scores, kept_labels, boxes, scores, labels, iou_threshold,
-                    fixed, state_count.data_ptr<int64_t>(), score_threshold, stream);
+                    fixed, state_count.data_ptr<int64_t>(), candidate_valid.data_ptr<bool>(),
+                    stream);
   at::Tensor in_keep = at::empty({n}, boxes.options().dtype(at::kByte));
 
   const ScanOutputs scan_out{out.keep.data_ptr<int64_t>(), out.removed.data_ptr<int64_t>(),

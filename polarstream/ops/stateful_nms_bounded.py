@@ -54,6 +54,41 @@ def _(kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels, s
             boxes.new_empty((boxes.shape[0],), **long), boxes.new_empty((3,), **long))
 
 
+class _BoundedState(NamedTuple):
+    boxes: torch.Tensor
+    extra: torch.Tensor
+    scores: torch.Tensor
+    labels: torch.Tensor
+    ids: torch.Tensor
+    count: torch.Tensor
+    num_candidates: torch.Tensor
+
+
+def gather_nms_state(step: BoundedNMSStep, state: _BoundedState, boxes: torch.Tensor,
+                     extra: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
+                     score_threshold: float, out: _BoundedState):
+    """Writes the state after ``step`` into the other buffer set ``out`` (one kernel on a GPU).
+
+    ``state`` and ``out`` hold ``boxes [S, D]``, ``extra [S, E]``, ``scores [S]``,
+    ``labels [S]``, ``ids [S]`` (int64), ``count []`` and ``num_candidates []``; the candidates
+    ``boxes [K, D]``, ``extra [K, E]``, ``scores [K]`` (the state's dtype) and ``labels [K]``
+    (int64) are those given to ``step``. Row r of ``out`` is the row ``step.keep[r]`` names
+    (state row, or candidate ``keep[r] - S``), or zeros with id -1. A candidate above
+    ``score_threshold`` gets the id ``num_candidates`` + the valid candidates before it. Returns
+    ``(added_ids [K], removed_ids [S])``: the ids of the added and removed boxes, then -1.
+    """
+    return ops.gather_nms_state(*step, *state[:5], state.num_candidates, boxes, extra, scores,
+                                labels, float(score_threshold), *out)
+
+
+@torch.library.register_fake("polarstream::gather_nms_state")
+def _(keep, removed, added, counts, kept_boxes, kept_extra, kept_scores, kept_labels, kept_ids,
+      num_candidates, boxes, extra, scores, labels, score_threshold, next_boxes, next_extra,
+      next_scores, next_labels, next_ids, next_count, next_num_candidates):
+    return (boxes.new_empty((boxes.shape[0],), dtype=torch.long),
+            kept_boxes.new_empty((kept_boxes.shape[0],), dtype=torch.long))
+
+
 class BoundedUpdate(NamedTuple):
     """What one :meth:`BoundedStatefulNMS.update` changed, on the device, with fixed sizes.
 
@@ -66,16 +101,6 @@ class BoundedUpdate(NamedTuple):
     added_ids: torch.Tensor
     removed_ids: torch.Tensor
     counts: torch.Tensor
-
-
-class _BoundedState(NamedTuple):
-    boxes: torch.Tensor
-    extra: torch.Tensor
-    scores: torch.Tensor
-    labels: torch.Tensor
-    ids: torch.Tensor
-    count: torch.Tensor
-    num_candidates: torch.Tensor
 
 
 class BoundedStatefulNMS:
@@ -171,27 +196,15 @@ class BoundedStatefulNMS:
             raise ValueError(f"more updates than the {self.caps.shape[0]} sectors of a sweep; "
                              "call reset()")
         state, out = self.state, self._states[1 - self.side]
+        boxes, extra, scores = (t.to(state.boxes.dtype) for t in (boxes, extra, scores))
         labels = labels.long()
         step = stateful_nms_bounded(state.boxes, state.scores,
                                     state.labels if self.per_class else None, state.count, boxes,
                                     scores, labels if self.per_class else None,
                                     self.score_threshold, self.iou_threshold, self.mode,
                                     self.caps[self.num_updates])
-        valid = scores > self.score_threshold
-        new_ids = torch.where(valid, state.num_candidates + torch.cumsum(valid, 0) - 1, -1)
-        rows = step.keep.clamp(min=0)
-        for old, new, result in ((state.boxes, boxes, out.boxes), (state.extra, extra, out.extra),
-                                 (state.scores, scores, out.scores),
-                                 (state.labels, labels, out.labels)):
-            torch.index_select(torch.cat((old, new.to(old.dtype))), 0, rows, out=result)
-        removed_ids = torch.where(step.removed >= 0,
-                                  state.ids.index_select(0, step.removed.clamp(min=0)), -1)
-        added_ids = torch.where(step.added >= 0, new_ids.index_select(0, step.added.clamp(min=0)),
-                                -1)
-        out.ids.copy_(torch.where(step.keep >= 0,
-                                  torch.cat((state.ids, new_ids)).index_select(0, rows), -1))
-        out.count.copy_(step.counts[0])
-        torch.add(state.num_candidates, valid.sum(), out=out.num_candidates)
+        added_ids, removed_ids = gather_nms_state(step, state, boxes, extra, scores, labels,
+                                                  self.score_threshold, out)
         self.side = 1 - self.side
         self.num_updates += 1
         return BoundedUpdate(step.added, added_ids, removed_ids, step.counts)
