@@ -1,11 +1,12 @@
 // Autograd of polarstream::segment_max and polarstream::segment_sum, in C++ so that an eager call
-// never enters Python. max: each output's gradient goes to its argmax point; sum: each pillar's
+// never enters Python (and the refusal of segment_max_to_canvas, which has no gradient). max: each output's gradient goes to its argmax point; sum: each pillar's
 // gradient goes to every point of its segment. Both backward formulas are ATen ops (static
 // shapes, no synchronisation), so they are differentiable again.
 #include <torch/autograd.h>
 #include <torch/library.h>
 
 #include <tuple>
+#include <utility>
 
 #include "dispatch.h"
 
@@ -18,10 +19,21 @@ using torch::autograd::variable_list;
 std::tuple<at::Tensor, at::Tensor> segment_max_below_autograd(const at::Tensor& feats,
                                                               const at::Tensor& order,
                                                               const at::Tensor& offsets,
-                                                              bool check) {
+                                                              bool check, bool with_argmax) {
   static const auto op =
       op_handle<decltype(segment_max_below_autograd)>("polarstream::segment_max");
-  return call_below_autograd(op, feats, order, offsets, check);
+  return call_below_autograd(op, feats, order, offsets, check, with_argmax);
+}
+
+at::Tensor segment_max_to_canvas_below_autograd(const at::Tensor& feats, const at::Tensor& order,
+                                                const at::Tensor& offsets,
+                                                const at::Tensor& coords, c10::SymInt batch_size,
+                                                c10::SymInt height, c10::SymInt width,
+                                                bool channels_last, bool check) {
+  static const auto op = op_handle<decltype(segment_max_to_canvas_below_autograd)>(
+      "polarstream::segment_max_to_canvas");
+  return call_below_autograd(op, feats, order, offsets, coords, std::move(batch_size),
+                             std::move(height), std::move(width), channels_last, check);
 }
 
 at::Tensor segment_sum_below_autograd(const at::Tensor& feats, const at::Tensor& order,
@@ -35,7 +47,7 @@ class SegmentMaxFunction : public torch::autograd::Function<SegmentMaxFunction> 
  public:
   static variable_list forward(AutogradContext* ctx, const at::Tensor& feats,
                                const at::Tensor& order, const at::Tensor& offsets, bool check) {
-    auto [out, argmax] = segment_max_below_autograd(feats, order, offsets, check);
+    auto [out, argmax] = segment_max_below_autograd(feats, order, offsets, check, true);
     ctx->mark_non_differentiable({argmax});
     ctx->save_for_backward({argmax});
     ctx->saved_data["num_points"] = feats.sym_size(0);
@@ -97,11 +109,32 @@ class SegmentSumFunction : public torch::autograd::Function<SegmentSumFunction> 
   }
 };
 
+// The backward needs the argmax: it is computed whenever a gradient can flow, and handed to the
+// caller only when asked for ([0, C] otherwise, as below autograd).
 std::tuple<at::Tensor, at::Tensor> segment_max_autograd(const at::Tensor& feats,
                                                         const at::Tensor& order,
-                                                        const at::Tensor& offsets, bool check) {
+                                                        const at::Tensor& offsets, bool check,
+                                                        bool with_argmax) {
+  if (!(at::GradMode::is_enabled() && feats.requires_grad())) {
+    return segment_max_below_autograd(feats, order, offsets, check, with_argmax);
+  }
   const variable_list out = SegmentMaxFunction::apply(feats, order, offsets, check);
-  return {out[0], out[1]};
+  if (with_argmax) return {out[0], out[1]};
+  return {out[0], out[1].narrow_symint(0, 0, 0)};
+}
+
+// segment_max_to_canvas is for inference: it has no gradient, and says so rather than return a
+// canvas that silently cuts the graph.
+at::Tensor segment_max_to_canvas_autograd(const at::Tensor& feats, const at::Tensor& order,
+                                          const at::Tensor& offsets, const at::Tensor& coords,
+                                          c10::SymInt batch_size, c10::SymInt height,
+                                          c10::SymInt width, bool channels_last, bool check) {
+  TORCH_CHECK(!(at::GradMode::is_enabled() && feats.requires_grad()),
+              "segment_max_to_canvas has no gradient (it is for inference); under autograd use "
+              "segment_max, then scatter_to_canvas");
+  return segment_max_to_canvas_below_autograd(feats, order, offsets, coords,
+                                              std::move(batch_size), std::move(height),
+                                              std::move(width), channels_last, check);
 }
 
 at::Tensor segment_sum_autograd(const at::Tensor& feats, const at::Tensor& order,
@@ -113,6 +146,7 @@ at::Tensor segment_sum_autograd(const at::Tensor& feats, const at::Tensor& order
 
 TORCH_LIBRARY_IMPL(polarstream, Autograd, m) {
   m.impl("segment_max", segment_max_autograd);
+  m.impl("segment_max_to_canvas", segment_max_to_canvas_autograd);
   m.impl("segment_sum", segment_sum_autograd);
 }
 

@@ -1,4 +1,9 @@
-// CUDA kernel of polarstream::segment_max: per-pillar max with the lowest-index argmax.
+// CUDA kernels of polarstream::segment_max and segment_max_to_canvas: per-pillar max with the
+// lowest-index argmax (when asked), written to rows, to channels_last canvas cells (C contiguous
+// values: the warp-per-pillar reduction of segment_reduce.cuh), or to contiguous canvas cells.
+// The last go through a 32 x 32 (pillar, channel) shared-memory tile, so that both the point
+// rows and the canvas rows are accessed coalesced (pillars are sorted by cell), as in
+// scatter_to_canvas.cu.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
@@ -8,6 +13,15 @@
 namespace polarstream {
 namespace {
 
+constexpr int kTile = 32;
+constexpr int kTileRows = 8;
+
+// Strict comparison in ascending point order keeps the lowest index on ties; NaN wins.
+template <typename acc_t>
+__device__ __forceinline__ bool takes_over(bool empty, acc_t best, acc_t v) {
+  return empty || (!isnan(best) && (isnan(v) || v > best));
+}
+
 template <typename scalar_t>
 struct MaxReducer {
   using acc_t = at::opmath_type<scalar_t>;
@@ -16,30 +30,89 @@ struct MaxReducer {
     int64_t index;
   };
   scalar_t* out;
-  int64_t* argmax;
+  PillarDestination dest;
+  int64_t* argmax;  // nullptr: not asked for
 
   __device__ void init(State& s) const {
     s.best = acc_t(0);
     s.index = -1;
   }
-  // Strict comparison in ascending point order keeps the lowest index on ties; NaN wins.
   __device__ void update(State& s, acc_t v, int64_t point) const {
-    if (s.index < 0 || (!isnan(s.best) && (isnan(v) || v > s.best))) {
+    if (takes_over(s.index < 0, s.best, v)) {
       s.best = v;
       s.index = point;
     }
   }
-  __device__ void finish(const State& s, int64_t i) const {
-    out[i] = static_cast<scalar_t>(s.best);
-    argmax[i] = s.index;
+  __device__ void finish(const State& s, int64_t pillar, int64_t c) const {
+    const int64_t base = dest.base(pillar);
+    if (base >= 0) out[base + c * dest.channel_stride()] = static_cast<scalar_t>(s.best);
+    if (argmax != nullptr) argmax[pillar * dest.channels + c] = s.index;
   }
 };
 
-void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order,
-                      const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax) {
+// Block (kTile lanes, kTileRows rows) over kTile pillars x kTile channels: each row's warp
+// reduces its pillars' channels into the tile, then lane t writes pillar t's cell, channel by
+// channel, so that neighbouring lanes write neighbouring cells.
+template <typename scalar_t>
+__global__ void segment_max_nchw_kernel(const scalar_t* __restrict__ feats,
+                                        const int64_t* __restrict__ order,
+                                        const int64_t* __restrict__ offsets, int64_t num_pillars,
+                                        int64_t total, int64_t num_points, PillarDestination dest,
+                                        scalar_t* __restrict__ canvas) {
+  using acc_t = at::opmath_type<scalar_t>;
+  __shared__ acc_t tile[kTile][kTile + 1];
+  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kTile;
+  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kTile;
+  const int64_t c = channel0 + threadIdx.x;
+  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+    const int64_t p = pillar0 + r;
+    if (p >= num_pillars) break;
+    const SegmentRange seg = segment_range(offsets, p, total, num_points);
+    acc_t best = acc_t(0);
+    bool empty = true;
+    if (c < dest.channels) {
+      for (int64_t j = seg.begin; j < seg.end; ++j) {
+        const acc_t v = static_cast<acc_t>(
+            feats[segment_point(order, j, num_points) * dest.channels + c]);
+        if (takes_over(empty, best, v)) best = v;
+        empty = false;
+      }
+    }
+    tile[r][threadIdx.x] = best;
+  }
+  __syncthreads();
+  const int64_t p = pillar0 + threadIdx.x;
+  if (p >= num_pillars) return;
+  const int64_t base = dest.base(p);
+  if (base < 0) return;
+  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+    const int64_t channel = channel0 + r;
+    if (channel < dest.channels) {
+      canvas[base + channel * dest.sc] = static_cast<scalar_t>(tile[threadIdx.x][r]);
+    }
+  }
+}
+
+void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order, const at::Tensor& offsets,
+                      const at::Tensor& out, const PillarDestination& dest,
+                      const at::Tensor& argmax) {
+  const int64_t num_pillars = offsets.size(0) - 1, channels = feats.size(1);
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(), "segment_max", [&] {
-    launch_segment_reduce(feats.data_ptr<scalar_t>(), feats.size(0), order, offsets, feats.size(1),
-                          MaxReducer<scalar_t>{out.data_ptr<scalar_t>(), argmax.data_ptr<int64_t>()});
+    if (dest.channel_stride() == 1) {
+      launch_segment_reduce(feats.data_ptr<scalar_t>(), feats.size(0), order, offsets, channels,
+                            MaxReducer<scalar_t>{out.data_ptr<scalar_t>(), dest,
+                                                 argmax.defined() ? argmax.data_ptr<int64_t>()
+                                                                  : nullptr});
+      return;
+    }
+    if (num_pillars == 0 || channels == 0) return;
+    const dim3 grid(static_cast<unsigned>((num_pillars + kTile - 1) / kTile),
+                    static_cast<unsigned>((channels + kTile - 1) / kTile));
+    segment_max_nchw_kernel<scalar_t>
+        <<<grid, dim3(kTile, kTileRows), 0, c10::cuda::getCurrentCUDAStream()>>>(
+            feats.data_ptr<scalar_t>(), order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(),
+            num_pillars, order.size(0), feats.size(0), dest, out.data_ptr<scalar_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
 }
 
@@ -47,6 +120,7 @@ void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order,
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
   m.impl("segment_max", with_kernel<segment_max, segment_max_cuda>);
+  m.impl("segment_max_to_canvas", with_kernel<segment_max_to_canvas, segment_max_cuda>);
 }
 
 }  // namespace polarstream

@@ -17,7 +17,7 @@ constexpr int kSlots = 4;
 constexpr int kWarpsPerBlock = kThreads / 32;
 
 // Reducer concept: struct with `acc_t`, `State`, `init(State&)`, `update(State&, acc_t v, int64_t
-// point)`, `finish(const State&, int64_t out_index)`.
+// point)`, `finish(const State&, int64_t pillar, int64_t channel)`.
 template <typename Reducer, typename scalar_t>
 __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
                                       const int64_t* __restrict__ order,
@@ -46,7 +46,7 @@ __global__ void segment_reduce_kernel(const scalar_t* __restrict__ feats,
 #pragma unroll
     for (int k = 0; k < kSlots; ++k) {
       const int64_t c = c0 + lane + 32 * k;
-      if (c < channels) reducer.finish(state[k], pillar * channels + c);
+      if (c < channels) reducer.finish(state[k], pillar, c);
     }
   }
 }

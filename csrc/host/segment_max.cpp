@@ -1,26 +1,51 @@
-// Host function of polarstream::segment_max: checks (segment values too, unless check is false)
-// and the max / argmax outputs.
+// Host functions of polarstream::segment_max and polarstream::segment_max_to_canvas: checks
+// (segment values and coords too, unless check is false) and the outputs.
 #include "segment_max.h"
 
 #include <ATen/ops/empty.h>
 #include <c10/core/DeviceGuard.h>
 
+#include "canvas_args.h"
 #include "checks.h"
 
 namespace polarstream {
 
 std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at::Tensor& feats_in,
                                                const at::Tensor& order, const at::Tensor& offsets,
-                                               bool check) {
+                                               bool check, bool with_argmax) {
   check_segment_reduce_args(feats_in, order, offsets);
   const c10::DeviceGuard guard(feats_in.device());
   if (check) check_segment_values(order, offsets, feats_in.size(0));
   const at::Tensor feats = feats_in.contiguous();
-  const int64_t m = offsets.size(0) - 1;
-  at::Tensor out = at::empty({m, feats.size(1)}, feats.options());
-  at::Tensor argmax = at::empty({m, feats.size(1)}, feats.options().dtype(at::kLong));
-  kernel(feats, order.contiguous(), offsets.contiguous(), out, argmax);
+  const int64_t m = offsets.size(0) - 1, c = feats.size(1);
+  at::Tensor out = at::empty({m, c}, feats.options());
+  at::Tensor argmax = at::empty({with_argmax ? m : 0, c}, feats.options().dtype(at::kLong));
+  const PillarDestination rows{nullptr, c, 0, 0, 0, 0, 0, 0, 0};
+  kernel(feats, order.contiguous(), offsets.contiguous(), out, rows,
+         with_argmax ? argmax : at::Tensor());
   return {out, argmax};
+}
+
+at::Tensor segment_max_to_canvas(SegmentMaxKernel kernel, const at::Tensor& feats_in,
+                                 const at::Tensor& order, const at::Tensor& offsets,
+                                 const at::Tensor& coords, int64_t batch_size, int64_t height,
+                                 int64_t width, bool channels_last, bool check) {
+  check_segment_reduce_args(feats_in, order, offsets);
+  check_canvas_coords(coords, offsets.size(0) - 1, "offsets", feats_in, "feats", batch_size,
+                      height, width);
+  const c10::DeviceGuard guard(feats_in.device());
+  if (check) {
+    check_segment_values(order, offsets, feats_in.size(0));
+    check_coords_inside(coords, batch_size, height, width);
+  }
+  const at::Tensor feats = feats_in.contiguous();
+  at::Tensor canvas = zero_canvas(feats, batch_size, feats.size(1), height, width, channels_last);
+  const at::Tensor cells = kernel_coords(coords, check);
+  const PillarDestination dest{cells.data_ptr<int32_t>(), feats.size(1), batch_size, height,
+                               width, canvas.stride(0), canvas.stride(1), canvas.stride(2),
+                               canvas.stride(3)};
+  kernel(feats, order.contiguous(), offsets.contiguous(), canvas, dest, at::Tensor());
+  return canvas;
 }
 
 }  // namespace polarstream

@@ -1,23 +1,37 @@
-// segment_max: the host function shared by the backends and the kernel each backend supplies.
+// segment_max and segment_max_to_canvas: the host functions shared by the backends and the kernel
+// each backend supplies (one kernel serves both ops).
 #pragma once
 
 #include <ATen/core/Tensor.h>
 
+#include <cstdint>
 #include <tuple>
 
+#include "../canvas.h"
 #include "bind.h"
 
 namespace polarstream {
 
-// Per pillar p and channel k: out[p, k] = the max of feats[order[j], k] over the pillar's points
-// j in [offsets[p], offsets[p + 1]) and argmax[p, k] = the lowest such point index (0 and -1 for
-// an empty pillar; NaN wins). feats, order and offsets are contiguous, as are out [M, C] and
-// argmax [M, C]; the kernel reads the segments through csrc/segments.h.
+// Per pillar p and channel k: the max of feats[order[j], k] over the pillar's points j in
+// [offsets[p], offsets[p + 1]) goes to out at dest (0 for an empty pillar; NaN wins), and, when
+// argmax is defined ([M, C], contiguous), argmax[p, k] = the lowest such point index (-1 for an
+// empty pillar). feats, order and offsets are contiguous; the kernel reads the segments through
+// csrc/segments.h.
 using SegmentMaxKernel = void (*)(const at::Tensor& feats, const at::Tensor& order,
-                                  const at::Tensor& offsets, at::Tensor& out, at::Tensor& argmax);
+                                  const at::Tensor& offsets, const at::Tensor& out,
+                                  const PillarDestination& dest, const at::Tensor& argmax);
 
+// out [M, C] and argmax [M, C] (argmax [0, C] when with_argmax is false).
 std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at::Tensor& feats,
                                                const at::Tensor& order, const at::Tensor& offsets,
-                                               bool check);
+                                               bool check, bool with_argmax);
+
+// The pillar maxima written straight into the cells coords[p] of a zero canvas
+// [batch_size, C, height, width] (contiguous or channels_last): segment_max then
+// scatter_to_canvas in one pass, without the [M, C] features.
+at::Tensor segment_max_to_canvas(SegmentMaxKernel kernel, const at::Tensor& feats,
+                                 const at::Tensor& order, const at::Tensor& offsets,
+                                 const at::Tensor& coords, int64_t batch_size, int64_t height,
+                                 int64_t width, bool channels_last, bool check);
 
 }  // namespace polarstream

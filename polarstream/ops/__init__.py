@@ -18,7 +18,7 @@ from polarstream.ops.pillar_decorations import RAW_CHANNELS, RELATIVE_CHANNELS, 
 from polarstream.ops.pillar_index import PillarIndex, pillar_index
 from polarstream.ops.pillar_index_bounded import BoundedPillarIndex, pillar_index_bounded
 from polarstream.ops.range_stratified_norm import range_stratified_norm
-from polarstream.ops.scatter_to_canvas import scatter_to_canvas
+from polarstream.ops.scatter_to_canvas import scatter_to_canvas, segment_max_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
                                          stateful_nms)
 from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, BoundedStatefulNMS,
@@ -29,7 +29,7 @@ __all__ = [
     "BoundedPillarIndex", "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID",
     "PillarIndex", "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS",
     "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_index_bounded",
-    "pillar_segments", "scatter_to_canvas",
+    "pillar_segments", "scatter_to_canvas", "segment_max_to_canvas",
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "warped_rows",

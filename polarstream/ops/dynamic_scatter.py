@@ -26,11 +26,14 @@ def dynamic_scatter(
     reduce: str = "max",
     segments: Optional[PillarSegments] = None,
     check: bool = True,
+    argmax: bool = True,
 ) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]:
     """Reduces ``feats [N, C]`` into ``[num_pillars, C]`` by ``inverse [N]``; -1 rows are ignored.
 
     reduce="max" returns ``(out, argmax)`` with ``argmax [M, C]`` int64 the lowest point index
     attaining the max (-1 for an empty pillar, whose output is 0); its gradient goes to that point.
+    With ``argmax=False`` it returns ``out`` alone and computes the argmax only when a gradient
+    can flow (it is what the backward reads), so inference writes no ``[M, C]`` int64 tensor.
     reduce="mean" / "sum" return ``out``; the gradient of mean is divided by the pillar's count.
     NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
     ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`
@@ -55,7 +58,9 @@ def dynamic_scatter(
     if segments is None:
         segments = pillar_segments(inverse, num_pillars)
     if reduce == "max":
-        return ops.segment_max(feats, segments.order, segments.offsets, check)
+        if argmax:
+            return ops.segment_max(feats, segments.order, segments.offsets, check)
+        return ops.segment_max(feats, segments.order, segments.offsets, check, False)[0]
     if reduce == "sum":
         return ops.segment_sum(feats, segments.order, segments.offsets, check)
     # A half-type sum of many points overflows before the division: sum and divide in fp32.
@@ -73,9 +78,10 @@ def _(inverse, num_pillars):
 
 
 @torch.library.register_fake("polarstream::segment_max")
-def _(feats, order, offsets, check=True):
-    shape = (offsets.shape[0] - 1, feats.shape[1])
-    return feats.new_empty(shape), feats.new_empty(shape, dtype=torch.long)
+def _(feats, order, offsets, check=True, with_argmax=True):
+    pillars, channels = offsets.shape[0] - 1, feats.shape[1]
+    return (feats.new_empty((pillars, channels)),
+            feats.new_empty((pillars if with_argmax else 0, channels), dtype=torch.long))
 
 
 @torch.library.register_fake("polarstream::segment_sum")

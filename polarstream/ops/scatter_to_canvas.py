@@ -1,8 +1,10 @@
-"""``scatter_to_canvas``: pillar features -> dense bird's-eye-view canvas."""
+"""``scatter_to_canvas``: pillar features -> dense bird's-eye-view canvas, and
+``segment_max_to_canvas``: the pillar max and the scatter in one pass, for inference."""
 
 import torch
 
 from polarstream.ops._library import ops
+from polarstream.ops.dynamic_scatter import PillarSegments
 
 
 def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_size: int,
@@ -23,7 +25,33 @@ def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_si
                                  check)
 
 
+def segment_max_to_canvas(feats: torch.Tensor, segments: PillarSegments, coords: torch.Tensor,
+                          batch_size: int, height: int, width: int, channels_last: bool = False,
+                          check: bool = True) -> torch.Tensor:
+    """``scatter_to_canvas(dynamic_scatter(feats, ..., "max", segments)[0], coords, ...)`` in one
+    pass: the max of ``feats [N, C]`` over each pillar's segment goes straight to its cell, with
+    no ``[M, C]`` features and no argmax in between. Same values bit for bit, same rules for the
+    segments and coords (``segments.offsets [M + 1]``, ``coords [M, 3]``) and for ``check``.
+
+    For inference: it has no gradient, and raises if ``feats`` requires one under autograd. On
+    CUDA a channels_last canvas is written a pillar's C contiguous values at a time; a
+    contiguous one through a shared-memory tile of 32 pillars x 32 channels.
+    """
+    return ops.segment_max_to_canvas(feats, segments.order, segments.offsets, coords, batch_size,
+                                     height, width, channels_last, check)
+
+
+def _empty_canvas(like: torch.Tensor, batch_size, channels, height, width, channels_last):
+    out = like.new_empty((batch_size, channels, height, width))
+    return out.contiguous(memory_format=torch.channels_last) if channels_last else out
+
+
 @torch.library.register_fake("polarstream::scatter_to_canvas")
 def _(pillar_feats, coords, batch_size, height, width, channels_last, check=True):
-    out = pillar_feats.new_empty((batch_size, pillar_feats.shape[1], height, width))
-    return out.contiguous(memory_format=torch.channels_last) if channels_last else out
+    return _empty_canvas(pillar_feats, batch_size, pillar_feats.shape[1], height, width,
+                         channels_last)
+
+
+@torch.library.register_fake("polarstream::segment_max_to_canvas")
+def _(feats, order, offsets, coords, batch_size, height, width, channels_last, check=True):
+    return _empty_canvas(feats, batch_size, feats.shape[1], height, width, channels_last)

@@ -152,7 +152,8 @@ def test_canvas_bad_input(device):
     coords = torch.tensor([[0, 0, 0], [0, 4, 0]], dtype=torch.int32, device=device)
     with pytest.raises(RuntimeError, match="outside the canvas"):
         ops.scatter_to_canvas(feats, coords, 1, 4, 4)
-    with pytest.raises(RuntimeError, match="same M"):
+    with pytest.raises(RuntimeError, match=r"coords must have one row per pillar "
+                       r"\(pillar_feats gives 1\), got 2 rows"):
         ops.scatter_to_canvas(feats[:1], coords, 1, 8, 8)
     with pytest.raises(RuntimeError, match=r"coords must be \[M, 3\]"):
         ops.scatter_to_canvas(feats, coords[:, :2], 1, 8, 8)

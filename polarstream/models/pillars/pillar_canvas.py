@@ -43,22 +43,32 @@ def _checked_points(points: torch.Tensor, point_dtype: Optional[torch.dtype]) ->
 
 def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
                    index: Union[PillarIndex, BoundedPillarIndex], rows: torch.Tensor,
-                   num_pillars: int, batch_size: int, dtype: Optional[torch.dtype]) -> Pillars:
+                   num_pillars: int, batch_size: int, dtype: Optional[torch.dtype],
+                   channels_last: bool = False) -> Pillars:
     """The two layers on ``points[rows]`` (``rows [K]``: the kept points in pillar order, so that
     pillar p's segment is ``[offsets[p], offsets[p + 1])`` of them). The index comes from our own
     pillar index, so its segments and coords are well formed by construction: the ops skip their
-    value checks (``check=False``) and with them every read-back."""
+    value checks (``check=False``) and with them every read-back. With no gradient to flow, no
+    argmax is computed and the last max writes straight into the canvas
+    (:func:`~polarstream.ops.segment_max_to_canvas`)."""
     segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
     inverse = index.inverse.index_select(0, rows).clamp(min=0)
     decorated = ops.pillar_decorations(points, index, grid, check=False).index_select(0, rows)
     if dtype is not None:
         decorated = decorated.to(dtype)
     hidden = layer0(decorated)
-    pooled, _ = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False)
+    pooled = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False,
+                                 argmax=False)
     hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-    features, _ = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False)
     height, width = grid.shape
-    canvas = ops.scatter_to_canvas(features, index.coords, batch_size, height, width, check=False)
+    if torch.is_grad_enabled() and hidden.requires_grad:
+        features = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments,
+                                       check=False, argmax=False)
+        canvas = ops.scatter_to_canvas(features, index.coords, batch_size, height, width,
+                                       channels_last, check=False)
+    else:
+        canvas = ops.segment_max_to_canvas(hidden, segments, index.coords, batch_size, height,
+                                           width, channels_last, check=False)
     return Pillars(canvas, index)
 
 
@@ -95,7 +105,8 @@ def bounded_pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Te
                           batch_size: int = 1, batch: Optional[torch.Tensor] = None,
                           max_pillars: Optional[int] = None,
                           point_dtype: Optional[torch.dtype] = None,
-                          dtype: Optional[torch.dtype] = None) -> Pillars:
+                          dtype: Optional[torch.dtype] = None,
+                          channels_last: bool = False) -> Pillars:
     """:func:`pillar_canvas` with every shape fixed by N and the capacity
     (:func:`pillar_capacity`) and no host synchronisation, for inference (``layer0`` and
     ``layer1`` see all N rows, so they must not normalise over them: folded layers only).
@@ -103,9 +114,10 @@ def bounded_pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Te
     Pillars beyond the capacity are dropped with their points (``index.stats`` counts them on the
     device); with the default capacity the canvas equals :func:`pillar_canvas`'s. The N rows are
     the points in pillar order, then padding rows (copies of a point) that no segment reads.
+    ``channels_last``: the canvas in that memory order (the values do not change).
     """
     points = _checked_points(points, point_dtype)
     capacity = pillar_capacity(points.shape[0], grid, batch_size, max_pillars)
     index = ops.pillar_index_bounded(points, grid, batch_size, capacity, batch)
     return _pooled_canvas(layer0, layer1, points, grid, index, index.order.clamp(min=0),
-                          capacity, batch_size, dtype)
+                          capacity, batch_size, dtype, channels_last)

@@ -41,7 +41,7 @@ class PillarFeatureNet(nn.Module):
                        output_dtype: torch.dtype) -> nn.Module:
         """This net (eval mode) with its batch norms folded into the linears, on the bounded
         pillar index (fixed shapes, no host synchronisation; points indexed at full precision;
-        ``memory_format`` and ``output_dtype`` do not apply to it); raises ``TypeError`` for a
-        subclass, which it does not cover."""
+        the canvas in ``memory_format``; ``output_dtype`` does not apply to it); raises
+        ``TypeError`` for a subclass, which it does not cover."""
         require_type(self, PillarFeatureNet, "pillar_net")
-        return InferencePillarNet(self)
+        return InferencePillarNet(self, memory_format)

@@ -20,11 +20,14 @@ class InferencePillarNet(nn.Module):
     width. The decorations are then cast to the compute dtype of the two folded Linear + ReLU.
     Every shape is fixed by the point count and ``max_pillars``
     (:func:`~polarstream.models.pillars.pillar_canvas.bounded_pillar_canvas`): no step waits for
-    the device, so a sector step can be captured in a CUDA graph.
+    the device, so a sector step can be captured in a CUDA graph. The canvas comes in
+    ``memory_format`` (that of the conv stack), written so by the last pillar max.
     """
 
-    def __init__(self, net: nn.Module):
+    def __init__(self, net: nn.Module,
+                 memory_format: torch.memory_format = torch.contiguous_format):
         super().__init__()
+        self.channels_last = memory_format == torch.channels_last
         require_children(net, {"layer0", "layer1"}, "pillar_net")
         self.out_channels = net.out_channels
         self.max_pillars = net.max_pillars
@@ -39,4 +42,4 @@ class InferencePillarNet(nn.Module):
         return bounded_pillar_canvas(self.layer0, self.layer1, points, grid, batch_size, batch,
                                      self.max_pillars,
                                      point_dtype=torch.promote_types(dtype, torch.float32),
-                                     dtype=dtype)
+                                     dtype=dtype, channels_last=self.channels_last)
