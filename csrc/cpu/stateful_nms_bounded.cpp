@@ -12,9 +12,11 @@
 namespace polarstream {
 namespace {
 
-// Writes `values` (int64) into the first entries of `out`.
-void write_prefix(const at::Tensor& out, const at::Tensor& values) {
-  if (values.numel() > 0) out.narrow(0, 0, values.numel()).copy_(values);
+// Writes `values` (int64) into the first entries of `out` and -1 into the others.
+void write_padded(const at::Tensor& out, const at::Tensor& values) {
+  const int64_t count = values.numel();
+  if (count > 0) out.narrow(0, 0, count).copy_(values);
+  out.narrow(0, count, out.numel() - count).fill_(-1);
 }
 
 void bounded_nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
@@ -43,11 +45,13 @@ void bounded_nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores
   const int64_t* kept = step.keep.data_ptr<int64_t>();
   const int64_t* valid_rows = valid.data_ptr<int64_t>();
   int64_t* keep_out = out.keep.data_ptr<int64_t>();
-  for (int64_t i = 0; i < step.keep.size(0); ++i) {
-    keep_out[i] = kept[i] < count ? kept[i] : capacity + valid_rows[kept[i] - count];
+  for (int64_t i = 0; i < capacity; ++i) {
+    keep_out[i] = i >= step.keep.size(0) ? -1
+                  : kept[i] < count      ? kept[i]
+                                         : capacity + valid_rows[kept[i] - count];
   }
-  write_prefix(out.removed, step.removed);
-  write_prefix(out.added, valid.index_select(0, step.added));
+  write_padded(out.removed, step.removed);
+  write_padded(out.added, valid.index_select(0, step.added));
   int64_t* counts = out.counts.data_ptr<int64_t>();
   counts[0] = step.keep.size(0);
   counts[1] = step.removed.size(0);

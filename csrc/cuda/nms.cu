@@ -37,7 +37,7 @@ NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
                              split ? out.removed.data_ptr<int64_t>() : nullptr,
                              split ? out.added.data_ptr<int64_t>() : nullptr,
                              split ? in_keep.data_ptr<uint8_t>() : nullptr,
-                             counts.data_ptr<int64_t>()};
+                             counts.data_ptr<int64_t>(), false};
   scan_kernel<<<1, kScanThreads, scan_shared, stream>>>(
       reinterpret_cast<const uint64_t*>(sorted.mask.data_ptr<int64_t>()), n, words,
       sorted.perm.data_ptr<int64_t>(), first, cap, split, scan_out, ScanBounds{});

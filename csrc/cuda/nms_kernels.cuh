@@ -162,11 +162,12 @@ __device__ int block_exclusive_scan(int v, int* warp_sums, int* total) {
 }
 
 struct ScanOutputs {
-  int64_t* keep;     // [min(n, cap)]
+  int64_t* keep;     // [min(n, cap)], or [first] when padded
   int64_t* removed;  // [first]
   int64_t* added;    // [n - first]
   uint8_t* in_keep;  // [n] scratch, by original index
   int64_t* counts;   // [3]: kept, removed, added
+  bool padded;       // the bounded op: -1 past each count, so the host allocates no fill
 };
 
 // The bounded op's sizes on the device (all nullptr for the other ops): the number of valid
@@ -270,10 +271,9 @@ __global__ void __launch_bounds__(kScanThreads)
     running += chunk_total;
   }
   const int64_t num_kept = min(running, cap);
-  int64_t num_removed = 0;
+  int64_t num_removed = 0, num_added = 0;
   if (split) {
     __syncthreads();  // in_keep complete
-    int64_t num_added = 0;
     for (int64_t base = 0; base < n; base += kScanThreads) {
       const int64_t i = base + tid;
       const bool lost = i < valid_state && !out.in_keep[i];
@@ -285,6 +285,11 @@ __global__ void __launch_bounds__(kScanThreads)
       if (lost) out.removed[r] = i;
       if (gained) out.added[a] = i - first;
     }
+  }
+  if (out.padded) {
+    for (int64_t i = num_kept + tid; i < first; i += kScanThreads) out.keep[i] = -1;
+    for (int64_t i = num_removed + tid; i < first; i += kScanThreads) out.removed[i] = -1;
+    for (int64_t i = num_added + tid; i < n - first; i += kScanThreads) out.added[i] = -1;
   }
   if (tid == 0) {
     out.counts[0] = num_kept;

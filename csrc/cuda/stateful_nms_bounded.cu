@@ -1,7 +1,8 @@
 // CUDA kernel of polarstream::stateful_nms_bounded: the kernels of csrc/cuda/nms_kernels.cuh over
 // the whole (state capacity + candidates) sequence, with the valid rows, the cap and the counts on
 // the device. Invalid rows rank last and start removed, so nothing is read back to the host and
-// every launch has a size known on the host (the op can be captured in a CUDA graph).
+// every launch has a size known on the host (the op can be captured in a CUDA graph). The scan
+// kernel also writes the -1 padding of the outputs, which the host leaves unfilled.
 #include <ATen/ops/add.h>
 #include <ATen/ops/clamp.h>
 #include <ATen/ops/empty.h>
@@ -26,7 +27,10 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
   const int64_t words = mask_words(n);  // state capacity + candidates
-  if (n == 0) return;
+  if (n == 0) {
+    out.counts.zero_();
+    return;
+  }
   // Device-side sizes: the valid state rows, all valid entries, and the cap (at most the state
   // capacity, which bounds keep). A candidate is valid by the CPU kernel's rule (at::gt: the
   // threshold in the scores' dtype).
@@ -43,7 +47,7 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
 
   const ScanOutputs scan_out{out.keep.data_ptr<int64_t>(), out.removed.data_ptr<int64_t>(),
                              out.added.data_ptr<int64_t>(), in_keep.data_ptr<uint8_t>(),
-                             out.counts.data_ptr<int64_t>()};
+                             out.counts.data_ptr<int64_t>(), true};
   const ScanBounds bounds{num_valid.data_ptr<int64_t>(), max_kept.data_ptr<int64_t>(),
                           state_count.data_ptr<int64_t>()};
   scan_kernel<<<1, kScanThreads, static_cast<size_t>(words) * sizeof(uint64_t), stream>>>(

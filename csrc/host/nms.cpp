@@ -4,8 +4,6 @@
 #include "nms.h"
 
 #include <ATen/ops/empty.h>
-#include <ATen/ops/full.h>
-#include <ATen/ops/zeros.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -90,10 +88,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> stateful_nms_bounded(
   }
   const c10::DeviceGuard guard(boxes.device());
   const auto long_options = boxes.options().dtype(at::kLong);
-  const BoundedNmsOutputs out{at::full({kept_boxes.size(0)}, -1, long_options),
-                              at::full({kept_boxes.size(0)}, -1, long_options),
-                              at::full({boxes.size(0)}, -1, long_options),
-                              at::zeros({3}, long_options)};
+  // The kernels fill every entry (the -1 padding too): no fill launches here.
+  const BoundedNmsOutputs out{at::empty({kept_boxes.size(0)}, long_options),
+                              at::empty({kept_boxes.size(0)}, long_options),
+                              at::empty({boxes.size(0)}, long_options),
+                              at::empty({3}, long_options)};
   kernel(kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels, score_threshold,
          iou_threshold, fixed, cap, out);
   return {out.keep, out.removed, out.added, out.counts};

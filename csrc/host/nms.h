@@ -40,8 +40,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
 // stateful_nms_bounded: the same NMS over a state of capacity S whose first `kept_count` rows are
 // valid and the new candidates with a score above `score_threshold`, every output of fixed size
 // (keep [S], removed [S], added [K], padded with -1) and its counts on the device
-// (counts = kept, removed, added), so nothing is read back on a GPU. The kernel fills the
-// outputs, which the host function allocates.
+// (counts = kept, removed, added), so nothing is read back on a GPU. The kernel fills every
+// entry of the outputs (the padding too), which the host function allocates.
 struct BoundedNmsOutputs {
   at::Tensor keep, removed, added, counts;
 };
