@@ -163,11 +163,13 @@ class StreamingRuntime:
     ``ValueError`` before anything changes), captured in CUDA graphs on a GPU; its boxes and
     labels are the staged mode's (floats up to rounding). Its timing reports the whole network as
     the backbone stage (pillarization is then the rotation into the canonical frame, heads 0).
-    Not for a streaming baseline's memory.
+    Not for a streaming baseline's memory. ``graphs`` (static mode; default: on CUDA) captures the
+    step in CUDA graphs; off, the same kernels run eagerly (e.g. to profile them one by one).
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,
-                 sweep_period_ms: float = SWEEP_PERIOD_MS, max_points: Optional[int] = None):
+                 sweep_period_ms: float = SWEEP_PERIOD_MS, max_points: Optional[int] = None,
+                 graphs: Optional[bool] = None):
         config = model.config
         self.model = model.eval()
         self.config = config
@@ -179,8 +181,10 @@ class StreamingRuntime:
         self.sector_grid = config.sector_grid
         self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
         self.static: Optional[StaticSector] = None
+        if graphs is not None and max_points is None:
+            raise ValueError("graphs applies to the static mode only: give max_points too")
         if max_points is not None:
-            self.static = StaticSector(self.model, max_points, self.device)
+            self.static = StaticSector(self.model, max_points, self.device, graphs)
             self.context = self.static
         elif config.grid.polar:
             self.context = StreamContext(config.context, config.grid, config.num_sectors,

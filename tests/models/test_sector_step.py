@@ -219,6 +219,10 @@ def test_static_mode_refuses_a_sector_over_its_capacity_and_keeps_its_state(rng,
     assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
     with pytest.raises(ValueError, match="max_points must be a positive integer"):
         StreamingRuntime(network, max_points=0)
+    with pytest.raises(ValueError, match="graphs applies to the static mode only"):
+        StreamingRuntime(network, graphs=False)
+    with pytest.raises(ValueError, match="CUDA graphs need a CUDA device"):
+        StreamingRuntime(network, max_points=10, graphs=True)
 
 
 def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_thread,

@@ -1,0 +1,123 @@
+"""Kernel profile of one sector of the static mode: which kernels a sector runs, their times, and
+what dominates (det + seg, bidirectional context, random weights of the registry's network).
+
+One nuScenes-like cloud (``--points``, default 250k) is cut into ``--sectors`` sectors (default
+32) and streamed by ``StreamingRuntime(inference form, max_points=P)`` in ``--precision``. After
+``--warmup`` sweeps, ``--sweeps`` sweeps run under ``torch.profiler`` with the step eager
+(``graphs=False``: the same kernels as the graph, one by one), and the kernels are summed per
+sector: calls, mean microseconds and share of the sector's kernel time, largest first. The same
+sectors are then timed replayed from CUDA graphs (CUDA events), so the table shows how much of a
+graph-mode sector is kernel time. On a CPU the rows are the CPU operators (self time). Usage::
+
+    python benchmarks/profile_sector_step.py --device cuda --sectors 32 --precision bf16 --json
+"""
+
+import argparse
+import statistics
+
+import numpy as np
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from common import device_name, lidar_like_cloud, print_table, write_json
+from polarstream.data.sectors import slice_points
+from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models.inference import PRECISIONS, inference_model
+from polarstream.models.registry import NETWORKS, network_config
+from polarstream.streaming import StreamingRuntime
+
+NAME_WIDTH = 80
+
+
+def stream(runtime, sectors, sweeps):
+    """Streams ``sweeps`` sweeps of ``sectors``; per-sector runtimes (ms)."""
+    times = []
+    for _ in range(sweeps):
+        for index, points in sectors:
+            times.append(runtime.process_sector(points, index, np.eye(4)).timing.runtime)
+        runtime.end_sweep()
+    return times
+
+
+def self_time_us(event, device: torch.device) -> float:
+    if device.type == "cuda":
+        return getattr(event, "self_device_time_total", None) or event.self_cuda_time_total
+    return event.self_cpu_time_total
+
+
+def name_column(device: torch.device) -> str:
+    return "kernel" if device.type == "cuda" else "operator"
+
+
+def kernel_rows(prof, device, num_sectors_run):
+    """Per-sector rows of the profile's kernels (CUDA) or operators (CPU), largest first."""
+    events = [e for e in prof.key_averages() if self_time_us(e, device) > 0]
+    if device.type == "cuda":  # kernels and memsets / copies, not the CPU-side operators
+        events = [e for e in events if e.device_type == torch.autograd.DeviceType.CUDA]
+    total = sum(self_time_us(e, device) for e in events)
+    rows = []
+    for e in sorted(events, key=lambda e: -self_time_us(e, device)):
+        us = self_time_us(e, device)
+        rows.append({name_column(device): e.key[:NAME_WIDTH],
+                     "calls_per_sector": round(e.count / num_sectors_run, 2),
+                     "us_per_sector": round(us / num_sectors_run, 2),
+                     "share": round(us / total, 4) if total else 0.0})
+    return rows, total / num_sectors_run
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
+    parser.add_argument("--points", type=int, default=250_000)
+    parser.add_argument("--sectors", type=int, default=32)
+    parser.add_argument("--precision", default="bf16", choices=tuple(PRECISIONS))
+    parser.add_argument("--sweeps", type=int, default=2)
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
+    parser.add_argument("--json", action="store_true",
+                        help="write benchmarks/results/sector_profile_<device>.json")
+    args = parser.parse_args()
+    rows, summary = profile_sectors(torch.device(args.device), args.network, args.points,
+                                    args.sectors, args.precision, args.sweeps, args.warmup)
+    print_table(rows[:args.top], [name_column(torch.device(args.device)), "calls_per_sector",
+                                  "us_per_sector", "share"])
+    print(", ".join(f"{k}: {v}" for k, v in summary.items()))
+    if args.json:
+        write_json("sector_profile", torch.device(args.device), rows, summary)
+
+
+def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup):
+    """(rows, summary): the kernel rows and the sector's kernel time against its graph time."""
+    torch.manual_seed(0)
+    cloud = lidar_like_cloud(num_points, num_extra=2).numpy()
+    cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
+    config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
+    model = inference_model(PolarStreamModel(config).to(device).eval(), PRECISIONS[precision])
+    sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
+               for s in slice_points(cloud, num_sectors)]
+    max_points = max(points.shape[0] for _, points in sectors)
+    eager = StreamingRuntime(model, max_points=max_points, graphs=False)
+    stream(eager, sectors, warmup)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda"
+                                           else [])
+    with profile(activities=activities) as prof:
+        stream(eager, sectors, sweeps)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+    rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
+    summary = {"device": device_name(device), "network": network, "points": num_points,
+               "sectors": num_sectors, "precision": precision, "weights": "random",
+               "profiled_us_per_sector": round(kernel_us, 2),
+               "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1)}
+    if device.type == "cuda":
+        graphed = StreamingRuntime(model, max_points=max_points)
+        stream(graphed, sectors, warmup)
+        median = statistics.median(stream(graphed, sectors, max(sweeps, 5)))
+        summary["graph_sector_median_us"] = round(median * 1e3, 2)
+        summary["kernel_share_of_graph_sector"] = round(kernel_us / (median * 1e3), 3)
+    return rows, summary
+
+
+if __name__ == "__main__":
+    main()
