@@ -2,11 +2,14 @@
 
 Paths, forward only, for a polar grid (paper config):
   ours        pillar_index + dynamic_scatter(max) with the index's segments
+  ours_inference  the inference form: pillar_index_bounded (nothing read back) + the max
+              without its argmax (dynamic_scatter(..., argmax=False))
   torch_key   linearised int64 key + torch.unique(sorted, inverse, counts) + scatter_reduce(amax)
   torch_rows  integer (batch, row, col) rows + torch.unique(dim=0) + scatter_reduce(amax), the
               approach of the released research code
-plus each of our ops alone and the memory-bandwidth floor of index + max (bytes that must be read
-and written / measured copy bandwidth).
+plus each of our ops alone, the max + canvas write as two ops (max_canvas) against
+segment_max_to_canvas (fused_canvas), and the memory-bandwidth floors of index + max with and
+without the argmax (bytes that must be read and written / measured copy bandwidth).
 
 Usage: python benchmarks/bench_scatter.py [--device cuda] [--points 30000 250000 500000]
        [--channels 64 128] [--repeats 50]
@@ -60,9 +63,17 @@ def ours(points, feats):
                                segments=ops.PillarSegments(index.order, index.offsets))
 
 
-def floor_bytes(n, m, c, valid):
-    """Bytes index + max must move: xyz and feats in; inverse, coords, counts, out, argmax out."""
-    return n * 12 + valid * c * 4 + n * 8 + m * 16 + m * c * (4 + 8)
+def ours_inference(points, feats, capacity):
+    index = ops.pillar_index_bounded(points, GRID, 1, capacity)
+    return ops.dynamic_scatter(feats, index.inverse, capacity, "max",
+                               ops.PillarSegments(index.order, index.offsets), check=False,
+                               argmax=False)
+
+
+def floor_bytes(n, m, c, valid, argmax=True):
+    """Bytes index + max must move: xyz and feats in; inverse, coords, counts, out (and argmax)
+    out."""
+    return n * 12 + valid * c * 4 + n * 8 + m * 16 + m * c * (4 + (8 if argmax else 0))
 
 
 def main():
@@ -86,9 +97,24 @@ def main():
             expected = torch_key_path(points, feats)
             torch.testing.assert_close(ours(points, feats)[0], expected)
             torch.testing.assert_close(torch_rows_path(points, feats), expected)
+            torch.testing.assert_close(ours_inference(points, feats, n)[:m], expected)
+            height, width = GRID.shape
+
+            def max_canvas():
+                pooled = ops.dynamic_scatter(feats, index.inverse, m, "max", segments,
+                                             check=False, argmax=False)
+                return ops.scatter_to_canvas(pooled, index.coords, 1, height, width, check=False)
+
+            def fused_canvas():
+                return ops.segment_max_to_canvas(feats, segments, index.coords, 1, height, width,
+                                                 check=False)
+
+            torch.testing.assert_close(fused_canvas(), max_canvas(), rtol=0, atol=0)
             pillar_feats = torch.randn(m, c, device=device)
             timings = {
                 "ours": measure(lambda: ours(points, feats), device, repeats=args.repeats),
+                "ours_inference": measure(lambda: ours_inference(points, feats, n), device,
+                                          repeats=args.repeats),
                 "torch_key": measure(lambda: torch_key_path(points, feats), device, repeats=args.repeats),
                 "torch_rows": measure(lambda: torch_rows_path(points, feats), device, repeats=args.repeats),
                 "index": measure(lambda: ops.pillar_index(points, GRID), device, repeats=args.repeats),
@@ -100,19 +126,30 @@ def main():
                                        repeats=args.repeats),
                 "canvas": measure(lambda: ops.scatter_to_canvas(pillar_feats, index.coords, 1, 512, 512),
                                   device, repeats=args.repeats),
+                "max_canvas": measure(max_canvas, device, repeats=args.repeats),
+                "fused_canvas": measure(fused_canvas, device, repeats=args.repeats),
             }
             floor_ms = floor_bytes(n, m, c, valid) / bandwidth * 1e3
+            inference_floor_ms = floor_bytes(n, m, c, valid, argmax=False) / bandwidth * 1e3
             best_torch = min(timings["torch_key"][0], timings["torch_rows"][0])
             row = {"points": n, "pillars": m, "C": c,
                    **{f"{k}_ms": round(v[0], 4) for k, v in timings.items()},
                    "ours_p90_ms": round(timings["ours"][1], 4),
                    "floor_ms": round(floor_ms, 4),
                    "speedup_vs_best_torch": round(best_torch / timings["ours"][0], 2),
-                   "ratio_to_floor": round(timings["ours"][0] / floor_ms, 2)}
+                   "ratio_to_floor": round(timings["ours"][0] / floor_ms, 2),
+                   "inference_speedup_vs_best_torch": round(
+                       best_torch / timings["ours_inference"][0], 2),
+                   "inference_ratio_to_floor": round(
+                       timings["ours_inference"][0] / inference_floor_ms, 2),
+                   "fused_speedup": round(timings["max_canvas"][0] / timings["fused_canvas"][0],
+                                          2)}
             rows.append(row)
     columns = ["points", "pillars", "C", "ours_ms", "torch_key_ms", "torch_rows_ms",
-               "speedup_vs_best_torch", "floor_ms", "ratio_to_floor", "index_ms", "max_ms",
-               "mean_ms", "decorations_ms", "canvas_ms"]
+               "speedup_vs_best_torch", "floor_ms", "ratio_to_floor", "ours_inference_ms",
+               "inference_speedup_vs_best_torch", "inference_ratio_to_floor", "index_ms",
+               "max_ms", "mean_ms", "decorations_ms", "canvas_ms", "max_canvas_ms",
+               "fused_canvas_ms", "fused_speedup"]
     print_table(rows, columns)
     write_json("scatter", device, rows, {"copy_bandwidth_GBps": round(bandwidth / 1e9, 1),
                                          "command": "python benchmarks/bench_scatter.py " +
