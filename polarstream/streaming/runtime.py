@@ -110,27 +110,39 @@ class _SectorPoints(NamedTuple):
 
 
 class PendingSectorResult:
-    """A :class:`SectorResult` of the static mode whose tensors stay on the device until one of
-    them is asked for: the first access waits for the sector and reads them all (one
-    synchronisation); ``sector`` is known at once."""
+    """A :class:`SectorResult` of the static mode that is read only when one of its fields is
+    asked for; ``sector`` is known at once. On a GPU its fixed-size tensors (candidates, the NMS
+    update with its counts, the point labels) start copying to pinned host memory as soon as the
+    sector is queued, behind its kernels on the same stream, so the first access waits for one
+    event and then only slices on the host; nothing blocks before that."""
 
     _FIELDS = ("added", "added_ids", "removed_ids", "labels", "timing")
 
     def __init__(self, sector: int, candidates: Detections, update, labels: torch.Tensor,
                  timing: Callable[[], SectorTiming]):
         self.sector = sector
-        self._pending = (candidates, update, labels, timing)
+        tensors = (*candidates, *update, labels)
+        self._copied: Optional[torch.cuda.Event] = None
+        if labels.is_cuda:
+            tensors = tuple(_pinned_copy(t) for t in tensors)
+            self._copied = torch.cuda.Event()
+            self._copied.record()
+        self._pending = (len(candidates), tensors, timing)
         self._result: Optional[SectorResult] = None
 
     def result(self) -> SectorResult:
         """The plain :class:`SectorResult` (CPU tensors)."""
         if self._result is None:
-            candidates, update, labels, timing = self._pending
-            _, removed, added = update.counts.tolist()
-            index = update.added[:added]
+            num_candidates, tensors, timing = self._pending
+            if self._copied is not None:
+                self._copied.synchronize()
+            candidates = tensors[:num_candidates]
+            added, added_ids, removed_ids, counts = tensors[num_candidates:-1]
+            _, removed, num_added = counts.tolist()
+            index = added[:num_added].cpu()
             self._result = SectorResult(
-                self.sector, Detections(*(t.index_select(0, index).cpu() for t in candidates)),
-                update.added_ids[:added].cpu(), update.removed_ids[:removed].cpu(), labels.cpu(),
+                self.sector, Detections(*(t.cpu().index_select(0, index) for t in candidates)),
+                added_ids[:num_added].cpu(), removed_ids[:removed].cpu(), tensors[-1].cpu(),
                 timing())
             self._pending = None
         return self._result
@@ -139,6 +151,12 @@ class PendingSectorResult:
         if name in PendingSectorResult._FIELDS:
             return getattr(self.result(), name)
         raise AttributeError(name)
+
+
+def _pinned_copy(tensor: torch.Tensor) -> torch.Tensor:
+    """A pinned host copy of the GPU ``tensor``, queued on the current stream (not waited for)."""
+    host = torch.empty(tensor.shape, dtype=tensor.dtype, pin_memory=True)
+    return host.copy_(tensor, non_blocking=True)
 
 
 def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
