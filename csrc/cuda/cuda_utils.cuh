@@ -11,6 +11,12 @@ namespace polarstream {
 
 constexpr int kThreads = 256;
 
+// The (pillar, channel) shared-memory tile of the kernels that write contiguous canvases
+// (scatter_to_canvas.cu, segment_max.cu): kCanvasTile x kCanvasTile values, blocks of
+// (kCanvasTile, kCanvasTileRows) threads.
+constexpr int kCanvasTile = 32;
+constexpr int kCanvasTileRows = 8;
+
 inline unsigned int blocks_for(int64_t work, int threads = kThreads) {
   const int64_t blocks = (work + threads - 1) / threads;
   return static_cast<unsigned int>(std::max<int64_t>(1, std::min<int64_t>(blocks, 1 << 30)));

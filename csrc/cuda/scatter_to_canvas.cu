@@ -12,9 +12,6 @@
 namespace polarstream {
 namespace {
 
-constexpr int kTile = 32;
-constexpr int kTileRows = 8;
-
 struct CanvasShape {
   int64_t batch, channels, height, width;
 };
@@ -23,10 +20,10 @@ template <typename scalar_t>
 __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
                                     const int32_t* __restrict__ coords, int64_t m, CanvasShape s,
                                     scalar_t* __restrict__ canvas) {
-  __shared__ scalar_t tile[kTile][kTile + 1];
-  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kTile;
-  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kTile;
-  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+  __shared__ scalar_t tile[kCanvasTile][kCanvasTile + 1];
+  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kCanvasTile;
+  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kCanvasTile;
+  for (int r = threadIdx.y; r < kCanvasTile; r += kCanvasTileRows) {
     const int64_t p = pillar0 + r, c = channel0 + threadIdx.x;
     if (p < m && c < s.channels) tile[r][threadIdx.x] = feats[p * s.channels + c];
   }
@@ -35,7 +32,7 @@ __global__ void scatter_nchw_kernel(const scalar_t* __restrict__ feats,
   if (p >= m) return;
   const int32_t* q = coords + 3 * p;
   if (!cell_inside(q, s.batch, s.height, s.width)) return;
-  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+  for (int r = threadIdx.y; r < kCanvasTile; r += kCanvasTileRows) {
     const int64_t c = channel0 + r;
     if (c < s.channels) {
       canvas[((q[0] * s.channels + c) * s.height + q[1]) * s.width + q[2]] = tile[threadIdx.x][r];
@@ -70,9 +67,9 @@ void scatter_to_canvas_cuda(const at::Tensor& feats, const at::Tensor& coords,
           feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
           canvas.data_ptr<scalar_t>());
     } else {
-      const dim3 grid(static_cast<unsigned int>((m + kTile - 1) / kTile),
-                      static_cast<unsigned int>((c + kTile - 1) / kTile));
-      scatter_nchw_kernel<scalar_t><<<grid, dim3(kTile, kTileRows), 0, stream>>>(
+      const dim3 grid(static_cast<unsigned int>((m + kCanvasTile - 1) / kCanvasTile),
+                      static_cast<unsigned int>((c + kCanvasTile - 1) / kCanvasTile));
+      scatter_nchw_kernel<scalar_t><<<grid, dim3(kCanvasTile, kCanvasTileRows), 0, stream>>>(
           feats.data_ptr<scalar_t>(), coords.data_ptr<int32_t>(), m, s,
           canvas.data_ptr<scalar_t>());
     }

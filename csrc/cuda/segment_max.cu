@@ -13,9 +13,6 @@
 namespace polarstream {
 namespace {
 
-constexpr int kTile = 32;
-constexpr int kTileRows = 8;
-
 // Strict comparison in ascending point order keeps the lowest index on ties; NaN wins.
 template <typename acc_t>
 __device__ __forceinline__ bool takes_over(bool empty, acc_t best, acc_t v) {
@@ -50,9 +47,9 @@ struct MaxReducer {
   }
 };
 
-// Block (kTile lanes, kTileRows rows) over kTile pillars x kTile channels: each row's warp
-// reduces its pillars' channels into the tile, then lane t writes pillar t's cell, channel by
-// channel, so that neighbouring lanes write neighbouring cells.
+// Block (kCanvasTile lanes, kCanvasTileRows rows) over kCanvasTile pillars x kCanvasTile
+// channels: each row's warp reduces its pillars' channels into the tile, then lane t writes
+// pillar t's cell, channel by channel, so that neighbouring lanes write neighbouring cells.
 template <typename scalar_t>
 __global__ void segment_max_nchw_kernel(const scalar_t* __restrict__ feats,
                                         const int64_t* __restrict__ order,
@@ -60,11 +57,11 @@ __global__ void segment_max_nchw_kernel(const scalar_t* __restrict__ feats,
                                         int64_t total, int64_t num_points, PillarDestination dest,
                                         scalar_t* __restrict__ canvas) {
   using acc_t = at::opmath_type<scalar_t>;
-  __shared__ acc_t tile[kTile][kTile + 1];
-  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kTile;
-  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kTile;
+  __shared__ acc_t tile[kCanvasTile][kCanvasTile + 1];
+  const int64_t pillar0 = static_cast<int64_t>(blockIdx.x) * kCanvasTile;
+  const int64_t channel0 = static_cast<int64_t>(blockIdx.y) * kCanvasTile;
   const int64_t c = channel0 + threadIdx.x;
-  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+  for (int r = threadIdx.y; r < kCanvasTile; r += kCanvasTileRows) {
     const int64_t p = pillar0 + r;
     if (p >= num_pillars) break;
     const SegmentRange seg = segment_range(offsets, p, total, num_points);
@@ -85,7 +82,7 @@ __global__ void segment_max_nchw_kernel(const scalar_t* __restrict__ feats,
   if (p >= num_pillars) return;
   const int64_t base = dest.base(p);
   if (base < 0) return;
-  for (int r = threadIdx.y; r < kTile; r += kTileRows) {
+  for (int r = threadIdx.y; r < kCanvasTile; r += kCanvasTileRows) {
     const int64_t channel = channel0 + r;
     if (channel < dest.channels) {
       canvas[base + channel * dest.sc] = static_cast<scalar_t>(tile[threadIdx.x][r]);
@@ -106,10 +103,10 @@ void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order, const at
       return;
     }
     if (num_pillars == 0 || channels == 0) return;
-    const dim3 grid(static_cast<unsigned>((num_pillars + kTile - 1) / kTile),
-                    static_cast<unsigned>((channels + kTile - 1) / kTile));
+    const dim3 grid(static_cast<unsigned>((num_pillars + kCanvasTile - 1) / kCanvasTile),
+                    static_cast<unsigned>((channels + kCanvasTile - 1) / kCanvasTile));
     segment_max_nchw_kernel<scalar_t>
-        <<<grid, dim3(kTile, kTileRows), 0, c10::cuda::getCurrentCUDAStream()>>>(
+        <<<grid, dim3(kCanvasTile, kCanvasTileRows), 0, c10::cuda::getCurrentCUDAStream()>>>(
             feats.data_ptr<scalar_t>(), order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(),
             num_pillars, order.size(0), feats.size(0), dest, out.data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
