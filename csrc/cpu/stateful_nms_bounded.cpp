@@ -27,8 +27,7 @@ void bounded_nms_cpu(const at::Tensor& kept_boxes, const at::Tensor& kept_scores
                      const BoundedNmsOutputs& out) {
   const int64_t capacity = kept_boxes.size(0);
   const int64_t count = std::clamp<int64_t>(kept_count.item<int64_t>(), 0, capacity);
-  // NaN scores compare false: such candidates are not valid.
-  const at::Tensor valid = at::nonzero(scores.gt(score_threshold)).flatten();
+  const at::Tensor valid = at::nonzero(scores_above(scores, score_threshold)).flatten();
   const int64_t num_valid = valid.size(0);
   const int64_t max_kept =
       std::min({std::max<int64_t>(cap.item<int64_t>(), 0), capacity, count + num_valid});

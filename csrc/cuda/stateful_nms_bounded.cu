@@ -6,7 +6,6 @@
 #include <ATen/ops/add.h>
 #include <ATen/ops/clamp.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/gt.h>
 #include <ATen/ops/sum.h>
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
@@ -32,10 +31,10 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
     return;
   }
   // Device-side sizes: the valid state rows, all valid entries, and the cap (at most the state
-  // capacity, which bounds keep). A candidate is valid by the CPU kernel's rule (at::gt: the
-  // threshold in the scores' dtype).
+  // capacity, which bounds keep). A candidate is valid by the rule of both backends
+  // (scores_above).
   const at::Tensor state_count = kept_count.clamp(0, first);
-  const at::Tensor candidate_valid = scores.gt(score_threshold).contiguous();
+  const at::Tensor candidate_valid = scores_above(scores, score_threshold);
   const at::Tensor num_valid = state_count.add(candidate_valid.sum());
   const at::Tensor max_kept = cap.clamp(0, first);
 

@@ -1,11 +1,10 @@
 // Host function of polarstream::gather_nms_state: shape, dtype, device and overlap checks of the
 // step, the state, the candidates and the buffers to write, the valid candidates (the rule of
-// stateful_nms_bounded: score > score_threshold in the scores' dtype) and the id outputs.
+// stateful_nms_bounded: scores_above) and the id outputs.
 #include "gather_nms_state.h"
 
 #include <ATen/MemoryOverlap.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/gt.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -14,6 +13,7 @@
 #include <vector>
 
 #include "checks.h"
+#include "nms.h"
 
 namespace polarstream {
 namespace {
@@ -103,7 +103,7 @@ std::tuple<at::Tensor, at::Tensor> gather_nms_state(
       num_candidates,
       NmsRows{boxes.contiguous(), extra.contiguous(), scores.contiguous(), labels.contiguous(),
               at::Tensor()},
-      scores.gt(score_threshold).contiguous(),
+      scores_above(scores, score_threshold),
       NmsRows{next_boxes, next_extra, next_scores, next_labels, next_ids},
       next_count,
       next_num_candidates,

@@ -4,6 +4,8 @@
 #include "nms.h"
 
 #include <ATen/ops/empty.h>
+#include <ATen/ops/gt.h>
+#include <ATen/ops/scalar_tensor.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -69,6 +71,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
   NmsOutputs out = kernel(kept_boxes, kept_scores, kept_labels, boxes, scores, labels,
                           iou_threshold, fixed, cap, true);
   return {out.keep, out.removed, out.added};
+}
+
+at::Tensor scores_above(const at::Tensor& scores, double score_threshold) {
+  // A 0-dim CPU tensor of the scores' dtype: the threshold is rounded once, here, and compared
+  // exactly on either device.
+  const at::Tensor threshold =
+      at::scalar_tensor(score_threshold, at::TensorOptions().dtype(scores.scalar_type()));
+  return scores.gt(threshold).contiguous();
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> stateful_nms_bounded(

@@ -42,6 +42,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
 // (keep [S], removed [S], added [K], padded with -1) and its counts on the device
 // (counts = kept, removed, added), so nothing is read back on a GPU. The kernel fills every
 // entry of the outputs (the padding too), which the host function allocates.
+// The valid candidates of the bounded ops, bool [K] like scores: score > score_threshold with the
+// threshold rounded to the scores' dtype (NaN is never valid). One rule for both backends and
+// both ops (stateful_nms_bounded, gather_nms_state), whatever a backend's own comparison against
+// a double would round.
+at::Tensor scores_above(const at::Tensor& scores, double score_threshold);
+
 struct BoundedNmsOutputs {
   at::Tensor keep, removed, added, counts;
 };

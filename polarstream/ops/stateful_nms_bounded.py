@@ -32,7 +32,8 @@ def stateful_nms_bounded(kept_boxes: torch.Tensor, kept_scores: torch.Tensor,
 
     The state is the first ``kept_count`` (0-dim int64 tensor) rows of ``kept_boxes [S, 5|7]``,
     ``kept_scores [S]`` and ``kept_labels [S]``; the candidates are the rows of ``boxes [K, 5|7]``
-    with ``scores > score_threshold`` (NaN is not above it), in their order. The decisions are
+    with ``scores > score_threshold`` (the threshold rounded to the scores' dtype, on every
+    backend; NaN is not above it), in their order. The decisions are
     those of ``stateful_nms`` on these rows with ``max_boxes = min(cap, S)`` (``cap`` a 0-dim
     int64 tensor), so the state never outgrows its capacity. ``mode``: ``"union"`` or
     ``"fixed"``. Nothing is read back to the host on a GPU: the outputs have fixed sizes and

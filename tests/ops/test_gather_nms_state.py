@@ -8,7 +8,7 @@ from hypothesis import given, settings, strategies as st
 
 from devices import DEVICES, requires_cuda
 from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, _BoundedState,
-                                                  gather_nms_state)
+                                                  gather_nms_state, stateful_nms_bounded)
 
 
 def reference(step, state, boxes, extra, scores, labels, threshold):
@@ -164,6 +164,28 @@ def test_bad_input_raises_clear_errors(rng):
     with pytest.raises(RuntimeError, match="kept_boxes must be a floating point tensor"):
         gather_nms_state(step, state._replace(boxes=state.boxes.long()), boxes, extra, scores,
                          labels, 0.4, out)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16, torch.float32])
+def test_the_threshold_is_rounded_to_the_scores_dtype(rng, device, dtype):
+    """A score equal to the rounded threshold is not above it, the next value up is, on every
+    backend and in both bounded ops."""
+    threshold = 0.1
+    at = torch.tensor(threshold, dtype=dtype)
+    up = torch.nextafter(at, torch.tensor(1.0, dtype=dtype))
+    step, state, _, extra, _, labels = random_inputs(rng, 4, 4, dtype=dtype)
+    boxes = torch.tensor([[10.0 * i, 0, 0, 1, 1, 1, 0] for i in range(4)], dtype=dtype)
+    scores = torch.stack((at, up, at, up))
+    _, (added, _) = run(step._replace(added=torch.arange(4)), state, boxes, extra, scores,
+                        labels, threshold, device)
+    first = int(state.num_candidates)
+    assert added.tolist() == [-1, first, -1, first + 1]
+    on = dict(device=device)
+    kept = stateful_nms_bounded(state.boxes.to(**on), state.scores.to(**on), None,
+                                torch.tensor(0, **on), boxes.to(**on), scores.to(**on), None,
+                                threshold, 0.1, "union", torch.tensor(4, **on))
+    assert kept.counts.tolist()[2] == 2 and sorted(kept.added[:2].tolist()) == [1, 3]
 
 
 @requires_cuda
