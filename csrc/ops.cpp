@@ -16,8 +16,9 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor inverse, Tensor counts, Tensor order, Tensor offsets, Tensor stats)");
   m.def("pillar_segments(Tensor inverse, SymInt num_pillars) -> (Tensor order, Tensor offsets)");
   m.def(
-      "segment_max(Tensor feats, Tensor order, Tensor offsets, bool check=True, "
-      "bool with_argmax=True) -> (Tensor out, Tensor argmax)");
+      "segment_max(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> (Tensor out, "
+      "Tensor argmax)");
+  m.def("segment_max_values(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> Tensor");
   m.def(
       "segment_max_to_canvas(Tensor feats, Tensor order, Tensor offsets, Tensor coords, "
       "SymInt batch_size, SymInt height, SymInt width, bool channels_last, bool check=True) -> "

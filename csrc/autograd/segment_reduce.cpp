@@ -19,10 +19,17 @@ using torch::autograd::variable_list;
 std::tuple<at::Tensor, at::Tensor> segment_max_below_autograd(const at::Tensor& feats,
                                                               const at::Tensor& order,
                                                               const at::Tensor& offsets,
-                                                              bool check, bool with_argmax) {
+                                                              bool check) {
   static const auto op =
       op_handle<decltype(segment_max_below_autograd)>("polarstream::segment_max");
-  return call_below_autograd(op, feats, order, offsets, check, with_argmax);
+  return call_below_autograd(op, feats, order, offsets, check);
+}
+
+at::Tensor segment_max_values_below_autograd(const at::Tensor& feats, const at::Tensor& order,
+                                             const at::Tensor& offsets, bool check) {
+  static const auto op = op_handle<decltype(segment_max_values_below_autograd)>(
+      "polarstream::segment_max_values");
+  return call_below_autograd(op, feats, order, offsets, check);
 }
 
 at::Tensor segment_max_to_canvas_below_autograd(const at::Tensor& feats, const at::Tensor& order,
@@ -47,7 +54,7 @@ class SegmentMaxFunction : public torch::autograd::Function<SegmentMaxFunction> 
  public:
   static variable_list forward(AutogradContext* ctx, const at::Tensor& feats,
                                const at::Tensor& order, const at::Tensor& offsets, bool check) {
-    auto [out, argmax] = segment_max_below_autograd(feats, order, offsets, check, true);
+    auto [out, argmax] = segment_max_below_autograd(feats, order, offsets, check);
     ctx->mark_non_differentiable({argmax});
     ctx->save_for_backward({argmax});
     ctx->saved_data["num_points"] = feats.sym_size(0);
@@ -109,18 +116,21 @@ class SegmentSumFunction : public torch::autograd::Function<SegmentSumFunction> 
   }
 };
 
-// The backward needs the argmax: it is computed whenever a gradient can flow, and handed to the
-// caller only when asked for ([0, C] otherwise, as below autograd).
 std::tuple<at::Tensor, at::Tensor> segment_max_autograd(const at::Tensor& feats,
                                                         const at::Tensor& order,
-                                                        const at::Tensor& offsets, bool check,
-                                                        bool with_argmax) {
-  if (!(at::GradMode::is_enabled() && feats.requires_grad())) {
-    return segment_max_below_autograd(feats, order, offsets, check, with_argmax);
-  }
+                                                        const at::Tensor& offsets, bool check) {
   const variable_list out = SegmentMaxFunction::apply(feats, order, offsets, check);
-  if (with_argmax) return {out[0], out[1]};
-  return {out[0], out[1].narrow_symint(0, 0, 0)};
+  return {out[0], out[1]};
+}
+
+// The backward needs the argmax: segment_max_values computes it (through segment_max) only when
+// a gradient can flow, and otherwise runs the kernels that never write it.
+at::Tensor segment_max_values_autograd(const at::Tensor& feats, const at::Tensor& order,
+                                       const at::Tensor& offsets, bool check) {
+  if (!(at::GradMode::is_enabled() && feats.requires_grad())) {
+    return segment_max_values_below_autograd(feats, order, offsets, check);
+  }
+  return SegmentMaxFunction::apply(feats, order, offsets, check)[0];
 }
 
 // segment_max_to_canvas is for inference: it has no gradient, and says so rather than return a
@@ -146,6 +156,7 @@ at::Tensor segment_sum_autograd(const at::Tensor& feats, const at::Tensor& order
 
 TORCH_LIBRARY_IMPL(polarstream, Autograd, m) {
   m.impl("segment_max", segment_max_autograd);
+  m.impl("segment_max_values", segment_max_values_autograd);
   m.impl("segment_max_to_canvas", segment_max_to_canvas_autograd);
   m.impl("segment_sum", segment_sum_autograd);
 }

@@ -1,5 +1,5 @@
-// CPU kernel of polarstream::segment_max and segment_max_to_canvas: per-pillar max (and argmax)
-// over CSR segments, written to rows or to canvas cells.
+// CPU kernel of polarstream::segment_max, segment_max_values and segment_max_to_canvas:
+// per-pillar max (and argmax) over CSR segments, written to rows or to canvas cells.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
@@ -22,7 +22,7 @@ using position_t = std::conditional_t<sizeof(acc_t) == 8, int64_t, int32_t>;
 
 // Points of a segment are visited in ascending index, so a strict comparison keeps the lowest
 // index on ties; NaN beats every number and the first NaN wins. The winners' positions are only
-// tracked (and argmax written) when with_argmax.
+// tracked (and argmax written) when with_argmax (segment_max).
 template <typename scalar_t, bool with_argmax>
 void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
                         const at::Tensor& offsets, const at::Tensor& out,
@@ -98,6 +98,7 @@ void segment_max_cpu(const at::Tensor& feats, const at::Tensor& order, const at:
 
 TORCH_LIBRARY_IMPL(polarstream, CPU, m) {
   m.impl("segment_max", with_kernel<segment_max, segment_max_cpu>);
+  m.impl("segment_max_values", with_kernel<segment_max_values, segment_max_cpu>);
   m.impl("segment_max_to_canvas", with_kernel<segment_max_to_canvas, segment_max_cpu>);
 }
 

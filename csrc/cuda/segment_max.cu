@@ -1,9 +1,9 @@
-// CUDA kernels of polarstream::segment_max and segment_max_to_canvas: per-pillar max with the
-// lowest-index argmax (when asked), written to rows, to channels_last canvas cells (C contiguous
-// values: the warp-per-pillar reduction of segment_reduce.cuh), or to contiguous canvas cells.
-// The last go through a 32 x 32 (pillar, channel) shared-memory tile, so that both the point
-// rows and the canvas rows are accessed coalesced (pillars are sorted by cell), as in
-// scatter_to_canvas.cu.
+// CUDA kernels of polarstream::segment_max, segment_max_values and segment_max_to_canvas:
+// per-pillar max with the lowest-index argmax (segment_max), written to rows, to channels_last
+// canvas cells (C contiguous values: the warp-per-pillar reduction of segment_reduce.cuh), or to
+// contiguous canvas cells. The last go through a 32 x 32 (pillar, channel) shared-memory tile,
+// so that both the point rows and the canvas rows are accessed coalesced (pillars are sorted by
+// cell), as in scatter_to_canvas.cu.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
@@ -117,6 +117,7 @@ void segment_max_cuda(const at::Tensor& feats, const at::Tensor& order, const at
 
 TORCH_LIBRARY_IMPL(polarstream, CUDA, m) {
   m.impl("segment_max", with_kernel<segment_max, segment_max_cuda>);
+  m.impl("segment_max_values", with_kernel<segment_max_values, segment_max_cuda>);
   m.impl("segment_max_to_canvas", with_kernel<segment_max_to_canvas, segment_max_cuda>);
 }
 

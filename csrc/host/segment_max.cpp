@@ -1,5 +1,5 @@
-// Host functions of polarstream::segment_max and polarstream::segment_max_to_canvas: checks
-// (segment values and coords too, unless check is false) and the outputs.
+// Host functions of polarstream::segment_max, segment_max_values and segment_max_to_canvas:
+// checks (segment values and coords too, unless check is false) and the outputs.
 #include "segment_max.h"
 
 #include <ATen/ops/empty.h>
@@ -10,20 +10,38 @@
 
 namespace polarstream {
 
-std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at::Tensor& feats_in,
-                                               const at::Tensor& order, const at::Tensor& offsets,
-                                               bool check, bool with_argmax) {
+namespace {
+
+// out [M, C] of the pillar maxima (and argmax [M, C] when with_argmax).
+std::tuple<at::Tensor, at::Tensor> pillar_rows_max(SegmentMaxKernel kernel,
+                                                   const at::Tensor& feats_in,
+                                                   const at::Tensor& order,
+                                                   const at::Tensor& offsets, bool check,
+                                                   bool with_argmax) {
   check_segment_reduce_args(feats_in, order, offsets);
   const c10::DeviceGuard guard(feats_in.device());
   if (check) check_segment_values(order, offsets, feats_in.size(0));
   const at::Tensor feats = feats_in.contiguous();
   const int64_t m = offsets.size(0) - 1, c = feats.size(1);
   at::Tensor out = at::empty({m, c}, feats.options());
-  at::Tensor argmax = at::empty({with_argmax ? m : 0, c}, feats.options().dtype(at::kLong));
+  at::Tensor argmax =
+      with_argmax ? at::empty({m, c}, feats.options().dtype(at::kLong)) : at::Tensor();
   const PillarDestination rows{nullptr, c, 0, 0, 0, 0, 0, 0, 0};
-  kernel(feats, order.contiguous(), offsets.contiguous(), out, rows,
-         with_argmax ? argmax : at::Tensor());
+  kernel(feats, order.contiguous(), offsets.contiguous(), out, rows, argmax);
   return {out, argmax};
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at::Tensor& feats,
+                                               const at::Tensor& order, const at::Tensor& offsets,
+                                               bool check) {
+  return pillar_rows_max(kernel, feats, order, offsets, check, true);
+}
+
+at::Tensor segment_max_values(SegmentMaxKernel kernel, const at::Tensor& feats,
+                              const at::Tensor& order, const at::Tensor& offsets, bool check) {
+  return std::get<0>(pillar_rows_max(kernel, feats, order, offsets, check, false));
 }
 
 at::Tensor segment_max_to_canvas(SegmentMaxKernel kernel, const at::Tensor& feats_in,

@@ -1,5 +1,5 @@
-// segment_max and segment_max_to_canvas: the host functions shared by the backends and the kernel
-// each backend supplies (one kernel serves both ops).
+// segment_max, segment_max_values and segment_max_to_canvas: the host functions shared by the
+// backends and the kernel each backend supplies (one kernel serves the three ops).
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -21,10 +21,14 @@ using SegmentMaxKernel = void (*)(const at::Tensor& feats, const at::Tensor& ord
                                   const at::Tensor& offsets, const at::Tensor& out,
                                   const PillarDestination& dest, const at::Tensor& argmax);
 
-// out [M, C] and argmax [M, C] (argmax [0, C] when with_argmax is false).
+// out [M, C] and argmax [M, C].
 std::tuple<at::Tensor, at::Tensor> segment_max(SegmentMaxKernel kernel, const at::Tensor& feats,
                                                const at::Tensor& order, const at::Tensor& offsets,
-                                               bool check, bool with_argmax);
+                                               bool check);
+
+// out [M, C] alone: the argmax is neither computed nor written.
+at::Tensor segment_max_values(SegmentMaxKernel kernel, const at::Tensor& feats,
+                              const at::Tensor& order, const at::Tensor& offsets, bool check);
 
 // The pillar maxima written straight into the cells coords[p] of a zero canvas
 // [batch_size, C, height, width] (contiguous or channels_last): segment_max then

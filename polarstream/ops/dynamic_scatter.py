@@ -32,8 +32,9 @@ def dynamic_scatter(
 
     reduce="max" returns ``(out, argmax)`` with ``argmax [M, C]`` int64 the lowest point index
     attaining the max (-1 for an empty pillar, whose output is 0); its gradient goes to that point.
-    With ``argmax=False`` it returns ``out`` alone and computes the argmax only when a gradient
-    can flow (it is what the backward reads), so inference writes no ``[M, C]`` int64 tensor.
+    With ``argmax=False`` it returns ``out`` alone (op ``segment_max_values``) and computes the
+    argmax only when a gradient can flow (it is what the backward reads), so inference writes no
+    ``[M, C]`` int64 tensor.
     reduce="mean" / "sum" return ``out``; the gradient of mean is divided by the pillar's count.
     NaN in ``feats`` propagates: a pillar with a NaN point gets NaN (max takes the first NaN).
     ``segments`` (e.g. ``PillarSegments(index.order, index.offsets)`` from :func:`pillar_index`
@@ -60,7 +61,7 @@ def dynamic_scatter(
     if reduce == "max":
         if argmax:
             return ops.segment_max(feats, segments.order, segments.offsets, check)
-        return ops.segment_max(feats, segments.order, segments.offsets, check, False)[0]
+        return ops.segment_max_values(feats, segments.order, segments.offsets, check)
     if reduce == "sum":
         return ops.segment_sum(feats, segments.order, segments.offsets, check)
     # A half-type sum of many points overflows before the division: sum and divide in fp32.
@@ -78,10 +79,14 @@ def _(inverse, num_pillars):
 
 
 @torch.library.register_fake("polarstream::segment_max")
-def _(feats, order, offsets, check=True, with_argmax=True):
-    pillars, channels = offsets.shape[0] - 1, feats.shape[1]
-    return (feats.new_empty((pillars, channels)),
-            feats.new_empty((pillars if with_argmax else 0, channels), dtype=torch.long))
+def _(feats, order, offsets, check=True):
+    shape = (offsets.shape[0] - 1, feats.shape[1])
+    return feats.new_empty(shape), feats.new_empty(shape, dtype=torch.long)
+
+
+@torch.library.register_fake("polarstream::segment_max_values")
+def _(feats, order, offsets, check=True):
+    return feats.new_empty((offsets.shape[0] - 1, feats.shape[1]))
 
 
 @torch.library.register_fake("polarstream::segment_sum")

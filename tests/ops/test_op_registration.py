@@ -25,6 +25,7 @@ def test_opcheck_every_op(rng, device):
         "pillar_index": (points, None, polar, low, high, shape, offset),
         "pillar_segments": (index.inverse, index.num_pillars),
         "segment_max": (feats, index.order, index.offsets),
+        "segment_max_values": (feats, index.order, index.offsets),
         "segment_sum": (feats, index.order, index.offsets),
         "pillar_decorations": (points.double().requires_grad_(), index.inverse, index.coords,
                                index.order, index.offsets, polar, low, high, shape, offset),
@@ -74,6 +75,7 @@ def test_export_runs_and_matches_eager(rng):
 
 CPP_AUTOGRAD = {"context_pad": "context_pad", "warped_rows": "warped_rows",
                 "scatter_to_canvas": "scatter_to_canvas", "segment_max": "segment_reduce",
+                "segment_max_values": "segment_reduce", "segment_max_to_canvas": "segment_reduce",
                 "segment_sum": "segment_reduce"}
 
 

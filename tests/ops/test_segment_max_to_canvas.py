@@ -1,4 +1,4 @@
-"""The inference forms of the pillar max: segment_max without its argmax, and
+"""The inference forms of the pillar max: segment_max_values (no argmax), and
 segment_max_to_canvas (max and scatter in one pass) against the NumPy reference max placed into a
 canvas, with NaN, empty pillars, unused and outside rows, both layouts, bad input and autograd."""
 
@@ -139,8 +139,8 @@ def test_max_without_argmax_has_the_same_values(rng, device, dtype):
     out, _ = ops.dynamic_scatter(*args)
     alone = ops.dynamic_scatter(*args, argmax=False)
     torch.testing.assert_close(alone, out, rtol=0, atol=0, equal_nan=True)
-    raw = torch.ops.polarstream.segment_max(args[0], args[4].order, args[4].offsets, True, False)
-    assert raw[1].shape == (0, 40) and raw[1].dtype == torch.long
+    raw = torch.ops.polarstream.segment_max_values(args[0], args[4].order, args[4].offsets)
+    torch.testing.assert_close(raw, out, rtol=0, atol=0, equal_nan=True)
 
 
 def test_max_without_argmax_keeps_its_gradient(rng):
@@ -164,9 +164,9 @@ def test_max_without_argmax_keeps_its_gradient(rng):
 def test_opcheck_without_argmax(rng, device):
     feats, _, segments, _, _ = random_pillars(rng, 200, 20, 5, torch.float32)
     feats = torch.nan_to_num(feats)  # opcheck compares outputs without equal_nan
-    torch.library.opcheck(torch.ops.polarstream.segment_max.default,
+    torch.library.opcheck(torch.ops.polarstream.segment_max_values.default,
                           (feats.to(device), segments.order.to(device),
-                           segments.offsets.to(device), True, False))
+                           segments.offsets.to(device)))
 
 
 @requires_cuda
