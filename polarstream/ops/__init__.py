@@ -21,8 +21,9 @@ from polarstream.ops.range_stratified_norm import range_stratified_norm
 from polarstream.ops.scatter_to_canvas import scatter_to_canvas, segment_max_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
                                          stateful_nms)
-from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, BoundedStatefulNMS,
-                                                 BoundedUpdate, stateful_nms_bounded)
+from polarstream.ops.stateful_nms_bounded import (BoundedNMSState, BoundedNMSStep,
+                                                 BoundedStatefulNMS, BoundedUpdate,
+                                                 gather_nms_state, stateful_nms_bounded)
 
 __all__ = [
     # grids and polar dynamic scatter
@@ -34,8 +35,8 @@ __all__ = [
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "warped_rows",
     # rotated IoU and NMS
-    "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS", "StatefulNMSResult",
-    "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "nms_bev", "nms_rotated", "stateful_nms",
-    "stateful_nms_bounded",
+    "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
+    "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "gather_nms_state",
+    "nms_bev", "nms_rotated", "stateful_nms", "stateful_nms_bounded",
     "cuda_kernels_built",
 ]

@@ -55,7 +55,11 @@ def _(kept_boxes, kept_scores, kept_labels, kept_count, boxes, scores, labels, s
             boxes.new_empty((boxes.shape[0],), **long), boxes.new_empty((3,), **long))
 
 
-class _BoundedState(NamedTuple):
+class BoundedNMSState(NamedTuple):
+    """One buffer set of a bounded NMS state of capacity S: ``boxes [S, D]``, ``extra [S, E]``,
+    ``scores [S]``, ``labels [S]`` and ``ids [S]`` (int64, -1 past the count), ``count []`` and
+    ``num_candidates []`` (the valid candidates given to the sweep so far), all on one device."""
+
     boxes: torch.Tensor
     extra: torch.Tensor
     scores: torch.Tensor
@@ -65,21 +69,21 @@ class _BoundedState(NamedTuple):
     num_candidates: torch.Tensor
 
 
-def gather_nms_state(step: BoundedNMSStep, state: _BoundedState, boxes: torch.Tensor,
+def gather_nms_state(step: BoundedNMSStep, state: BoundedNMSState, boxes: torch.Tensor,
                      extra: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
-                     score_threshold: float, out: _BoundedState):
+                     score_threshold: float, out: BoundedNMSState):
     """Writes the state after ``step`` into the other buffer set ``out`` (one kernel on a GPU).
 
-    ``state`` and ``out`` hold ``boxes [S, D]``, ``extra [S, E]``, ``scores [S]``,
-    ``labels [S]``, ``ids [S]`` (int64), ``count []`` and ``num_candidates []``; the candidates
+    ``state`` and ``out`` are two :class:`BoundedNMSState` buffer sets; the candidates
     ``boxes [K, D]``, ``extra [K, E]``, ``scores [K]`` (the state's dtype) and ``labels [K]``
     (int64) are those given to ``step``. Row r of ``out`` is the row ``step.keep[r]`` names
     (state row, or candidate ``keep[r] - S``), or zeros with id -1. A candidate above
     ``score_threshold`` gets the id ``num_candidates`` + the valid candidates before it. Returns
     ``(added_ids [K], removed_ids [S])``: the ids of the added and removed boxes, then -1.
     """
-    return ops.gather_nms_state(*step, *state[:5], state.num_candidates, boxes, extra, scores,
-                                labels, float(score_threshold), *out)
+    return ops.gather_nms_state(*step, state.boxes, state.extra, state.scores, state.labels,
+                                state.ids, state.num_candidates, boxes, extra, scores, labels,
+                                float(score_threshold), *out)
 
 
 @torch.library.register_fake("polarstream::gather_nms_state")
@@ -137,7 +141,7 @@ class BoundedStatefulNMS:
         per_sector = capacity if max_boxes_per_sector is None else max_boxes_per_sector
         self.caps = torch.tensor([min(per_sector * (i + 1), capacity) for i in range(num_sectors)],
                                  dtype=torch.long, **on)
-        self._states = [_BoundedState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
+        self._states = [BoundedNMSState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
                                       torch.zeros(capacity, extra_dim, dtype=dtype, **on),
                                       torch.zeros(capacity, dtype=dtype, **on),
                                       torch.zeros(capacity, dtype=torch.long, **on),
@@ -148,7 +152,7 @@ class BoundedStatefulNMS:
         self.reset()
 
     @property
-    def state(self) -> _BoundedState:
+    def state(self) -> BoundedNMSState:
         """The current buffer set: ``boxes``, ``extra``, ``scores``, ``labels``, ``ids``,
         ``count`` and ``num_candidates`` (valid candidates given to the sweep so far)."""
         return self._states[self.side]

@@ -7,7 +7,7 @@ import torch
 from hypothesis import given, settings, strategies as st
 
 from devices import DEVICES, requires_cuda
-from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, _BoundedState,
+from polarstream.ops.stateful_nms_bounded import (BoundedNMSStep, BoundedNMSState,
                                                   gather_nms_state, stateful_nms_bounded)
 
 
@@ -32,7 +32,7 @@ def reference(step, state, boxes, extra, scores, labels, threshold):
         for name, value in zip(rows, row):
             rows[name].append(value)
     like = state.boxes
-    next_state = _BoundedState(
+    next_state = BoundedNMSState(
         torch.stack(rows["boxes"]) if s else like.new_empty(like.shape),
         torch.stack(rows["extra"]) if s else state.extra.new_empty(state.extra.shape),
         torch.tensor(rows["scores"], dtype=like.dtype).reshape(s),
@@ -53,7 +53,7 @@ def random_inputs(rng, s, k, d=7, e=2, dtype=torch.float32, nan_share=0.2):
 
     scores = torch.from_numpy(rng.random(k)).to(dtype)
     scores[torch.from_numpy(rng.random(k) < nan_share)] = float("nan")
-    state = _BoundedState(floats(s, d), floats(s, e), torch.from_numpy(rng.random(s)).to(dtype),
+    state = BoundedNMSState(floats(s, d), floats(s, e), torch.from_numpy(rng.random(s)).to(dtype),
                           torch.from_numpy(rng.integers(0, 10, s)),
                           torch.from_numpy(rng.integers(-1, 1000, s)),
                           torch.tensor(int(rng.integers(0, s + 1))),
@@ -74,7 +74,7 @@ def assert_same(got, want, *context):
 
 def empty_like_state(state):
     """A second buffer set filled with garbage, so that stale values would show."""
-    return _BoundedState(*(torch.full_like(t, 7) for t in state))
+    return BoundedNMSState(*(torch.full_like(t, 7) for t in state))
 
 
 def moved(values, device):
@@ -125,7 +125,7 @@ def test_property_matches_the_reference(s, k, d, e, threshold, seed):
 def test_non_contiguous_inputs(rng):
     step, state, boxes, extra, scores, labels = random_inputs(rng, 20, 30)
     want = run(step, state, boxes, extra, scores, labels, 0.4, "cpu")
-    strided = _BoundedState(*(torch.stack((t, t), -1)[..., 0] for t in state))
+    strided = BoundedNMSState(*(torch.stack((t, t), -1)[..., 0] for t in state))
     assert not strided.boxes.is_contiguous()
     got = run(step, strided, boxes.t().contiguous().t(), extra, scores, labels, 0.4, "cpu")
     for g, w in zip(got[0], want[0]):
