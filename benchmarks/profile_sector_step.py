@@ -41,7 +41,7 @@ def stream(runtime, sectors, sweeps):
 
 def self_time_us(event, device: torch.device) -> float:
     if device.type == "cuda":
-        return getattr(event, "self_device_time_total", None) or event.self_cuda_time_total
+        return event.self_device_time_total
     return event.self_cpu_time_total
 
 

@@ -141,14 +141,14 @@ class BoundedStatefulNMS:
         per_sector = capacity if max_boxes_per_sector is None else max_boxes_per_sector
         self.caps = torch.tensor([min(per_sector * (i + 1), capacity) for i in range(num_sectors)],
                                  dtype=torch.long, **on)
-        self._states = [BoundedNMSState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
-                                      torch.zeros(capacity, extra_dim, dtype=dtype, **on),
-                                      torch.zeros(capacity, dtype=dtype, **on),
-                                      torch.zeros(capacity, dtype=torch.long, **on),
-                                      torch.full((capacity,), -1, dtype=torch.long, **on),
-                                      torch.zeros((), dtype=torch.long, **on),
-                                      torch.zeros((), dtype=torch.long, **on))
-                        for _ in range(2)]
+        first = BoundedNMSState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
+                                torch.zeros(capacity, extra_dim, dtype=dtype, **on),
+                                torch.zeros(capacity, dtype=dtype, **on),
+                                torch.zeros(capacity, dtype=torch.long, **on),
+                                torch.full((capacity,), -1, dtype=torch.long, **on),
+                                torch.zeros((), dtype=torch.long, **on),
+                                torch.zeros((), dtype=torch.long, **on))
+        self._states = [first, BoundedNMSState(*(t.clone() for t in first))]
         self.reset()
 
     @property
@@ -156,30 +156,6 @@ class BoundedStatefulNMS:
         """The current buffer set: ``boxes``, ``extra``, ``scores``, ``labels``, ``ids``,
         ``count`` and ``num_candidates`` (valid candidates given to the sweep so far)."""
         return self._states[self.side]
-
-    @property
-    def boxes(self) -> torch.Tensor:
-        return self.state.boxes
-
-    @property
-    def extra(self) -> torch.Tensor:
-        return self.state.extra
-
-    @property
-    def scores(self) -> torch.Tensor:
-        return self.state.scores
-
-    @property
-    def labels(self) -> torch.Tensor:
-        return self.state.labels
-
-    @property
-    def ids(self) -> torch.Tensor:
-        return self.state.ids
-
-    @property
-    def count(self) -> torch.Tensor:
-        return self.state.count
 
     def reset(self) -> None:
         """Starts a new sweep."""

@@ -155,9 +155,10 @@ def test_max_without_argmax_keeps_its_gradient(rng):
         (out[0] if argmax else out).mul(weights).sum().backward()
         grads.append(leaf.grad)
     assert torch.equal(grads[0], grads[1]) and grads[0].abs().sum() > 0
+    # gradcheck away from ties (the filled NaN / -inf above tie on purpose): distinct values
+    distinct = torch.from_numpy(rng.standard_normal((feats.shape[0], 2))).requires_grad_()
     torch.autograd.gradcheck(
-        lambda x: ops.dynamic_scatter(x, index, 30, "max", segments, argmax=False),
-        (feats[:, :2].clone().requires_grad_(),))
+        lambda x: ops.dynamic_scatter(x, index, 30, "max", segments, argmax=False), (distinct,))
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -103,17 +103,17 @@ def test_a_sweep_keeps_the_boxes_and_ids_of_stateful_nms(rng, device, mode):
             on = dict(device=device)
             got = bounded.update(boxes.to(**on), extra.to(**on), scores.to(**on), labels.to(**on))
             count = int(got.counts[0])
-            assert count == len(reference.ids) == int(bounded.count)
-            assert torch.equal(bounded.ids[:count].cpu(), reference.ids)
-            assert torch.equal(bounded.boxes[:count].cpu(), reference.boxes)
-            assert torch.equal(bounded.scores[:count].cpu(), reference.scores)
-            assert torch.equal(bounded.labels[:count].cpu(), reference.labels)
+            assert count == len(reference.ids) == int(bounded.state.count)
+            assert torch.equal(bounded.state.ids[:count].cpu(), reference.ids)
+            assert torch.equal(bounded.state.boxes[:count].cpu(), reference.boxes)
+            assert torch.equal(bounded.state.scores[:count].cpu(), reference.scores)
+            assert torch.equal(bounded.state.labels[:count].cpu(), reference.labels)
             added = int(got.counts[2])
             assert torch.equal(got.added_ids[:added].cpu(), want.ids)
             assert (got.added_ids[added:] == -1).all()
             removed = int(got.counts[1])
             assert torch.equal(got.removed_ids[:removed].cpu(), want.removed_ids)
-            assert (bounded.ids[count:] == -1).all()
+            assert (bounded.state.ids[count:] == -1).all()
 
 
 def test_the_extra_columns_follow_their_boxes(rng):
@@ -123,8 +123,8 @@ def test_the_extra_columns_follow_their_boxes(rng):
         boxes, scores, labels = sector_candidates(rng, sector, 30)
         extra = boxes[:, :3].double() * 2  # a payload that names its box
         bounded.update(boxes.double(), extra, scores.double(), labels)
-        count = int(bounded.count)
-        torch.testing.assert_close(bounded.extra[:count], bounded.boxes[:count, :3] * 2,
+        count = int(bounded.state.count)
+        torch.testing.assert_close(bounded.state.extra[:count], bounded.state.boxes[:count, :3] * 2,
                                    rtol=0, atol=0)
 
 
@@ -173,4 +173,4 @@ def test_cuda_update_reads_nothing_back(rng):
             bounded.update(boxes, torch.zeros(50, 2, device="cuda"), scores, labels)
     finally:
         torch.cuda.set_sync_debug_mode("default")
-    assert int(bounded.count) > 0
+    assert int(bounded.state.count) > 0

@@ -87,12 +87,14 @@ class BoundedSweepDetections:
 
     def kept(self) -> Detections:
         """Copies of the kept boxes (the buffers are reused by the next sweep)."""
-        count = int(self.nms.count)
-        return Detections(self.nms.boxes[:count].clone(), self.nms.extra[:count].clone(),
-                          self.nms.scores[:count].clone(), self.nms.labels[:count].clone())
+        state = self.nms.state
+        count = int(state.count)
+        return Detections(*(t[:count].clone()
+                            for t in (state.boxes, state.extra, state.scores, state.labels)))
 
     def kept_ids(self) -> torch.Tensor:
-        return self.nms.ids[:int(self.nms.count)].clone()
+        state = self.nms.state
+        return state.ids[:int(state.count)].clone()
 
     def nbytes(self) -> int:
         return self.nms.nbytes()
