@@ -56,6 +56,29 @@ def test_reduction_parity_in_every_dtype(rng, dtype):
             assert torch.equal(a, b.cpu()), reduce
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.bfloat16, torch.float64])
+@pytest.mark.parametrize("channels", [1, 33, 64, 128, 130, 256, 300])
+@pytest.mark.parametrize("misaligned", [False, True], ids=["aligned", "misaligned"])
+def test_reduction_parity_at_every_vector_width(rng, dtype, channels, misaligned):
+    """The warp reduction loads 1, 2 or 4 channels at once by the channels, the dtype and the
+    rows' alignment: every choice agrees with the CPU bit for bit, NaN included."""
+    n = 3000
+    inverse = torch.from_numpy(rng.integers(-1, 200, n))
+    values = torch.randn(n * channels + 1, dtype=torch.float64)
+    values[torch.from_numpy(rng.integers(0, values.numel(), 20))] = float("nan")
+    cpu_feats = values[:n * channels].reshape(n, channels).to(dtype)
+    storage = torch.empty(n * channels + 1, dtype=dtype, device="cuda")
+    gpu_feats = storage[int(misaligned):int(misaligned) + n * channels].view(n, channels)
+    gpu_feats.copy_(cpu_feats)
+    assert gpu_feats.is_contiguous()
+    for reduce in ("max", "sum"):
+        cpu = ops.dynamic_scatter(cpu_feats, inverse, 200, reduce)
+        gpu = ops.dynamic_scatter(gpu_feats, inverse.cuda(), 200, reduce)
+        cpu, gpu = (cpu, gpu) if reduce == "max" else ((cpu,), (gpu,))
+        for a, b in zip(cpu, gpu):
+            torch.testing.assert_close(b.cpu(), a, rtol=0, atol=0, equal_nan=True, msg=reduce)
+
+
 def test_backward_parity(rng):
     points = torch.from_numpy(random_cloud(rng, 5000)).double()
     grid = ops.PAPER_POLAR_GRID
