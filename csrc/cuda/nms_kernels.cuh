@@ -1,13 +1,13 @@
 // The kernels of the CUDA NMS ops (csrc/cuda/nms.cu: nms_bev and stateful_nms;
 // csrc/cuda/stateful_nms_bounded.cu), greedy rotated NMS over (state, new) box sets entirely on
 // the device:
-//   1. rank_kernel:   rank of every candidate in the visiting order (descending score key, ties by
-//                     index) by counting, over a 2-D grid of (candidate, key tile) blocks;
-//   2. gather_kernel: the candidates in visiting order (boxes in the accumulation type, labels);
-//   3. mask_kernel:   64-bit suppression masks, block (row tile, column tile) with the column tile
+//   1. rank_gather_kernel: rank of every candidate in the visiting order (descending score key,
+//                     ties by index) by counting, and the candidates in that order (boxes in the
+//                     accumulation type, labels);
+//   2. mask_kernel:   64-bit suppression masks, block (row tile, column tile) with the column tile
 //                     in shared memory: bit t of mask[i][c] is set when the later candidate
 //                     64 * c + t has i's label and overlaps i by more than the threshold;
-//   4. scan_kernel:   one block walks the 64-candidate tiles in order. One warp resolves the
+//   3. scan_kernel:   one block walks the 64-candidate tiles in order. One warp resolves the
 //                     greedy choice inside a tile from the diagonal mask words (register
 //                     shuffles), then all threads OR the kept rows' masks into the later tiles'
 //                     removed words (prefetched while the warp works). It then compacts the kept
@@ -19,7 +19,6 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/zeros.h>
 
 #include "../nms_order.h"
 #include "cuda_utils.cuh"
@@ -28,7 +27,7 @@ namespace polarstream {
 namespace {
 
 constexpr int kMaskTile = 64;       // candidates per mask word
-constexpr int kRankTile = 1024;     // keys per rank block
+constexpr int kRankTile = 1024;     // keys per shared-memory tile of the rank
 constexpr int kScanThreads = 1024;  // threads of the single scan block
 constexpr int kScanWarps = kScanThreads / 32;
 constexpr int kPrefetch = 4;        // mask words each scan thread loads ahead of the greedy step
@@ -67,35 +66,35 @@ struct Sources {
   }
 };
 
-template <typename scalar_t>
-__global__ void rank_kernel(Sources<scalar_t> src, int32_t* rank) {
-  __shared__ uint64_t keys[kRankTile];
-  const int64_t j0 = static_cast<int64_t>(blockIdx.y) * kRankTile;
-  const int64_t jn = min(static_cast<int64_t>(kRankTile), src.total - j0);
-  for (int t = threadIdx.x; t < jn; t += blockDim.x) keys[t] = src.key(j0 + t);
-  __syncthreads();
-  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i >= src.total) return;
-  const uint64_t ki = src.key(i);
-  int32_t before = 0;
-  for (int t = 0; t < jn; ++t) {
-    const uint64_t kj = keys[t];
-    before += (kj > ki) || (kj == ki && j0 + t < i);
-  }
-  if (before) atomicAdd(rank + i, before);
-}
-
+// One thread per candidate: its rank in the visiting order (the number of keys before it,
+// counted over all keys a tile at a time through shared memory), then the candidate at that
+// rank (boxes in the accumulation type, labels). No atomics and no zeroed workspace: every rank
+// is complete when its thread writes.
 template <typename scalar_t, typename acc_t>
-__global__ void gather_kernel(Sources<scalar_t> src, const int32_t* rank, int64_t* perm,
-                              geometry::Box<acc_t>* sorted, int64_t* sorted_labels) {
-  PS_CUDA_LOOP(i, src.total) {
-    const int s = src.set_of(i);
-    const int64_t li = src.local(i, s);
-    const int32_t r = rank[i];
-    perm[r] = i;
-    sorted[r] = load_box<acc_t>(src.boxes[s], src.layout[s], li);
-    if (src.class_aware) sorted_labels[r] = src.labels[s][li * src.label_stride[s]];
+__global__ void rank_gather_kernel(Sources<scalar_t> src, int64_t* perm,
+                                   geometry::Box<acc_t>* sorted, int64_t* sorted_labels) {
+  __shared__ uint64_t keys[kRankTile];
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  const uint64_t ki = i < src.total ? src.key(i) : 0;
+  int64_t before = 0;
+  for (int64_t j0 = 0; j0 < src.total; j0 += kRankTile) {
+    const int64_t jn = min(static_cast<int64_t>(kRankTile), src.total - j0);
+    __syncthreads();  // the previous tile is no longer read
+    for (int t = threadIdx.x; t < jn; t += blockDim.x) keys[t] = src.key(j0 + t);
+    __syncthreads();
+    if (i < src.total) {
+      for (int t = 0; t < jn; ++t) {
+        const uint64_t kj = keys[t];
+        before += (kj > ki) || (kj == ki && j0 + t < i);
+      }
+    }
   }
+  if (i >= src.total) return;
+  const int s = src.set_of(i);
+  const int64_t li = src.local(i, s);
+  perm[before] = i;
+  sorted[before] = load_box<acc_t>(src.boxes[s], src.layout[s], li);
+  if (src.class_aware) sorted_labels[before] = src.labels[s][li * src.label_stride[s]];
 }
 
 // Grid (column tiles, row tiles) of kMaskTile threads; blocks below the diagonal exit at once.
@@ -325,7 +324,7 @@ inline int64_t mask_words(int64_t n) {
   return words;
 }
 
-// Steps 1-3 over the (state, new) sets: the visiting order perm [n] and the suppression words
+// Steps 1-2 over the (state, new) sets: the visiting order perm [n] and the suppression words
 // mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
 // (which fixed mode protects) and candidate_valid [K] the valid candidates; nullptr otherwise.
 struct SortedMasks {
@@ -348,7 +347,6 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
                                     class_aware ? labels->to(at::kLong) : at::Tensor()};
   const at::Tensor* box_sets[2] = {&kept_boxes, &boxes};
   const at::Tensor* score_sets[2] = {&kept_scores, &scores};
-  at::Tensor rank = at::zeros({n}, boxes.options().dtype(at::kInt));
   SortedMasks out{at::empty({n}, long_options), at::empty({n, words}, long_options)};
   at::Tensor sorted_labels = at::empty({class_aware ? n : 0}, long_options);
 
@@ -363,11 +361,8 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
     auto* sorted_ptr = reinterpret_cast<geometry::Box<acc_t>*>(sorted.data_ptr<uint8_t>());
     int64_t* labels_ptr = class_aware ? sorted_labels.data_ptr<int64_t>() : nullptr;
 
-    const dim3 rank_grid(blocks_for(n), static_cast<unsigned>((n + kRankTile - 1) / kRankTile));
-    rank_kernel<scalar_t><<<rank_grid, kThreads, 0, stream>>>(src, rank.data_ptr<int32_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-    gather_kernel<scalar_t, acc_t><<<blocks_for(n), kThreads, 0, stream>>>(
-        src, rank.data_ptr<int32_t>(), out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
+    rank_gather_kernel<scalar_t, acc_t><<<blocks_for(n), kThreads, 0, stream>>>(
+        src, out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
     // Fixed mode: the (valid) state rows rank first and are never suppressed.
     const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));
