@@ -13,8 +13,10 @@ the step reads and writes in place:
   one this sector writes; ``commit()`` copies the latter into the former once the whole sector
   succeeded, so a failing sector leaves the context as it was (streaming/rollback.py).
 
-On CUDA each parity's step is captured once in a CUDA graph and replayed for every sector: no
-launch overhead and no host synchronisation inside the network. The same class runs on the CPU
+On CUDA the step is captured once per parity and per kind of sector (sector 0, which pads with
+the previous sweep's seam row, and every other sector) in CUDA graphs that share one memory pool,
+and replayed for every sector: no launch overhead and no host synchronisation inside the
+network. The same class runs on the CPU
 without graphs (same buffers), which is how CI tests it. Its boxes, ids and labels are those of
 the staged runtime; the floats agree up to rounding (the pillar net's matrix products see
 ``max_points`` rows instead of the sector's N). It implements the
@@ -23,7 +25,7 @@ interface of :class:`~polarstream.streaming.context.StreamContext` that the runt
 sectors and sweeps.
 """
 
-from typing import List, NamedTuple, Optional
+from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import torch
 
@@ -71,7 +73,15 @@ class StaticSector:
         two = 2 if self.mode == ContextMode.BIDIRECTIONAL else 0
         self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
                      for _ in range(two)]
-        self._graphs: List[Optional[torch.cuda.CUDAGraph]] = [None, None]
+        # The rows of sector s in the maps, for every conv at once: s * h_l + (0 .. h_l - 1).
+        heights = [h // self.num_sectors for _, h, _ in shapes] if self.maps else []
+        self._row_base = torch.cat([torch.arange(h, **on) for h in heights]) if heights else None
+        self._row_scale = (torch.cat([torch.full((h,), h, **on) for h in heights]) if heights
+                           else None)
+        self._row_splits = heights
+        self._graphs: Dict[Tuple[int, bool], torch.cuda.CUDAGraph] = {}
+        self._outputs: Dict[Tuple[int, bool], SectorStepOutput] = {}
+        self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
         # pinned staging of CPU points (two buffers, each with the event of its last copy)
         pinned_upload = self.device.type == "cuda"
         self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
@@ -82,7 +92,6 @@ class StaticSector:
         self._released: List[Optional[torch.cuda.Event]] = [None, None]
         self._copy_stream = torch.cuda.Stream(self.device) if pinned_upload else None
         self._slot = 0
-        self._outputs: List[Optional[SectorStepOutput]] = [None, None]
         self.reset()
 
     # --- the context interface of the runtime ---------------------------------------------
@@ -176,42 +185,49 @@ class StaticSector:
             released = self._released[self._slot] = torch.cuda.Event()
             released.record(torch.cuda.current_stream(self.device))
 
-    def _body(self, parity: int) -> SectorStepOutput:
+    def _body(self, parity: int, first: bool) -> SectorStepOutput:
         previous = self.maps[parity] if self.maps else []
         out = SectorStepOutput.of(self.step(self.points, self.sector_index, self.ego_motion,
-                                            self.trailing_in, previous))
+                                            self.trailing_in, previous, first_sector=first))
         if self.mode != ContextMode.NONE:
             current = self.maps[1 - parity] if self.maps else []
+            if current:
+                rows = torch.addcmul(self._row_base, self._row_scale, self.sector_index)
+                rows = rows.split(self._row_splits)
             for layer, x in enumerate(out.conv_inputs):
                 h = x.shape[2]
                 self.trailing_out[layer].copy_(x[:, :, h - 1:])
                 if current:
-                    rows = self.sector_index * h + torch.arange(h, device=self.device)
-                    current[layer].index_copy_(2, rows, x)
+                    current[layer].index_copy_(2, rows[layer], x)
         return out
 
     def _run(self, parity: int) -> SectorStepOutput:
+        first = self.sector == 0
         if not self.graphs:
             with torch.no_grad():
-                return self._body(parity)
-        if self._graphs[parity] is None:
-            self._capture(parity)
-        self._graphs[parity].replay()
-        return self._outputs[parity]
+                return self._body(parity, first)
+        key = (parity, first)
+        if key not in self._graphs:
+            self._capture(key)
+        self._graphs[key].replay()
+        return self._outputs[key]
 
-    def _capture(self, parity: int) -> None:
-        """Captures the step of ``parity`` (warm-up on a side stream first). The captured run
-        writes the current sector's rows and trailing_out, which the replay rewrites."""
+    def _capture(self, key: Tuple[int, bool]) -> None:
+        """Captures the step of ``key`` = (parity, first sector) (warm-up on a side stream
+        first). The captured run writes the current sector's rows and trailing_out, which the
+        replay rewrites. The graphs share one pool: they never run at once, and every output a
+        caller keeps is copied right after its replay (``__call__``), before another graph can
+        reuse that memory."""
         stream = torch.cuda.Stream(self.device)
         stream.wait_stream(torch.cuda.current_stream(self.device))
         with torch.no_grad(), torch.cuda.stream(stream):
             for _ in range(2):
-                self._body(parity)
+                self._body(*key)
         torch.cuda.current_stream(self.device).wait_stream(stream)
         graph = torch.cuda.CUDAGraph()
-        with torch.no_grad(), torch.cuda.graph(graph):
-            self._outputs[parity] = self._body(parity)
-        self._graphs[parity] = graph
+        with torch.no_grad(), torch.cuda.graph(graph, pool=self._pool):
+            self._outputs[key] = self._body(*key)
+        self._graphs[key] = graph
 
     def _zero_rows(self, sectors) -> None:
         if not self.maps:

@@ -179,6 +179,39 @@ def test_sector_step_exports_with_a_symbolic_point_count(rng):
     assert math.isfinite(float(want[2].sum()))
 
 
+@pytest.mark.parametrize("mode", [ContextMode.TRAILING, ContextMode.BIDIRECTIONAL])
+def test_a_known_first_sector_gives_the_device_select_outputs(rng, mode):
+    """``first_sector`` (the static mode's graphs) computes the seam only for sector 0; the
+    outputs are bit for bit those of the exported form, which selects it on the device."""
+    step = SectorStep(inference_model(random_eval_model(small_config(4, mode)),
+                                      torch.float64)).eval()
+    shapes = step.layer_shapes()
+    generator = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    trailing = [torch.randn(1, c, 1, w, dtype=torch.float64, generator=generator)
+                for c, _, w in shapes]
+    previous = ([torch.randn(1, c, h, w, dtype=torch.float64, generator=generator)
+                 for c, h, w in shapes] if mode == ContextMode.BIDIRECTIONAL else [])
+    ego = torch.tensor([[0.7, -0.3, 0.04]], dtype=torch.float64)
+    points = torch.from_numpy(lidar_points(rng, 3000))
+    points = points[torch.atan2(points[:, 1], points[:, 0]).abs() < 0.7]
+    for sector in (0, 1, 3):
+        with torch.no_grad():
+            want = step(points, torch.tensor(sector), ego, trailing, previous)
+            got = step(points, torch.tensor(sector), ego, trailing, previous,
+                       first_sector=sector == 0)
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert torch.equal(g, w)
+    if mode == ContextMode.BIDIRECTIONAL:  # the seam matters: sector 0 ignores trailing
+        with torch.no_grad():
+            zeros = [torch.zeros_like(t) for t in trailing]
+            a = step(points, torch.tensor(0), ego, trailing, previous, first_sector=True)
+            b = step(points, torch.tensor(0), ego, zeros, previous, first_sector=True)
+            c = step(points, torch.tensor(0), ego, trailing, previous, first_sector=False)
+        assert all(torch.equal(x, y) for x, y in zip(a, b))
+        assert not all(torch.equal(x, y) for x, y in zip(a, c))
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_static_mode_streams_as_the_staged_runtime(rng, one_thread, case):
     config, nms_mode = CASES[case]
@@ -269,6 +302,8 @@ def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
         torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-4,
                                    atol=1e-4)
     step = static.static
+    # each parity's first sector and other sectors, in one shared pool
+    assert set(step._graphs) == {(0, True), (0, False), (1, True), (1, False)}
     step.begin_sector(0, torch.zeros(1, 3, dtype=torch.float64, device="cuda"))
     torch.cuda.synchronize()
     torch.cuda.set_sync_debug_mode("error")

@@ -69,17 +69,22 @@ def pillar_stats(index) -> torch.Tensor:
 
 class StepPadding:
     """The backbone's padding callback from tensor state (module docstring); records the conv
-    inputs."""
+    inputs. ``first_sector`` tells whether ``sector`` is 0 when the caller knows it (True or
+    False: the seam is computed only for sector 0, with no select); None decides on the device
+    (one graph for every sector, what ``torch.export`` records)."""
 
     def __init__(self, mode: ContextMode, layer_grids, sector: torch.Tensor, ego: torch.Tensor,
-                 trailing: Sequence[torch.Tensor], previous: Sequence[torch.Tensor]):
+                 trailing: Sequence[torch.Tensor], previous: Sequence[torch.Tensor],
+                 first_sector: Optional[bool] = None):
         self.mode = mode
         self.layer_grids = layer_grids
         self.sector = sector
         self.ego = ego
         self.trailing = trailing
         self.previous = previous
+        self.first_sector = first_sector
         self.conv_inputs: List[torch.Tensor] = []
+        self._step_rows: Optional[Tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = None
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         self.conv_inputs.append(x)
@@ -95,15 +100,24 @@ class StepPadding:
             return ops.fill_context_halo_(padded)
         return ops.fill_context_halo_(padded, *self._edges(layer, x))
 
+    def _rows(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(sector + 1 [1], seam row -1 [1], sector == 0 [])``, computed once per step."""
+        if self._step_rows is None:
+            self._step_rows = ((self.sector + 1).reshape(1),
+                               torch.full((1,), -1, dtype=torch.long, device=self.sector.device),
+                               self.sector == 0)
+        return self._step_rows
+
     def _edges(self, layer: int, x: torch.Tensor):
         trailing, leading = self.trailing[layer], None
         if self.mode == ContextMode.BIDIRECTIONAL:
             grid, previous = self.layer_grids[layer], self.previous[layer]
-            rows = (self.sector + 1) * x.shape[2]
-            leading = ops.warped_rows(previous, rows.reshape(1), self.ego, grid).to(x.dtype)
-            seam = ops.warped_rows(previous, torch.full_like(rows, -1).reshape(1), self.ego,
-                                   grid).to(x.dtype)
-            trailing = torch.where(self.sector == 0, seam, trailing)
+            next_sector, seam_row, is_first = self._rows()
+            leading = ops.warped_rows(previous, next_sector * x.shape[2], self.ego,
+                                      grid).to(x.dtype)
+            if self.first_sector is not False:
+                seam = ops.warped_rows(previous, seam_row, self.ego, grid).to(x.dtype)
+                trailing = seam if self.first_sector else torch.where(is_first, seam, trailing)
         return trailing, leading
 
 
@@ -112,8 +126,10 @@ class SectorStep(nn.Module):
     streaming state as tensors (module docstring).
 
     ``forward(points [N, 5] canonical frame, sector [] int64, ego [1, 3] float64, trailing,
-    previous)`` returns the fields of :class:`SectorStepOutput` as one flat tuple (what
+    previous, first_sector=None)`` returns the fields of :class:`SectorStepOutput` as one flat tuple (what
     ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them).
+    ``first_sector`` (``sector == 0`` known to the caller) skips the previous sweep's seam row
+    in every other sector; None, the exported form, selects it on the device.
     ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's full-sweep input, for the caller
     to allocate ``previous`` and the sweep's maps. A streaming baseline's memory is not
     supported.
@@ -150,9 +166,10 @@ class SectorStep(nn.Module):
         return self._layer_shapes
 
     def forward(self, points: torch.Tensor, sector: torch.Tensor, ego: torch.Tensor,
-                trailing: List[torch.Tensor],
-                previous: List[torch.Tensor]) -> Tuple[torch.Tensor, ...]:
-        padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous)
+                trailing: List[torch.Tensor], previous: List[torch.Tensor],
+                first_sector: Optional[bool] = None) -> Tuple[torch.Tensor, ...]:
+        padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous,
+                              first_sector)
         pillars = self.network.pillarize(points)
         features = self.network.backbone(pillars.canvas, padding)
         maps, seg_logits = self.network.heads(features, pillars.canvas)
