@@ -35,6 +35,9 @@ TORCH_LIBRARY(polarstream, m) {
   // Native ops II: context-padded edge gather and range-stratified normalization.
   m.def("context_pad(Tensor x, Tensor? trailing, Tensor? leading, int pad_rows, int pad_cols) -> Tensor");
   m.def(
+      "fill_context_halo_(Tensor(a!) padded, Tensor? trailing, Tensor? leading, int pad_rows, "
+      "int pad_cols) -> ()");
+  m.def(
       "warped_rows(Tensor prev_map, Tensor rows, Tensor ego, float[] low, float[] high, "
       "float azimuth_offset) -> Tensor");
   m.def(

@@ -1,6 +1,6 @@
 // Autograd of polarstream::context_pad, in C++ so that an eager call (a backbone makes one per
 // conv and sector) never enters Python. The gradient of x and of each source is a slice of the
-// output's gradient.
+// output's gradient. fill_context_halo_ (inference only) refuses tensors that require grad.
 #include <torch/autograd.h>
 #include <torch/library.h>
 
@@ -60,10 +60,30 @@ at::Tensor context_pad_autograd(const at::Tensor& x, const std::optional<at::Ten
   return ContextPadFunction::apply(x, trailing, leading, pad_rows, pad_cols);
 }
 
+bool needs_grad(const at::Tensor& t) { return t.requires_grad(); }
+bool needs_grad(const std::optional<at::Tensor>& t) { return defined(t) && t->requires_grad(); }
+
+// fill_context_halo_ writes into its buffer with no gradient; it says so rather than cut a graph.
+void fill_context_halo_autograd(const at::Tensor& padded, const std::optional<at::Tensor>& trailing,
+                                const std::optional<at::Tensor>& leading, int64_t pad_rows,
+                                int64_t pad_cols) {
+  TORCH_CHECK(!(at::GradMode::is_enabled() &&
+                (needs_grad(padded) || needs_grad(trailing) || needs_grad(leading))),
+              "fill_context_halo_ has no gradient (it is for inference); under autograd use "
+              "context_pad");
+  static const auto op =
+      op_handle<void(const at::Tensor&, const std::optional<at::Tensor>&,
+                     const std::optional<at::Tensor>&, int64_t, int64_t)>(
+          "polarstream::fill_context_halo_");
+  call_below_autograd(op, padded, trailing, leading, pad_rows, pad_cols);
+  padded.unsafeGetTensorImpl()->bump_version();  // tensors saved before see the write
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(polarstream, Autograd, m) {
   m.impl("context_pad", context_pad_autograd);
+  m.impl("fill_context_halo_", fill_context_halo_autograd);
 }
 
 }  // namespace polarstream

@@ -39,8 +39,8 @@ def padded_buffer(x_shape: Sequence[int], like: torch.Tensor, pad_rows: int = 1,
     as :func:`context_pad`'s output: its interior (:func:`padded_interior`) by the producer of
     the input, its edges by :func:`fill_context_halo_`."""
     b, c, h, w = x_shape
-    return like.new_empty((b, c, h + 2 * pad_rows, w + 2 * pad_cols)).contiguous(
-        memory_format=suggest_memory_format(like))
+    return torch.empty((b, c, h + 2 * pad_rows, w + 2 * pad_cols), dtype=like.dtype,
+                       device=like.device, memory_format=suggest_memory_format(like))
 
 
 def padded_interior(padded: torch.Tensor, pad_rows: int = 1, pad_cols: int = 1) -> torch.Tensor:
@@ -56,25 +56,10 @@ def fill_context_halo_(padded: torch.Tensor, trailing: Optional[torch.Tensor] = 
     :func:`context_pad` would (``trailing`` / ``leading [B, C, pad_rows, W]`` above and below the
     interior, zeros for a missing one and in the side columns) and leaves its interior as it is;
     returns ``padded``. With the interior written by the layer that produced the conv input,
-    ``context_pad``'s copy of the whole input is saved (inference only: no autograd)."""
-    if padded.dim() != 4:
-        raise ValueError(f"padded must be [B, C, H + 2 * pad_rows, W + 2 * pad_cols], got "
-                         f"{tuple(padded.shape)}")
-    b, c, hp, wp = padded.shape
-    h, w = hp - 2 * pad_rows, wp - 2 * pad_cols
-    if h < 0 or w < 0:
-        raise ValueError(f"padded {tuple(padded.shape)} is smaller than its padding")
-    for name, rows, start in (("trailing", trailing, 0), ("leading", leading, pad_rows + h)):
-        target = padded[:, :, start:start + pad_rows, pad_cols:pad_cols + w]
-        if rows is None:
-            target.zero_()
-            continue
-        if tuple(rows.shape) != (b, c, pad_rows, w) or rows.dtype != padded.dtype:
-            raise ValueError(f"{name} must be [B, C, pad_rows, W] = {[b, c, pad_rows, w]} in "
-                             f"{padded.dtype}, got {tuple(rows.shape)} {rows.dtype}")
-        target.copy_(rows)
-    padded[:, :, :, :pad_cols].zero_()
-    padded[:, :, :, pad_cols + w:].zero_()
+    ``context_pad``'s copy of the whole input is saved. One native kernel per call, any strides;
+    inference only (it raises for tensors that require grad); a bad shape raises ``ValueError``.
+    """
+    ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols)
     return padded
 
 
@@ -128,3 +113,8 @@ def _(prev_map, rows, ego, low, high, azimuth_offset):
 def _(grad, rows, ego, low, high, azimuth_offset, height):
     shape = (grad.shape[0], grad.shape[1], height, grad.shape[3])
     return grad.new_empty(shape).contiguous(memory_format=suggest_memory_format(grad))
+
+
+@torch.library.register_fake("polarstream::fill_context_halo_")
+def _(padded, trailing, leading, pad_rows, pad_cols):
+    return None

@@ -97,6 +97,11 @@ def test_opcheck(seed):
         torch.library.opcheck(torch.ops.polarstream.context_pad, args)
     xc, tc, lc = make((2, 3, 4, 5), 1, torch.float32, "cpu", channels_last=True)
     torch.library.opcheck(torch.ops.polarstream.context_pad, (xc.requires_grad_(), tc, lc, 1, 1))
+    for padded, args in ((torch.randn(2, 3, 6, 7), (t, l, 1, 1)),
+                         (torch.randn(2, 3, 6, 9).contiguous(memory_format=torch.channels_last),
+                          (None, lc, 1, 2)),
+                         (torch.randn(2, 3, 4, 5), (None, None, 0, 0))):
+        torch.library.opcheck(torch.ops.polarstream.fill_context_halo_, (padded, *args))
 
 
 def test_compile_fullgraph(seed):
@@ -280,11 +285,53 @@ def test_halo_fill_of_a_written_interior_is_context_pad(rng, device, dtype, chan
         for trailing, leading in ((None, None), (sources[0], None), tuple(sources)):
             want = ops.context_pad(x, trailing, leading, pad_rows, pad_cols)
             padded = ops.padded_buffer(x.shape, x, pad_rows, pad_cols)
+            assert padded.stride() == want.stride()  # context_pad's layout
             padded.fill_(float("nan"))  # every edge element must be written
             ops.padded_interior(padded, pad_rows, pad_cols).copy_(x)
             got = ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols)
             assert got is padded
             assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(shape=st.tuples(st.integers(0, 3), st.integers(0, 5), st.integers(0, 5), st.integers(0, 6)),
+       pads=st.tuples(st.integers(0, 3), st.integers(0, 3)), dtype=st.sampled_from(list(BITS)),
+       sources=st.tuples(st.booleans(), st.booleans()),
+       layouts=st.tuples(*[st.sampled_from(LAYOUTS)] * 3), special_fraction=st.sampled_from([0, 0.3]),
+       seed=st.integers(0, 2**32 - 1))
+def test_halo_fill_in_any_layout_matches_reference_bit_for_bit(device, shape, pads, dtype, sources,
+                                                               layouts, special_fraction, seed):
+    """The native halo fill writes every edge element of a buffer of any strides (the sources
+    too) as context_pad's reference would, bit for bit, and leaves every interior bit alone."""
+    p, q = pads
+    b, c, h, w = shape
+    gen = torch.Generator().manual_seed(seed)
+    padded_shape = (b, c, h + 2 * p, w + 2 * q)
+    values = [random_values(s, dtype, gen, special_fraction).to(device)
+              for s in (padded_shape, (b, c, p, w), (b, c, p, w))]
+    padded, t, l = (arrange(v, layout) for v, layout in zip(values, layouts))
+    t, l = (v if present else None for v, present in zip((t, l), sources))
+    interior = padded[:, :, p:p + h, q:q + w].clone()
+    got = ops.fill_context_halo_(padded, t, l, p, q)
+    assert got is padded
+    assert_same_bits(padded, reference(interior, t, l, p, q))
+
+
+def test_halo_fill_has_no_gradient_and_counts_its_write():
+    padded = torch.zeros(1, 2, 5, 6, requires_grad=True)
+    with pytest.raises(RuntimeError, match="no gradient"):
+        ops.fill_context_halo_(padded.clone())
+    rows = torch.zeros(1, 2, 1, 4, requires_grad=True)
+    with pytest.raises(RuntimeError, match="no gradient"):
+        ops.fill_context_halo_(torch.zeros(1, 2, 5, 6), rows)
+    with torch.no_grad():
+        ops.fill_context_halo_(padded.clone(), rows)
+    buffer = torch.ones(1, 2, 5, 6)
+    before = buffer._version
+    ops.fill_context_halo_(buffer)
+    assert buffer._version > before
+    assert buffer[:, :, 1:4, 1:5].eq(1).all() and buffer.sum() == 2 * 3 * 4
 
 
 def test_halo_fill_rejects_bad_shapes():

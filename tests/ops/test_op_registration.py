@@ -73,7 +73,8 @@ def test_export_runs_and_matches_eager(rng):
     torch.testing.assert_close(exported.module()(other), model(other))
 
 
-CPP_AUTOGRAD = {"context_pad": "context_pad", "warped_rows": "warped_rows",
+CPP_AUTOGRAD = {"context_pad": "context_pad", "fill_context_halo_": "context_pad",
+                "warped_rows": "warped_rows",
                 "scatter_to_canvas": "scatter_to_canvas", "segment_max": "segment_reduce",
                 "segment_max_values": "segment_reduce", "segment_max_to_canvas": "segment_reduce",
                 "segment_sum": "segment_reduce"}

@@ -1,0 +1,102 @@
+// The halo of a context-padded conv input, shared by the CPU and CUDA kernels of
+// fill_context_halo_: every element of padded [B, C, H + 2 p, W + 2 q] outside its interior
+// [p, p + H) x [q, q + W), written from the trailing / leading rows [B, C, p, W] above / below the
+// interior (zeros for a missing source) and zeros in the q side columns, as context_pad writes it.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/Optional.h>
+
+#include <cstdint>
+
+#include "grid.h"
+
+namespace polarstream {
+
+template <typename scalar_t>
+struct ContextHalo {
+  scalar_t* out;
+  int64_t sb, sc, sh, sw;          // padded's element strides
+  const scalar_t* rows[2];         // trailing, leading; nullptr: zeros
+  int64_t rb[2], rc[2], rh[2], rw[2];
+  int64_t batch, channels, height, width, pad_rows, pad_cols;  // height, width: the interior's
+  bool channels_inner;             // channels vary fastest (channels_last padded)
+
+  // Halo cells of one (batch, channel) plane: the p rows above and below, whole, then the q
+  // columns on each side of the H interior rows.
+  PS_HOST_DEVICE int64_t cells() const {
+    return 2 * pad_rows * (width + 2 * pad_cols) + height * 2 * pad_cols;
+  }
+  PS_HOST_DEVICE int64_t size() const { return batch * channels * cells(); }
+
+  // Writes halo element e in [0, size()).
+  PS_HOST_DEVICE void write(int64_t e) const {
+    const int64_t n = cells();
+    int64_t b, c, k;
+    if (channels_inner) {
+      c = e % channels;
+      const int64_t t = e / channels;
+      k = t % n;
+      b = t / n;
+    } else {
+      k = e % n;
+      const int64_t t = e / n;
+      c = t % channels;
+      b = t / channels;
+    }
+    const int64_t padded_width = width + 2 * pad_cols, edge = pad_rows * padded_width;
+    int64_t row, col, src = -1, src_row = 0;
+    if (k < 2 * edge) {  // a row above (src 0) or below (src 1) the interior
+      src = k >= edge ? 1 : 0;
+      const int64_t r = k - src * edge;
+      src_row = r / padded_width;
+      col = r % padded_width;
+      row = src ? pad_rows + height + src_row : src_row;
+    } else {  // a side column of an interior row
+      const int64_t r = k - 2 * edge;
+      row = pad_rows + r / (2 * pad_cols);
+      const int64_t j = r % (2 * pad_cols);
+      col = j < pad_cols ? j : width + j;
+    }
+    scalar_t value = scalar_t(0);
+    if (src >= 0 && rows[src] != nullptr && col >= pad_cols && col < pad_cols + width) {
+      value = rows[src][b * rb[src] + c * rc[src] + src_row * rh[src] +
+                        (col - pad_cols) * rw[src]];
+    }
+    out[b * sb + c * sc + row * sh + col * sw] = value;
+  }
+};
+
+// The halo of `padded` (checked by the host function) with its sources.
+template <typename scalar_t>
+ContextHalo<scalar_t> context_halo(const at::Tensor& padded,
+                                   const c10::optional<at::Tensor>& trailing,
+                                   const c10::optional<at::Tensor>& leading, int64_t pad_rows,
+                                   int64_t pad_cols) {
+  ContextHalo<scalar_t> h{};
+  h.out = padded.data_ptr<scalar_t>();
+  h.sb = padded.stride(0);
+  h.sc = padded.stride(1);
+  h.sh = padded.stride(2);
+  h.sw = padded.stride(3);
+  const c10::optional<at::Tensor>* sources[2] = {&trailing, &leading};
+  for (int s = 0; s < 2; ++s) {
+    const bool given = sources[s]->has_value() && sources[s]->value().defined();
+    const at::Tensor* t = given ? &sources[s]->value() : nullptr;
+    h.rows[s] = t ? t->data_ptr<scalar_t>() : nullptr;
+    h.rb[s] = t ? t->stride(0) : 0;
+    h.rc[s] = t ? t->stride(1) : 0;
+    h.rh[s] = t ? t->stride(2) : 0;
+    h.rw[s] = t ? t->stride(3) : 0;
+  }
+  h.batch = padded.size(0);
+  h.channels = padded.size(1);
+  h.height = padded.size(2) - 2 * pad_rows;
+  h.width = padded.size(3) - 2 * pad_cols;
+  h.pad_rows = pad_rows;
+  h.pad_cols = pad_cols;
+  h.channels_inner = padded.stride(1) == 1 && padded.size(1) > 1;
+  return h;
+}
+
+}  // namespace polarstream

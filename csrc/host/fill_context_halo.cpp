@@ -1,0 +1,47 @@
+// Host function of polarstream::fill_context_halo_: checks padded [B, C, H + 2 pad_rows,
+// W + 2 pad_cols] and the optional trailing / leading rows [B, C, pad_rows, W]. Shape errors are
+// ValueErrors in Python.
+#include "fill_context_halo.h"
+
+#include <c10/core/DeviceGuard.h>
+#include <c10/util/Exception.h>
+
+#include "checks.h"
+
+namespace polarstream {
+
+void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
+                        const c10::optional<at::Tensor>& trailing,
+                        const c10::optional<at::Tensor>& leading, int64_t pad_rows,
+                        int64_t pad_cols) {
+  TORCH_CHECK_VALUE(padded.dim() == 4,
+                    "padded must be [B, C, H + 2 * pad_rows, W + 2 * pad_cols], got ",
+                    padded.sizes());
+  check_floating(padded, "padded");
+  TORCH_CHECK_VALUE(pad_rows >= 0 && pad_cols >= 0,
+                    "pad_rows and pad_cols must be non-negative, got ", pad_rows, " and ",
+                    pad_cols);
+  const int64_t h = padded.size(2) - 2 * pad_rows, w = padded.size(3) - 2 * pad_cols;
+  TORCH_CHECK_VALUE(padded.size(2) >= 2 * pad_rows && padded.size(3) >= 2 * pad_cols, "padded ",
+                    padded.sizes(), " is smaller than its padding (", pad_rows, " rows, ",
+                    pad_cols, " columns on each side)");
+  const char* names[2] = {"trailing", "leading"};
+  const c10::optional<at::Tensor>* sources[2] = {&trailing, &leading};
+  for (int k = 0; k < 2; ++k) {
+    if (!sources[k]->has_value()) continue;
+    const at::Tensor& t = sources[k]->value();
+    TORCH_CHECK_VALUE(t.dim() == 4 && t.size(0) == padded.size(0) &&
+                          t.size(1) == padded.size(1) && t.size(2) == pad_rows && t.size(3) == w &&
+                          t.scalar_type() == padded.scalar_type(),
+                      names[k], " must be [B, C, pad_rows, W] = [", padded.size(0), ", ",
+                      padded.size(1), ", ", pad_rows, ", ", w, "] in ", padded.scalar_type(),
+                      ", got ", t.sizes(), " ", t.scalar_type());
+    check_same_device(padded, "padded", t, names[k]);
+  }
+  const c10::DeviceGuard guard(padded.device());
+  if (padded.size(0) > 0 && padded.size(1) > 0 && (pad_rows > 0 || (pad_cols > 0 && h > 0))) {
+    kernel(padded, trailing, leading, pad_rows, pad_cols);
+  }
+}
+
+}  // namespace polarstream
