@@ -179,8 +179,8 @@ class StaticSector:
     def commit(self) -> None:
         """Keeps this sector's last conv input rows as the next sector's trailing rows (call once
         the whole sector succeeded)."""
-        for rows, new in zip(self.trailing_in, self.trailing_out):
-            rows.copy_(new)
+        if self.trailing_in:  # one multi-tensor copy
+            torch._foreach_copy_(self.trailing_in, self.trailing_out)
         if self._uploaded:  # the sector's uploaded points may be overwritten after this
             released = self._released[self._slot] = torch.cuda.Event()
             released.record(torch.cuda.current_stream(self.device))

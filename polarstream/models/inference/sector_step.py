@@ -20,7 +20,7 @@ frame, drops those with ``score <= score_threshold`` and runs the stateful NMS),
 point's segmentation label.
 """
 
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 from torch import nn
@@ -29,7 +29,7 @@ from polarstream import ops
 from polarstream.models.config import ContextMode, MemoryMode
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
-from polarstream.models.postprocess.decode import Detections, decode_top_k
+from polarstream.models.postprocess.decode import Detections, centre_table, decode_top_k
 from polarstream.models.polarstream_model import SectorNetwork
 
 
@@ -85,6 +85,7 @@ class StepPadding:
         self.first_sector = first_sector
         self.conv_inputs: List[torch.Tensor] = []
         self._step_rows: Optional[Tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = None
+        self._leading_rows: Dict[int, torch.Tensor] = {}  # per conv height h: (sector + 1) * h
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         self.conv_inputs.append(x)
@@ -113,8 +114,10 @@ class StepPadding:
         if self.mode == ContextMode.BIDIRECTIONAL:
             grid, previous = self.layer_grids[layer], self.previous[layer]
             next_sector, seam_row, is_first = self._rows()
-            leading = ops.warped_rows(previous, next_sector * x.shape[2], self.ego,
-                                      grid).to(x.dtype)
+            h = x.shape[2]
+            if h not in self._leading_rows:
+                self._leading_rows[h] = next_sector * h
+            leading = ops.warped_rows(previous, self._leading_rows[h], self.ego, grid).to(x.dtype)
             if self.first_sector is not False:
                 seam = ops.warped_rows(previous, seam_row, self.ego, grid).to(x.dtype)
                 trailing = seam if self.first_sector else torch.where(is_first, seam, trailing)
@@ -148,6 +151,9 @@ class SectorStep(nn.Module):
         self.layer_grids = ([config.grid.downsampled(s) for s in strides] if config.grid.polar
                             else [])
         self.head_grid = grid_at_stride(config.sector_grid, config.head_stride)
+        device = next(network.parameters()).device
+        self.register_buffer("head_centres", centre_table(self.head_grid, device),
+                             persistent=False)
         self._layer_shapes: Optional[List[tuple]] = None
 
     def layer_shapes(self) -> List[tuple]:
@@ -174,7 +180,8 @@ class SectorStep(nn.Module):
         features = self.network.backbone(pillars.canvas, padding)
         maps, seg_logits = self.network.heads(features, pillars.canvas)
         candidates: Detections = decode_top_k(maps, self.head_grid, self.config.postprocess,
-                                              self.config.detection.rotation_invariant)
+                                              self.config.detection.rotation_invariant,
+                                              self.head_centres)
         cells = point_cells(points, pillars.index, self.config.sector_grid)
         point_labels = point_logits(seg_logits, cells).argmax(1) + 1
         return (*candidates, point_labels, pillar_stats(pillars.index), *padding.conv_inputs)

@@ -1,6 +1,6 @@
 """Head maps -> scored candidate boxes in the canonical sector frame, then the sweep frame."""
 
-from typing import List, NamedTuple
+from typing import List, NamedTuple, Optional
 
 import torch
 
@@ -48,12 +48,21 @@ def decode_detections(maps: DetectionMaps, head_grid: Grid, config: PostprocessC
 
 
 def decode_top_k(maps: DetectionMaps, head_grid: Grid, config: PostprocessConfig,
-                 rotation_invariant: bool) -> Detections:
+                 rotation_invariant: bool, centres: Optional[torch.Tensor] = None) -> Detections:
     """The top ``min(config.top_k, cells)`` cells of a batch of one, decoded as
     :func:`decode_detections` decodes them but without the score threshold: a fixed number of
-    candidates (what an exported sector returns; the caller applies the threshold)."""
+    candidates (what an exported sector returns; the caller applies the threshold).
+    ``centres`` is ``centre_table(head_grid)`` on the maps' device, to reuse it (else computed)."""
     top_scores, top_index = _top_cells(maps, config)
-    return _decode_cells(maps, 0, top_scores[0], top_index[0], head_grid, rotation_invariant)
+    return _decode_cells(maps, 0, top_scores[0], top_index[0], head_grid, rotation_invariant,
+                         centres)
+
+
+def centre_table(grid: Grid, device=None) -> torch.Tensor:
+    """``[rows * cols, 2]`` float64: the (x, y) cell centres of ``grid`` by flat cell index (what
+    the decoding adds the offsets to, rounded to the maps' dtype)."""
+    centres = cell_centres(grid, torch.float64, device)
+    return torch.stack((centres.x.reshape(-1), centres.y.reshape(-1)), 1)
 
 
 def _top_cells(maps: DetectionMaps, config: PostprocessConfig):
@@ -63,10 +72,12 @@ def _top_cells(maps: DetectionMaps, config: PostprocessConfig):
 
 
 def _decode_cells(maps: DetectionMaps, b: int, scores: torch.Tensor, flat: torch.Tensor,
-                  head_grid: Grid, rotation_invariant: bool) -> Detections:
+                  head_grid: Grid, rotation_invariant: bool,
+                  centres: Optional[torch.Tensor] = None) -> Detections:
     """Boxes of sample ``b`` at the flat (class, cell) indices ``flat [K]`` with ``scores [K]``."""
     _, _, rows, cols = maps.heatmap.shape
-    centres = cell_centres(head_grid, maps.offset.dtype, maps.offset.device)
+    if centres is None:
+        centres = centre_table(head_grid, maps.offset.device)
     labels, cell = flat // (rows * cols), flat % (rows * cols)
 
     def at(t: torch.Tensor) -> torch.Tensor:
@@ -74,8 +85,9 @@ def _decode_cells(maps: DetectionMaps, b: int, scores: torch.Tensor, flat: torch
 
     offset, height, size = at(maps.offset), at(maps.height), at(maps.size)
     rotation, velocity = at(maps.rotation), at(maps.velocity)
-    cx = centres.x.reshape(-1)[cell] + offset[:, 0]
-    cy = centres.y.reshape(-1)[cell] + offset[:, 1]
+    centre = centres[cell].to(offset.dtype)
+    cx = centre[:, 0] + offset[:, 0]
+    cy = centre[:, 1] + offset[:, 1]
     yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
     if rotation_invariant:
         azimuth = torch.atan2(cy, cx)
