@@ -54,6 +54,14 @@ def rotate_xy(xy: ArrayOrTensor, angle: float) -> ArrayOrTensor:
     return torch.stack((c * x - s * y, s * x + c * y), dim=-1)
 
 
+def rotate_xy_by(xy: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """:func:`rotate_xy` of a float32 / float64 tensor with the angle's cosine and sine given as
+    0-dim tensors of its dtype (e.g. from a device table: nothing is read back); bit for bit
+    ``rotate_xy(xy, angle)`` when they hold ``math.cos(angle)`` and ``math.sin(angle)``."""
+    x, y = xy[..., 0], xy[..., 1]
+    return torch.stack((cos * x - sin * y, sin * x + cos * y), dim=-1)
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
     return (angle + np.pi) % (2 * np.pi) - np.pi

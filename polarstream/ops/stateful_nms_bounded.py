@@ -173,19 +173,37 @@ class BoundedStatefulNMS:
                labels: torch.Tensor) -> BoundedUpdate:
         """Adds the candidates ``boxes [K, D]``, ``extra [K, E]``, ``scores [K]``, ``labels [K]``
         of the next sector (sweep frame; those under the score threshold are ignored)."""
+        cap = self.caps[self.next_update()]
+        result = self.step_into(self.side, boxes, extra, scores, labels, cap)
+        self.advance()
+        return result
+
+    def next_update(self) -> int:
+        """The index of the next update in the sweep (raises past the sweep's sectors)."""
         if self.num_updates >= self.caps.shape[0]:
             raise ValueError(f"more updates than the {self.caps.shape[0]} sectors of a sweep; "
                              "call reset()")
-        state, out = self.state, self._states[1 - self.side]
+        return self.num_updates
+
+    def step_into(self, side: int, boxes: torch.Tensor, extra: torch.Tensor,
+                  scores: torch.Tensor, labels: torch.Tensor, cap: torch.Tensor) -> BoundedUpdate:
+        """:meth:`update`'s work with nothing of this object changed: reads buffer set ``side``,
+        writes the other with the cap ``cap`` (0-dim int64 on the device). A CUDA graph of it
+        replays for any update of that side; :meth:`advance` then makes the written set
+        current."""
+        state, out = self._states[side], self._states[1 - side]
         boxes, extra, scores = (t.to(state.boxes.dtype) for t in (boxes, extra, scores))
         labels = labels.long()
         step = stateful_nms_bounded(state.boxes, state.scores,
                                     state.labels if self.per_class else None, state.count, boxes,
                                     scores, labels if self.per_class else None,
-                                    self.score_threshold, self.iou_threshold, self.mode,
-                                    self.caps[self.num_updates])
+                                    self.score_threshold, self.iou_threshold, self.mode, cap)
         added_ids, removed_ids = gather_nms_state(step, state, boxes, extra, scores, labels,
                                                   self.score_threshold, out)
+        return BoundedUpdate(step.added, added_ids, removed_ids, step.counts)
+
+    def advance(self) -> None:
+        """Makes the buffer set the last :meth:`step_into` wrote current."""
+        self.next_update()
         self.side = 1 - self.side
         self.num_updates += 1
-        return BoundedUpdate(step.added, added_ids, removed_ids, step.counts)

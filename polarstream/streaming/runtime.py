@@ -201,8 +201,18 @@ class StreamingRuntime:
         self.static: Optional[StaticSector] = None
         if graphs is not None and max_points is None:
             raise ValueError("graphs applies to the static mode only: give max_points too")
+        # Deferred results: the static mode with an NMS that keeps its state on the device, run
+        # inside the step.
+        self.deferred = (max_points is not None
+                         and config.postprocess.nms_mode in (NMSMode.UNION, NMSMode.FIXED)
+                         and config.postprocess.panoptic_fusion != PanopticFusion.STATEFUL)
+        self.detections = (BoundedSweepDetections(config.postprocess, config.num_sectors,
+                                                  getattr(model, "output_dtype", self.dtype),
+                                                  self.device)
+                           if self.deferred else SweepDetections(config.postprocess))
         if max_points is not None:
-            self.static = StaticSector(self.model, max_points, self.device, graphs)
+            self.static = StaticSector(self.model, max_points, self.device, graphs,
+                                       self.detections.nms if self.deferred else None)
             self.context = self.static
         elif config.grid.polar:
             self.context = StreamContext(config.context, config.grid, config.num_sectors,
@@ -210,14 +220,6 @@ class StreamingRuntime:
         else:
             self.context = StreamContext(ContextMode.NONE, config.grid, config.num_sectors, ())
         self.memory = memory_state(config)
-        # Deferred results: the static mode with an NMS that keeps its state on the device.
-        self.deferred = (self.static is not None
-                         and config.postprocess.nms_mode in (NMSMode.UNION, NMSMode.FIXED)
-                         and config.postprocess.panoptic_fusion != PanopticFusion.STATEFUL)
-        self.detections = (BoundedSweepDetections(config.postprocess, config.num_sectors,
-                                                  getattr(model, "output_dtype", self.dtype),
-                                                  self.device)
-                           if self.deferred else SweepDetections(config.postprocess))
         self.fusion_table = PanopticFusionTable.from_devkit()
         self.timer = StageTimer(self.device, config.num_sectors, sweep_period_ms)
         self.reset()
@@ -303,9 +305,9 @@ class StreamingRuntime:
             if self.previous_pose is not None:
                 self.ego = ego_motion(self.previous_pose, pose).to(self.device)
         self.timer.start()
-        angle = sector_angle(sector, self.num_sectors)
         if self.deferred:
-            return self._run_deferred_sector(points, sector, angle, indices, keyframe)
+            return self._run_deferred_sector(points, sector, indices, keyframe)
+        angle = sector_angle(sector, self.num_sectors)
         points = points.to(self.device, self.dtype)
         canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
         if self.static is None:
@@ -336,16 +338,17 @@ class StreamingRuntime:
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
                             result_labels, timing)
 
-    def _run_deferred_sector(self, points: torch.Tensor, sector: int, angle: float,
-                             indices: torch.Tensor, keyframe: torch.Tensor) -> PendingSectorResult:
-        """The static mode's sector with nothing read back: pinned upload, the step (a graph
-        replay on a GPU), the bounded NMS, and a result resolved when asked for."""
+    def _run_deferred_sector(self, points: torch.Tensor, sector: int, indices: torch.Tensor,
+                             keyframe: torch.Tensor) -> PendingSectorResult:
+        """The static mode's sector with nothing read back: pinned upload, the step with its
+        rotations and the bounded NMS (a graph replay on a GPU), and a result resolved when
+        asked for. Its time is reported as the backbone's; the other stages' are 0."""
         points = self.static.upload(points)
-        canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
-        candidates, labels, stats = self._static_network(canonical, sector)
-        candidates = candidates.rotated(angle)
-        update = self.detections.update(candidates)
         self.timer.mark()
+        self.context.begin_sector(sector, self.ego)
+        candidates, update, labels, stats = self.static.run_with_nms(points)
+        for _ in range(3):
+            self.timer.mark()
         timing = self.timer.finish_later()
         self.sector_points.append(_SectorPoints(indices[keyframe], labels, points[:, :2].clone(),
                                                 None, keyframe))

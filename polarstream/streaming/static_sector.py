@@ -13,6 +13,12 @@ the step reads and writes in place:
   one this sector writes; ``commit()`` copies the latter into the former once the whole sector
   succeeded, so a failing sector leaves the context as it was (streaming/rollback.py).
 
+With ``nms`` (a :class:`~polarstream.ops.BoundedStatefulNMS`, the runtime's union or fixed
+NMS), the step also rotates the sector's points into its canonical frame and the candidates back
+into the sweep frame (cosine and sine from a device table indexed by the sector), and runs the
+NMS update into the other buffer set: :meth:`StaticSector.run_with_nms` is then the whole sector,
+points in, kept boxes and labels out.
+
 On CUDA the step is captured once per parity and per kind of sector (sector 0, which pads with
 the previous sweep's seam row, and every other sector) in CUDA graphs that share one memory pool,
 and replayed for every sector: no launch overhead and no host synchronisation inside the
@@ -25,13 +31,17 @@ interface of :class:`~polarstream.streaming.context.StreamContext` that the runt
 sectors and sweeps.
 """
 
+import math
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import torch
 
+from polarstream.data.sectors import rotate_xy_by, sector_angle
+
 from polarstream.models.config import ContextMode
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
 from polarstream.models.postprocess import Detections
+from polarstream.ops import BoundedStatefulNMS, BoundedUpdate
 
 
 class StaticSectorOutput(NamedTuple):
@@ -44,13 +54,36 @@ class StaticSectorOutput(NamedTuple):
     pillar_stats: torch.Tensor
 
 
+class StaticSectorUpdate(NamedTuple):
+    """One sector of :meth:`StaticSector.run_with_nms`: the top-k ``candidates`` in the sweep
+    frame (those under the score threshold included), the NMS ``update``
+    (:class:`~polarstream.ops.BoundedUpdate`), ``labels [N]`` of the points and
+    ``pillar_stats [4]``. The candidates and the update are the step's own buffers on a GPU
+    (copy or read them before the next sector); the labels are a copy."""
+
+    candidates: Detections
+    update: BoundedUpdate
+    labels: torch.Tensor
+    pillar_stats: torch.Tensor
+
+
+class _StepResult(NamedTuple):
+    """What one run of the step returns: the step's outputs and, with an NMS, the sweep-frame
+    candidates and the NMS update."""
+
+    step: SectorStepOutput
+    candidates: Optional[Detections]
+    update: Optional[BoundedUpdate]
+
+
 class StaticSector:
     """:class:`SectorStep` of ``network`` over fixed buffers for sectors of at most
     ``max_points`` points on ``device`` (module docstring); ``graphs`` (default: on CUDA)
-    captures the step in CUDA graphs."""
+    captures the step in CUDA graphs; ``nms`` puts the rotations and the NMS update into the
+    step."""
 
     def __init__(self, network, max_points: int, device: torch.device,
-                 graphs: Optional[bool] = None):
+                 graphs: Optional[bool] = None, nms: Optional[BoundedStatefulNMS] = None):
         if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
             raise ValueError(f"max_points must be a positive integer, got {max_points!r}")
         self.step = SectorStep(network).eval()
@@ -79,9 +112,17 @@ class StaticSector:
         self._row_scale = (torch.cat([torch.full((h,), h, **on) for h in heights]) if heights
                            else None)
         self._row_splits = heights
-        self._graphs: Dict[Tuple[int, bool], torch.cuda.CUDAGraph] = {}
-        self._outputs: Dict[Tuple[int, bool], SectorStepOutput] = {}
+        self._graphs: Dict[Tuple[int, bool, int], torch.cuda.CUDAGraph] = {}
+        self._outputs: Dict[Tuple[int, bool, int], _StepResult] = {}
         self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
+        self.nms = nms
+        # Per sector: cos, sin of the rotation into its canonical frame, then of the way back,
+        # and that angle, in float64 (cast to the points' and the boxes' dtypes in the step).
+        angles = [sector_angle(s, self.num_sectors) for s in range(self.num_sectors)]
+        self._rotations = torch.tensor(
+            [[math.cos(-a), math.sin(-a), math.cos(a), math.sin(a), a] for a in angles],
+            dtype=torch.float64, **on)
+        self.cap = torch.zeros((), dtype=torch.long, **on)  # the NMS update's cap
         # pinned staging of CPU points (two buffers, each with the event of its last copy)
         pinned_upload = self.device.type == "cuda"
         self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
@@ -137,15 +178,36 @@ class StaticSector:
     def __call__(self, points: torch.Tensor) -> StaticSectorOutput:
         """Runs sector ``self.sector`` on its canonical-frame ``points [N, 5]``
         (N <= max_points)."""
-        count = self._checked_count(points)
-        self.points[:count].copy_(points)
-        self.points[count:].fill_(float("nan"))
-        self.sector_index.fill_(self.sector)
-        out = self._run(self.parity)
+        if self.nms is not None:
+            raise RuntimeError("a StaticSector with an NMS runs whole sectors: run_with_nms()")
+        count = self._stage(points)
+        out = self._run(self.parity).step
         candidates = Detections(out.boxes.clone(), out.velocities.clone(), out.scores.clone(),
                                 out.labels.clone())
         return StaticSectorOutput(candidates, out.point_labels[:count].clone(),
                                   out.pillar_stats.clone())
+
+    def run_with_nms(self, points: torch.Tensor) -> StaticSectorUpdate:
+        """Runs sector ``self.sector`` on its ``points [N, 5]`` in the sweep's lidar frame
+        (N <= max_points), NMS update included; the NMS's current buffer set is then the one
+        the step wrote."""
+        if self.nms is None:
+            raise RuntimeError("run_with_nms() needs a StaticSector built with an nms")
+        self.cap.copy_(self.nms.caps[self.nms.next_update()])
+        count = self._stage(points)
+        result = self._run(self.parity)
+        self.nms.advance()
+        return StaticSectorUpdate(result.candidates, result.update,
+                                  result.step.point_labels[:count].clone(),
+                                  result.step.pillar_stats.clone())
+
+    def _stage(self, points: torch.Tensor) -> int:
+        """Writes ``points`` and the sector index into the step's input buffers; their count."""
+        count = self._checked_count(points)
+        self.points[:count].copy_(points)
+        self.points[count:].fill_(float("nan"))
+        self.sector_index.fill_(self.sector)
+        return count
 
     def upload(self, points: torch.Tensor) -> torch.Tensor:
         """``points [N, 5]`` on the device in the network's point dtype. From the CPU to a GPU
@@ -185,9 +247,14 @@ class StaticSector:
             released = self._released[self._slot] = torch.cuda.Event()
             released.record(torch.cuda.current_stream(self.device))
 
-    def _body(self, parity: int, first: bool) -> SectorStepOutput:
+    def _body(self, parity: int, first: bool, side: int) -> _StepResult:
+        points = self.points
+        if self.nms is not None:  # sweep frame -> the sector's canonical frame
+            rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
+            cos, sin = rotation[:2].to(points.dtype).unbind()
+            points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
-        out = SectorStepOutput.of(self.step(self.points, self.sector_index, self.ego_motion,
+        out = SectorStepOutput.of(self.step(points, self.sector_index, self.ego_motion,
                                             self.trailing_in, previous, first_sector=first))
         if self.mode != ContextMode.NONE:
             current = self.maps[1 - parity] if self.maps else []
@@ -199,25 +266,30 @@ class StaticSector:
                 self.trailing_out[layer].copy_(x[:, :, h - 1:])
                 if current:
                     current[layer].index_copy_(2, rows[layer], x)
-        return out
+        if self.nms is None:
+            return _StepResult(out, None, None)
+        cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()
+        candidates = Detections(out.boxes, out.velocities, out.scores,
+                                out.labels).rotated_by(cos, sin, angle)
+        update = self.nms.step_into(side, *candidates, self.cap)
+        return _StepResult(out, candidates, update)
 
-    def _run(self, parity: int) -> SectorStepOutput:
-        first = self.sector == 0
+    def _run(self, parity: int) -> _StepResult:
+        key = (parity, self.sector == 0, self.nms.side if self.nms is not None else 0)
         if not self.graphs:
             with torch.no_grad():
-                return self._body(parity, first)
-        key = (parity, first)
+                return self._body(*key)
         if key not in self._graphs:
             self._capture(key)
         self._graphs[key].replay()
         return self._outputs[key]
 
-    def _capture(self, key: Tuple[int, bool]) -> None:
-        """Captures the step of ``key`` = (parity, first sector) (warm-up on a side stream
-        first). The captured run writes the current sector's rows and trailing_out, which the
-        replay rewrites. The graphs share one pool: they never run at once, and every output a
-        caller keeps is copied right after its replay (``__call__``), before another graph can
-        reuse that memory."""
+    def _capture(self, key: Tuple[int, bool, int]) -> None:
+        """Captures the step of ``key`` = (parity, first sector, NMS buffer set) (warm-up on a
+        side stream first). The captured run writes the current sector's rows, trailing_out and
+        the NMS's other buffer set, which the replay rewrites. The graphs share one pool: they
+        never run at once, and every output a caller keeps is copied (or, in the runtime, queued
+        for a copy) right after its replay, before another graph can reuse that memory."""
         stream = torch.cuda.Stream(self.device)
         stream.wait_stream(torch.cuda.current_stream(self.device))
         with torch.no_grad(), torch.cuda.stream(stream):

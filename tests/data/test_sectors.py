@@ -1,10 +1,13 @@
 """Sector slicing: partition, canonical frame, inverse mapping, box assignment."""
+import math
 import os
 
 import numpy as np
 import pytest
+import torch
 
-from polarstream.data.sectors import (SECTOR_COUNTS, THETA_MIN, boxes_from_canonical, rotate_xy, sector_of,
+from polarstream.data.sectors import (SECTOR_COUNTS, THETA_MIN, boxes_from_canonical, rotate_xy,
+                                      rotate_xy_by, sector_of,
                                       sector_width, slice_boxes, slice_points, unslice)
 
 
@@ -83,3 +86,21 @@ def test_bad_input_is_refused():
         slice_points(np.zeros((3, 4), np.float32), 2)
     with pytest.raises(ValueError, match='exactly once'):
         unslice([np.zeros(2)], [np.array([0, 0])], 2)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_rotation_by_tensors_is_rotation_by_the_angle(rng, dtype):
+    """rotate_xy_by (a device table's cosine and sine) and Detections.rotated_by give the bits of
+    rotate_xy and Detections.rotated with the Python angle."""
+    from polarstream.models.postprocess import Detections
+    for angle in [0.0, math.pi, -math.pi / 3, *rng.uniform(-10, 10, 20)]:
+        angle = float(angle)
+        cos, sin, turn = (torch.tensor(v, dtype=torch.float64).to(dtype)
+                          for v in (math.cos(angle), math.sin(angle), angle))
+        xy = torch.from_numpy(rng.normal(scale=50, size=(200, 2))).to(dtype)
+        assert torch.equal(rotate_xy_by(xy, cos, sin), rotate_xy(xy, angle))
+        boxes = torch.from_numpy(rng.normal(scale=10, size=(40, 7))).to(dtype)
+        detections = Detections(boxes, torch.from_numpy(rng.normal(size=(40, 2))).to(dtype),
+                                torch.rand(40, dtype=dtype), torch.zeros(40, dtype=torch.long))
+        for got, want in zip(detections.rotated_by(cos, sin, turn), detections.rotated(angle)):
+            assert torch.equal(got, want)

@@ -269,12 +269,13 @@ def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_t
     parts = slice_points(clouds[1], 4)
     for runtime in (staged, static):
         runtime.process_sector(clouds[1][parts[0].indices], 0, np.eye(4))
-    update = static.detections.update
-    monkeypatch.setattr(static.detections, "update",
-                        lambda candidates: (_ for _ in ()).throw(RuntimeError("injected")))
+    # the last call of a sector: the step, its NMS update and the NMS's flip have all run
+    commit = static.static.commit
+    monkeypatch.setattr(static.static, "commit",
+                        lambda: (_ for _ in ()).throw(RuntimeError("injected")))
     with pytest.raises(RuntimeError, match="injected"):
         static.process_sector(clouds[1][parts[1].indices], 1, np.eye(4))
-    monkeypatch.setattr(static.detections, "update", update)
+    monkeypatch.setattr(static.static, "commit", commit)
     for runtime in (staged, static):  # sector 1 arrives again: its trailing rows are sector 0's
         for part in parts[1:]:
             runtime.process_sector(clouds[1][part.indices], part.sector, np.eye(4))
@@ -282,6 +283,19 @@ def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_t
     assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
     for g, w in zip(got.detections, want.detections):
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+
+
+def test_a_static_sector_runs_whole_sectors_with_its_nms_and_steps_without(rng, one_thread):
+    from polarstream.streaming.static_sector import StaticSector
+    network = inference_model(random_eval_model(small_config(4)), torch.float64)
+    deferred = StreamingRuntime(network, max_points=100)
+    assert deferred.static.nms is deferred.detections.nms
+    points = torch.zeros(10, 5, dtype=torch.float64)
+    with pytest.raises(RuntimeError, match="run_with_nms"):
+        deferred.static(points)
+    plain = StaticSector(network, 100, torch.device("cpu"))
+    with pytest.raises(RuntimeError, match="needs a StaticSector built with an nms"):
+        plain.run_with_nms(points)
 
 
 @requires_cuda
@@ -302,8 +316,9 @@ def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
         torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-4,
                                    atol=1e-4)
     step = static.static
-    # each parity's first sector and other sectors, in one shared pool
-    assert set(step._graphs) == {(0, True), (0, False), (1, True), (1, False)}
+    # per map parity: sector 0 (NMS buffer set 0), then sectors 1-3 alternating the NMS sets
+    assert set(step._graphs) == {(parity, first, side) for parity in (0, 1)
+                                 for first, side in ((True, 0), (False, 1), (False, 0))}
     step.begin_sector(0, torch.zeros(1, 3, dtype=torch.float64, device="cuda"))
     torch.cuda.synchronize()
     torch.cuda.set_sync_debug_mode("error")

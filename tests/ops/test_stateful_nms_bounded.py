@@ -116,6 +116,32 @@ def test_a_sweep_keeps_the_boxes_and_ids_of_stateful_nms(rng, device, mode):
             assert (bounded.state.ids[count:] == -1).all()
 
 
+def test_a_step_into_changes_nothing_until_advance(rng):
+    """step_into (what a CUDA graph of an update replays) reads one buffer set and writes the
+    other; the object itself changes only at advance, and the pair is update."""
+    def make():
+        return BoundedStatefulNMS(40, 5, 2, torch.float32, torch.device("cpu"), 0.2, 0.1, True,
+                                  "union", 20, 2)
+    stepped, updated = make(), make()
+    for sector in range(2):
+        boxes, scores, labels = sector_candidates(rng, sector, 30)
+        extra = torch.from_numpy(rng.normal(size=(30, 2))).float()
+        current = [t.clone() for t in stepped.state]
+        side, updates = stepped.side, stepped.num_updates
+        got = stepped.step_into(side, boxes, extra, scores, labels,
+                                stepped.caps[stepped.next_update()])
+        assert (stepped.side, stepped.num_updates) == (side, updates)
+        assert all(torch.equal(a, b) for a, b in zip(current, stepped.state))
+        again = stepped.step_into(side, boxes, extra, scores, labels, stepped.caps[updates])
+        assert all(torch.equal(a, b) for a, b in zip(got, again))  # a replay writes the same
+        stepped.advance()
+        want = updated.update(boxes, extra, scores, labels)
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
+        assert all(torch.equal(a, b) for a, b in zip(stepped.state, updated.state))
+    with pytest.raises(ValueError, match="more updates"):
+        stepped.advance()
+
+
 def test_the_extra_columns_follow_their_boxes(rng):
     bounded = BoundedStatefulNMS(40, 5, 3, torch.float64, torch.device("cpu"), 0.0, 0.1, False,
                                  "union", 20, 2)

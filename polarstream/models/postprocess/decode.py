@@ -4,7 +4,7 @@ from typing import List, NamedTuple, Optional
 
 import torch
 
-from polarstream.data.sectors import rotate_xy
+from polarstream.data.sectors import rotate_xy, rotate_xy_by
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.geometry import cell_centres
 from polarstream.models.heads.detection_maps import DetectionMaps
@@ -26,6 +26,18 @@ class Detections(NamedTuple):
         boxes[:, :2] = rotate_xy(self.boxes[:, :2], angle)
         boxes[:, 6] = torch.remainder(self.boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
         return Detections(boxes, rotate_xy(self.velocities, angle), self.scores, self.labels)
+
+    def rotated_by(self, cos: torch.Tensor, sin: torch.Tensor,
+                   angle: torch.Tensor) -> "Detections":
+        """:meth:`rotated` of float32 / float64 boxes with the angle, its cosine and sine as 0-dim
+        tensors of their dtype (from a device table: nothing is read back); the same bits as
+        ``rotated(angle)`` when they hold ``angle``, ``math.cos(angle)`` and
+        ``math.sin(angle)``."""
+        boxes = self.boxes.clone()
+        boxes[:, :2] = rotate_xy_by(self.boxes[:, :2], cos, sin)
+        boxes[:, 6] = torch.remainder(self.boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
+        return Detections(boxes, rotate_xy_by(self.velocities, cos, sin), self.scores,
+                          self.labels)
 
     def select(self, index: torch.Tensor) -> "Detections":
         return Detections(*(t.index_select(0, index) for t in self))
