@@ -63,7 +63,7 @@ def device_name(device):
 
 
 def print_table(rows, columns):
-    widths = [max(len(c), *(len(f"{r[c]}") for r in rows)) for c in columns]
+    widths = [max([len(c), *(len(f"{r[c]}") for r in rows)]) for c in columns]
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths)))
     for r in rows:
         print("  ".join(f"{r[c]}".rjust(w) for c, w in zip(columns, widths)))

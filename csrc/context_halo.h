@@ -29,41 +29,48 @@ struct ContextHalo {
   }
   PS_HOST_DEVICE int64_t size() const { return batch * channels * cells(); }
 
-  // Writes halo element e in [0, size()).
-  PS_HOST_DEVICE void write(int64_t e) const {
-    const int64_t n = cells();
-    int64_t b, c, k;
+  // Writes halo element e in [0, size()); the index arithmetic is done in index_t (int64_t, or
+  // uint32_t when size() and every dimension fit, which is much cheaper on a GPU).
+  template <typename index_t>
+  PS_HOST_DEVICE void write(index_t e) const {
+    const index_t n = static_cast<index_t>(cells()), channels_ = static_cast<index_t>(channels);
+    index_t b, c, k;
     if (channels_inner) {
-      c = e % channels;
-      const int64_t t = e / channels;
+      c = e % channels_;
+      const index_t t = e / channels_;
       k = t % n;
       b = t / n;
     } else {
       k = e % n;
-      const int64_t t = e / n;
-      c = t % channels;
-      b = t / channels;
+      const index_t t = e / n;
+      c = t % channels_;
+      b = t / channels_;
     }
-    const int64_t padded_width = width + 2 * pad_cols, edge = pad_rows * padded_width;
-    int64_t row, col, src = -1, src_row = 0;
+    const index_t p = static_cast<index_t>(pad_rows), q = static_cast<index_t>(pad_cols);
+    const index_t h = static_cast<index_t>(height), w = static_cast<index_t>(width);
+    const index_t padded_width = w + 2 * q, edge = p * padded_width;
+    index_t row, col, src_row = 0;
+    int src = -1;
     if (k < 2 * edge) {  // a row above (src 0) or below (src 1) the interior
       src = k >= edge ? 1 : 0;
-      const int64_t r = k - src * edge;
+      const index_t r = src ? k - edge : k;
       src_row = r / padded_width;
       col = r % padded_width;
-      row = src ? pad_rows + height + src_row : src_row;
+      row = src ? p + h + src_row : src_row;
     } else {  // a side column of an interior row
-      const int64_t r = k - 2 * edge;
-      row = pad_rows + r / (2 * pad_cols);
-      const int64_t j = r % (2 * pad_cols);
-      col = j < pad_cols ? j : width + j;
+      const index_t r = k - 2 * edge;
+      row = p + r / (2 * q);
+      const index_t j = r % (2 * q);
+      col = j < q ? j : w + j;
     }
     scalar_t value = scalar_t(0);
-    if (src >= 0 && rows[src] != nullptr && col >= pad_cols && col < pad_cols + width) {
-      value = rows[src][b * rb[src] + c * rc[src] + src_row * rh[src] +
-                        (col - pad_cols) * rw[src]];
+    if (src >= 0 && rows[src] != nullptr && col >= q && col < q + w) {
+      value = rows[src][static_cast<int64_t>(b) * rb[src] + static_cast<int64_t>(c) * rc[src] +
+                        static_cast<int64_t>(src_row) * rh[src] +
+                        static_cast<int64_t>(col - q) * rw[src]];
     }
-    out[b * sb + c * sc + row * sh + col * sw] = value;
+    out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
+        static_cast<int64_t>(row) * sh + static_cast<int64_t>(col) * sw] = value;
   }
 };
 

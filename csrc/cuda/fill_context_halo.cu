@@ -1,6 +1,7 @@
 // CUDA kernel of polarstream::fill_context_halo_: one thread per halo element of
 // csrc/context_halo.h (channels fastest for a channels_last buffer, so that neighbouring threads
-// write neighbouring addresses); the interior is not touched.
+// write neighbouring addresses), 32-bit index arithmetic where it fits; the interior is not
+// touched.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
@@ -11,9 +12,13 @@
 namespace polarstream {
 namespace {
 
-template <typename scalar_t>
-__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, int64_t size) {
-  PS_CUDA_LOOP(e, size) { halo.write(e); }
+template <typename scalar_t, typename index_t>
+__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, index_t size) {
+  const index_t stride = static_cast<index_t>(blockDim.x) * gridDim.x;
+  for (index_t e = static_cast<index_t>(blockIdx.x) * blockDim.x + threadIdx.x; e < size;
+       e += stride) {
+    halo.template write<index_t>(e);
+  }
 }
 
 void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Tensor>& trailing,
@@ -24,8 +29,18 @@ void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Te
     const ContextHalo<scalar_t> halo =
         context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols);
     const int64_t size = halo.size();
-    fill_context_halo_kernel<scalar_t>
-        <<<blocks_for(size), kThreads, 0, c10::cuda::getCurrentCUDAStream()>>>(halo, size);
+    const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+    // 32-bit index arithmetic when the element count and the padded sizes fit (a grid-stride
+    // index stays below size + the grid's threads, well under 2^32).
+    const bool small = size < (int64_t(1) << 31) && padded.size(2) < (int64_t(1) << 31) &&
+                       padded.size(3) < (int64_t(1) << 31);
+    if (small) {
+      fill_context_halo_kernel<scalar_t, uint32_t><<<blocks_for(size), kThreads, 0, stream>>>(
+          halo, static_cast<uint32_t>(size));
+    } else {
+      fill_context_halo_kernel<scalar_t, int64_t><<<blocks_for(size), kThreads, 0, stream>>>(
+          halo, size);
+    }
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
 }
