@@ -188,13 +188,19 @@ def assert_same_bits(a, b):
     assert torch.equal(a.contiguous().view(BITS[a.dtype]), b.contiguous().view(BITS[b.dtype]))
 
 
+# Random padding problems: shapes (with empty ones), pads, dtypes, which sources exist, the
+# layouts of the three tensors, a share of special values and the seed of the values.
+PADDING_CASES = dict(
+    shape=st.tuples(st.integers(0, 3), st.integers(0, 5), st.integers(0, 5), st.integers(0, 6)),
+    pads=st.tuples(st.integers(0, 3), st.integers(0, 3)), dtype=st.sampled_from(list(BITS)),
+    sources=st.tuples(st.booleans(), st.booleans()),
+    layouts=st.tuples(*[st.sampled_from(LAYOUTS)] * 3), special_fraction=st.sampled_from([0, 0.3]),
+    seed=st.integers(0, 2**32 - 1))
+
+
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=100, deadline=None, database=None)
-@given(shape=st.tuples(st.integers(0, 3), st.integers(0, 5), st.integers(0, 5), st.integers(0, 6)),
-       pads=st.tuples(st.integers(0, 3), st.integers(0, 3)), dtype=st.sampled_from(list(BITS)),
-       sources=st.tuples(st.booleans(), st.booleans()),
-       layouts=st.tuples(*[st.sampled_from(LAYOUTS)] * 3), special_fraction=st.sampled_from([0, 0.3]),
-       seed=st.integers(0, 2**32 - 1))
+@given(**PADDING_CASES)
 def test_any_shape_layout_and_values_match_reference_bit_for_bit(device, shape, pads, dtype,
                                                                    sources, layouts, special_fraction,
                                                                    seed):
@@ -295,11 +301,7 @@ def test_halo_fill_of_a_written_interior_is_context_pad(rng, device, dtype, chan
 
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=100, deadline=None, database=None)
-@given(shape=st.tuples(st.integers(0, 3), st.integers(0, 5), st.integers(0, 5), st.integers(0, 6)),
-       pads=st.tuples(st.integers(0, 3), st.integers(0, 3)), dtype=st.sampled_from(list(BITS)),
-       sources=st.tuples(st.booleans(), st.booleans()),
-       layouts=st.tuples(*[st.sampled_from(LAYOUTS)] * 3), special_fraction=st.sampled_from([0, 0.3]),
-       seed=st.integers(0, 2**32 - 1))
+@given(**PADDING_CASES)
 def test_halo_fill_in_any_layout_matches_reference_bit_for_bit(device, shape, pads, dtype, sources,
                                                                layouts, special_fraction, seed):
     """The native halo fill writes every edge element of a buffer of any strides (the sources
