@@ -19,16 +19,15 @@ into the sweep frame (cosine and sine from a device table indexed by the sector)
 NMS update into the other buffer set: :meth:`StaticSector.run_with_nms` is then the whole sector,
 points in, kept boxes and labels out.
 
-On CUDA the step is captured once per parity and per kind of sector (sector 0, which pads with
-the previous sweep's seam row, and every other sector) in CUDA graphs that share one memory pool,
-and replayed for every sector: no launch overhead and no host synchronisation inside the
-network. The same class runs on the CPU
-without graphs (same buffers), which is how CI tests it. Its boxes, ids and labels are those of
-the staged runtime; the floats agree up to rounding (the pillar net's matrix products see
-``max_points`` rows instead of the sector's N). It implements the
-interface of :class:`~polarstream.streaming.context.StreamContext` that the runtime uses
-(``reset``, ``begin_sector``, ``end_sweep``, ``nbytes``), with the same semantics for missing
-sectors and sweeps.
+On CUDA the step is captured once per map parity, kind of sector (sector 0, which pads with the
+previous sweep's seam row, and every other sector) and NMS buffer set, in CUDA graphs that share
+one memory pool, and replayed for every sector: no launch overhead and no host synchronisation
+inside the step. The same class runs on the CPU without graphs (same buffers), which is how CI
+tests it. Its boxes, ids and labels are those of the staged runtime; the floats agree up to
+rounding (the pillar net's matrix products see ``max_points`` rows instead of the sector's N). It
+implements the interface of :class:`~polarstream.streaming.context.StreamContext` that the
+runtime uses (``reset``, ``begin_sector``, ``end_sweep``, ``nbytes``), with the same semantics
+for missing sectors and sweeps.
 """
 
 import math
@@ -37,7 +36,6 @@ from typing import Dict, List, NamedTuple, Optional, Tuple
 import torch
 
 from polarstream.data.sectors import rotate_xy_by, sector_angle
-
 from polarstream.models.config import ContextMode
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
 from polarstream.models.postprocess import Detections
