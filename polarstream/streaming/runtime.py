@@ -113,8 +113,9 @@ class PendingSectorResult:
     """A :class:`SectorResult` of the static mode that is read only when one of its fields is
     asked for; ``sector`` is known at once. On a GPU its fixed-size tensors (candidates, the NMS
     update with its counts, the point labels) start copying to pinned host memory as soon as the
-    sector is queued, behind its kernels on the same stream, so the first access waits for one
-    event and then only slices on the host; nothing blocks before that."""
+    sector is queued, behind its kernels on the same stream, packed into one buffer per dtype
+    (two copies), so the first access waits for one event and then only slices on the host;
+    nothing blocks before that."""
 
     _FIELDS = ("added", "added_ids", "removed_ids", "labels", "timing")
 
@@ -123,8 +124,9 @@ class PendingSectorResult:
         self.sector = sector
         tensors = (*candidates, *update, labels)
         self._copied: Optional[torch.cuda.Event] = None
+        self._packed: Optional[HostPack] = None
         if labels.is_cuda:
-            tensors = tuple(_pinned_copy(t) for t in tensors)
+            self._packed = HostPack(tensors)
             self._copied = torch.cuda.Event()
             self._copied.record()
         self._pending = (len(candidates), tensors, timing)
@@ -136,6 +138,7 @@ class PendingSectorResult:
             num_candidates, tensors, timing = self._pending
             if self._copied is not None:
                 self._copied.synchronize()
+                tensors = self._packed.unpack()
             candidates = tensors[:num_candidates]
             added, added_ids, removed_ids, counts = tensors[num_candidates:-1]
             _, removed, num_added = counts.tolist()
@@ -144,7 +147,7 @@ class PendingSectorResult:
                 self.sector, Detections(*(t.cpu().index_select(0, index) for t in candidates)),
                 added_ids[:num_added].cpu(), removed_ids[:removed].cpu(), tensors[-1].cpu(),
                 timing())
-            self._pending = None
+            self._pending = self._packed = None
         return self._result
 
     def __getattr__(self, name: str):
@@ -153,10 +156,28 @@ class PendingSectorResult:
         raise AttributeError(name)
 
 
-def _pinned_copy(tensor: torch.Tensor) -> torch.Tensor:
-    """A pinned host copy of the GPU ``tensor``, queued on the current stream (not waited for)."""
-    host = torch.empty(tensor.shape, dtype=tensor.dtype, pin_memory=True)
-    return host.copy_(tensor, non_blocking=True)
+class HostPack:
+    """Device ``tensors`` queued for a copy to pinned host memory, packed into one buffer per
+    dtype (a ``cat`` and one non-blocking copy each, on the current stream; not waited for).
+    ``unpack()``, once the copy is done, gives host tensors with the shapes and order of
+    ``tensors``."""
+
+    def __init__(self, tensors):
+        self._layout = [(t.dtype, t.shape, t.numel()) for t in tensors]
+        self._host = {}
+        for dtype in dict.fromkeys(t.dtype for t in tensors):
+            packed = torch.cat([t.reshape(-1) for t in tensors if t.dtype == dtype])
+            host = torch.empty(packed.shape, dtype=dtype, pin_memory=packed.is_cuda)
+            self._host[dtype] = host.copy_(packed, non_blocking=True)
+
+    def unpack(self):
+        offsets = dict.fromkeys(self._host, 0)
+        out = []
+        for dtype, shape, numel in self._layout:
+            start = offsets[dtype]
+            out.append(self._host[dtype][start:start + numel].view(shape))
+            offsets[dtype] = start + numel
+        return tuple(out)
 
 
 def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from devices import DEVICES
 from model_fixtures import lidar_points
 from polarstream.data.sectors import slice_points
 from polarstream.models import ContextMode, PolarStreamModel, small_config
@@ -168,3 +169,20 @@ def test_two_hundred_sectors_keep_memory_flat(rng):
         runtime.end_sweep()
         sizes.append(runtime.state_nbytes())
     assert len(set(sizes[1:])) == 1, sizes
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_host_pack_gives_back_every_tensor_with_its_shape_and_dtype(rng, device):
+    """A pending result's tensors travel to the host as one buffer per dtype."""
+    from polarstream.streaming.runtime import HostPack
+    shapes = [(int(rng.integers(0, 5)), 7), (int(rng.integers(0, 5)),), (0, 2), (3,), ()]
+    tensors = []
+    for shape in shapes:
+        for dtype in (torch.float32, torch.int64, torch.float64):
+            tensors.append((torch.randn(shape) * 100).to(dtype).to(device))
+    back = HostPack(tensors)
+    if device == "cuda":
+        torch.cuda.synchronize()
+    for got, want in zip(back.unpack(), tensors, strict=True):
+        assert got.device.type == "cpu" and got.dtype == want.dtype and got.shape == want.shape
+        assert torch.equal(got, want.cpu())
