@@ -87,8 +87,11 @@ def main():
         write_json("sector_profile", torch.device(args.device), rows, summary)
 
 
-def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup):
-    """(rows, summary): the kernel rows and the sector's kernel time against its graph time."""
+def static_setup(device, network, num_points, num_sectors, precision):
+    """``(model, sectors, max_points)``: the inference form of the registry's ``network`` with
+    random weights (bidirectional context, det + seg) in ``precision``, one lidar-like cloud of
+    ``num_points`` cut into ``num_sectors`` ``(index, points)`` on ``device``, and the most
+    points of one sector."""
     torch.manual_seed(0)
     cloud = lidar_like_cloud(num_points, num_extra=2).numpy()
     cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
@@ -96,7 +99,13 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
     model = inference_model(PolarStreamModel(config).to(device).eval(), PRECISIONS[precision])
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
-    max_points = max(points.shape[0] for _, points in sectors)
+    return model, sectors, max(points.shape[0] for _, points in sectors)
+
+
+def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup):
+    """(rows, summary): the kernel rows and the sector's kernel time against its graph time."""
+    model, sectors, max_points = static_setup(device, network, num_points, num_sectors,
+                                              precision)
     eager = StreamingRuntime(model, max_points=max_points, graphs=False)
     stream(eager, sectors, warmup)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda"

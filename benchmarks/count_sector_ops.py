@@ -1,0 +1,96 @@
+"""Operators one sector of the static mode dispatches, by call site: how many launches a sector
+costs, measurable on any device (det + seg, bidirectional context, random weights of the
+registry's network).
+
+The sectors of one lidar-like cloud (``--points``, default 250k, cut into ``--sectors``) are
+streamed by ``StreamingRuntime(inference form, max_points=P, graphs=False)`` (the step run
+eagerly: the operators a graph replay launches, plus those outside it). After ``--warmup``
+sweeps, one sweep runs under a ``TorchDispatchMode`` that counts every ATen and polarstream
+operator except views, allocations and size queries (each counted one launches at least one
+kernel on a GPU), per sector and by the two innermost polarstream frames that called it. Usage::
+
+    python benchmarks/count_sector_ops.py --device cpu --sectors 32 --top 30 --json
+"""
+
+import argparse
+import collections
+import os
+import traceback
+
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from common import device_name, print_table, write_json
+from polarstream.models.inference import PRECISIONS
+from polarstream.models.registry import NETWORKS
+from polarstream.streaming import StreamingRuntime
+from profile_sector_step import static_setup, stream
+
+# Operators that launch nothing: views, allocations, metadata.
+NOT_LAUNCHES = {
+    "view", "_unsafe_view", "as_strided", "as_strided_", "slice", "select", "unsqueeze",
+    "squeeze", "expand", "reshape", "_reshape_alias", "transpose", "permute", "t", "alias",
+    "narrow", "split", "split_with_sizes", "unbind", "unfold", "detach", "lift_fresh", "empty",
+    "empty_strided", "empty_like", "new_empty", "new_empty_strided", "resize_", "resolve_conj",
+    "resolve_neg", "sym_size", "sym_stride", "sym_numel", "sym_storage_offset", "is_contiguous",
+    "_local_scalar_dense"}
+PACKAGE = os.sep + "polarstream" + os.sep
+
+
+class OperatorCounter(TorchDispatchMode):
+    """Counts the launching operators dispatched under it, by (operator, call site)."""
+
+    def __init__(self):
+        super().__init__()
+        self.counts = collections.Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.__name__.split(".")[0]
+        if name not in NOT_LAUNCHES:
+            frames = [f for f in traceback.extract_stack()[:-1] if PACKAGE in f.filename
+                      and os.sep + "benchmarks" + os.sep not in f.filename]
+            site = " < ".join(f"{f.filename.rsplit(PACKAGE, 1)[-1]}:{f.lineno}"
+                              for f in reversed(frames[-2:]))
+            self.counts[(f"{func.namespace}::{name}", site)] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def count_sector_ops(device, network, num_points, num_sectors, precision, warmup):
+    """(rows, summary): operators per sector by call site, most frequent first."""
+    model, sectors, max_points = static_setup(device, network, num_points, num_sectors,
+                                              precision)
+    runtime = StreamingRuntime(model, max_points=max_points, graphs=False)
+    stream(runtime, sectors, warmup)
+    counter = OperatorCounter()
+    with counter:
+        stream(runtime, sectors, 1)
+    rows = [{"operator": op, "site": site, "calls_per_sector": round(n / num_sectors, 2)}
+            for (op, site), n in counter.counts.most_common()]
+    summary = {"device": device_name(device), "network": network, "points": num_points,
+               "sectors": num_sectors, "precision": precision, "weights": "random",
+               "operators_per_sector": round(sum(counter.counts.values()) / num_sectors, 2)}
+    return rows, summary
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
+    parser.add_argument("--points", type=int, default=250_000)
+    parser.add_argument("--sectors", type=int, default=32)
+    parser.add_argument("--precision", default="fp32", choices=tuple(PRECISIONS))
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
+    parser.add_argument("--json", action="store_true",
+                        help="write benchmarks/results/sector_ops_<device>.json")
+    args = parser.parse_args()
+    rows, summary = count_sector_ops(torch.device(args.device), args.network, args.points,
+                                     args.sectors, args.precision, args.warmup)
+    print_table(rows[:args.top], ["calls_per_sector", "operator", "site"])
+    print(", ".join(f"{k}: {v}" for k, v in summary.items()))
+    if args.json:
+        write_json("sector_ops", torch.device(args.device), rows, summary)
+
+
+if __name__ == "__main__":
+    main()
