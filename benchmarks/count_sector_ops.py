@@ -21,10 +21,8 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from common import device_name, print_table, write_json
-from polarstream.models.inference import PRECISIONS
-from polarstream.models.registry import NETWORKS
 from polarstream.streaming import StreamingRuntime
-from profile_sector_step import static_setup, stream
+from profile_sector_step import add_setup_arguments, static_setup, stream
 
 # Operators that launch nothing: views, allocations, metadata.
 NOT_LAUNCHES = {
@@ -74,15 +72,8 @@ def count_sector_ops(device, network, num_points, num_sectors, precision, warmup
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
-    parser.add_argument("--points", type=int, default=250_000)
-    parser.add_argument("--sectors", type=int, default=32)
-    parser.add_argument("--precision", default="fp32", choices=tuple(PRECISIONS))
+    add_setup_arguments(parser, precision="fp32", result="sector_ops")
     parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
-    parser.add_argument("--json", action="store_true",
-                        help="write benchmarks/results/sector_ops_<device>.json")
     args = parser.parse_args()
     rows, summary = count_sector_ops(torch.device(args.device), args.network, args.points,
                                      args.sectors, args.precision, args.warmup)

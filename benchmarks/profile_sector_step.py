@@ -67,16 +67,9 @@ def kernel_rows(prof, device, num_sectors_run):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
-    parser.add_argument("--points", type=int, default=250_000)
-    parser.add_argument("--sectors", type=int, default=32)
-    parser.add_argument("--precision", default="bf16", choices=tuple(PRECISIONS))
+    add_setup_arguments(parser, precision="bf16", result="sector_profile")
     parser.add_argument("--sweeps", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=2)
-    parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
-    parser.add_argument("--json", action="store_true",
-                        help="write benchmarks/results/sector_profile_<device>.json")
     args = parser.parse_args()
     rows, summary = profile_sectors(torch.device(args.device), args.network, args.points,
                                     args.sectors, args.precision, args.sweeps, args.warmup)
@@ -85,6 +78,20 @@ def main():
     print(", ".join(f"{k}: {v}" for k, v in summary.items()))
     if args.json:
         write_json("sector_profile", torch.device(args.device), rows, summary)
+
+
+def add_setup_arguments(parser, precision: str, result: str) -> None:
+    """The arguments of :func:`static_setup` (--device, --network, --points, --sectors,
+    --precision with default ``precision``), --top and --json (which writes
+    benchmarks/results/<result>_<device>.json)."""
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
+    parser.add_argument("--points", type=int, default=250_000)
+    parser.add_argument("--sectors", type=int, default=32)
+    parser.add_argument("--precision", default=precision, choices=tuple(PRECISIONS))
+    parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
+    parser.add_argument("--json", action="store_true",
+                        help=f"write benchmarks/results/{result}_<device>.json")
 
 
 def static_setup(device, network, num_points, num_sectors, precision):
