@@ -50,14 +50,13 @@ def rotate_xy(xy: ArrayOrTensor, angle: float) -> ArrayOrTensor:
     if isinstance(xy, np.ndarray):
         c, s = np.cos(angle), np.sin(angle)
         return np.stack([c * x - s * y, s * x + c * y], axis=-1).astype(xy.dtype)
-    c, s = math.cos(angle), math.sin(angle)
-    return torch.stack((c * x - s * y, s * x + c * y), dim=-1)
+    return rotate_xy_by(xy, math.cos(angle), math.sin(angle))
 
 
-def rotate_xy_by(xy: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
-    """:func:`rotate_xy` of a float32 / float64 tensor with the angle's cosine and sine given as
-    0-dim tensors of its dtype (e.g. from a device table: nothing is read back); bit for bit
-    ``rotate_xy(xy, angle)`` when they hold ``math.cos(angle)`` and ``math.sin(angle)``."""
+def rotate_xy_by(xy: torch.Tensor, cos, sin) -> torch.Tensor:
+    """:func:`rotate_xy` of a tensor by the angle's cosine and sine: Python floats, or, for a
+    float32 / float64 tensor, 0-dim tensors of its dtype (e.g. from a device table: nothing is
+    read back), which give the same bits as the floats they hold."""
     x, y = xy[..., 0], xy[..., 1]
     return torch.stack((cos * x - sin * y, sin * x + cos * y), dim=-1)
 

@@ -84,8 +84,7 @@ class StepPadding:
         self.previous = previous
         self.first_sector = first_sector
         self.conv_inputs: List[torch.Tensor] = []
-        self._step_rows: Optional[Tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = None
-        self._leading_rows: Dict[int, torch.Tensor] = {}  # per conv height h: (sector + 1) * h
+        self._cached: Dict[object, torch.Tensor] = {}  # per step: small index tensors
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         self.conv_inputs.append(x)
@@ -101,26 +100,29 @@ class StepPadding:
             return ops.fill_context_halo_(padded)
         return ops.fill_context_halo_(padded, *self._edges(layer, x))
 
-    def _rows(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(sector + 1 [1], seam row -1 [1], sector == 0 [])``, computed once per step."""
-        if self._step_rows is None:
-            self._step_rows = ((self.sector + 1).reshape(1),
-                               torch.full((1,), -1, dtype=torch.long, device=self.sector.device),
-                               self.sector == 0)
-        return self._step_rows
+    def _once(self, key, make) -> torch.Tensor:
+        """``make()``, computed on the first call of the step for ``key`` and reused."""
+        if key not in self._cached:
+            self._cached[key] = make()
+        return self._cached[key]
 
     def _edges(self, layer: int, x: torch.Tensor):
         trailing, leading = self.trailing[layer], None
         if self.mode == ContextMode.BIDIRECTIONAL:
             grid, previous = self.layer_grids[layer], self.previous[layer]
-            next_sector, seam_row, is_first = self._rows()
             h = x.shape[2]
-            if h not in self._leading_rows:
-                self._leading_rows[h] = next_sector * h
-            leading = ops.warped_rows(previous, self._leading_rows[h], self.ego, grid).to(x.dtype)
+            next_sector = self._once("next", lambda: (self.sector + 1).reshape(1))
+            rows = self._once(("leading", h), lambda: next_sector * h)
+            leading = ops.warped_rows(previous, rows, self.ego, grid).to(x.dtype)
             if self.first_sector is not False:
+                seam_row = self._once("seam", lambda: torch.full(
+                    (1,), -1, dtype=torch.long, device=self.sector.device))
                 seam = ops.warped_rows(previous, seam_row, self.ego, grid).to(x.dtype)
-                trailing = seam if self.first_sector else torch.where(is_first, seam, trailing)
+                if self.first_sector:
+                    trailing = seam
+                else:
+                    is_first = self._once("is_first", lambda: self.sector == 0)
+                    trailing = torch.where(is_first, seam, trailing)
         return trailing, leading
 
 
@@ -129,8 +131,8 @@ class SectorStep(nn.Module):
     streaming state as tensors (module docstring).
 
     ``forward(points [N, 5] canonical frame, sector [] int64, ego [1, 3] float64, trailing,
-    previous, first_sector=None)`` returns the fields of :class:`SectorStepOutput` as one flat tuple (what
-    ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them).
+    previous, first_sector=None)`` returns the fields of :class:`SectorStepOutput` as one flat
+    tuple (what ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them).
     ``first_sector`` (``sector == 0`` known to the caller) skips the previous sweep's seam row
     in every other sector; None, the exported form, selects it on the device.
     ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's full-sweep input, for the caller

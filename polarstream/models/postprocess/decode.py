@@ -1,10 +1,11 @@
 """Head maps -> scored candidate boxes in the canonical sector frame, then the sweep frame."""
 
+import math
 from typing import List, NamedTuple, Optional
 
 import torch
 
-from polarstream.data.sectors import rotate_xy, rotate_xy_by
+from polarstream.data.sectors import rotate_xy_by
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.geometry import cell_centres
 from polarstream.models.heads.detection_maps import DetectionMaps
@@ -22,17 +23,12 @@ class Detections(NamedTuple):
 
     def rotated(self, angle: float) -> "Detections":
         """The same boxes in a frame rotated by ``-angle`` (boxes turn by ``+angle``)."""
-        boxes = self.boxes.clone()
-        boxes[:, :2] = rotate_xy(self.boxes[:, :2], angle)
-        boxes[:, 6] = torch.remainder(self.boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
-        return Detections(boxes, rotate_xy(self.velocities, angle), self.scores, self.labels)
+        return self.rotated_by(math.cos(angle), math.sin(angle), angle)
 
-    def rotated_by(self, cos: torch.Tensor, sin: torch.Tensor,
-                   angle: torch.Tensor) -> "Detections":
-        """:meth:`rotated` of float32 / float64 boxes with the angle, its cosine and sine as 0-dim
-        tensors of their dtype (from a device table: nothing is read back); the same bits as
-        ``rotated(angle)`` when they hold ``angle``, ``math.cos(angle)`` and
-        ``math.sin(angle)``."""
+    def rotated_by(self, cos, sin, angle) -> "Detections":
+        """:meth:`rotated` with the angle, its cosine and sine given: Python floats, or, for
+        float32 / float64 boxes, 0-dim tensors of their dtype (from a device table: nothing is
+        read back), which give the same bits as the floats they hold."""
         boxes = self.boxes.clone()
         boxes[:, :2] = rotate_xy_by(self.boxes[:, :2], cos, sin)
         boxes[:, 6] = torch.remainder(self.boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
