@@ -22,11 +22,21 @@ def rigid_inverse(matrix: np.ndarray) -> np.ndarray:
 def is_rigid_pose(pose: np.ndarray, tolerance: float = 1e-4) -> bool:
     """True for a finite 4x4 pose ``[[R, t], [0, 1]]`` with ``R`` orthonormal (within
     ``tolerance``): the poses the streaming runtime and the point-file readers accept."""
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
         return False
     rotation = pose[:3, :3]
-    return (np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0), atol=tolerance)
-            and np.allclose(rotation.T @ rotation, np.eye(3), atol=tolerance))
+    return bool(close_to(pose[3], _LAST_ROW, tolerance)
+                and close_to(rotation.T @ rotation, _IDENTITY, tolerance))
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_IDENTITY = np.eye(3)
+
+
+def close_to(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
+    """``np.allclose(a, b, atol=atol)`` (rtol 1e-5, NaN never close) for same-shape float
+    arrays, without its overhead (a per-sector check of the streaming runtime)."""
+    return bool((np.abs(a - b) <= atol + 1e-5 * np.abs(b)).all())
 
 
 def global_boxes_to_lidar(translation, wlh, rotation, velocity, global_from_lidar):

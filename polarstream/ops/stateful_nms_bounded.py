@@ -139,8 +139,9 @@ class BoundedStatefulNMS:
         self.iou_threshold = float(iou_threshold)
         on = dict(device=device)
         per_sector = capacity if max_boxes_per_sector is None else max_boxes_per_sector
-        self.caps = torch.tensor([min(per_sector * (i + 1), capacity) for i in range(num_sectors)],
-                                 dtype=torch.long, **on)
+        # the cap of update i, on the host and on the device
+        self.cap_values = [min(per_sector * (i + 1), capacity) for i in range(num_sectors)]
+        self.caps = torch.tensor(self.cap_values, dtype=torch.long, **on)
         first = BoundedNMSState(torch.zeros(capacity, box_dim, dtype=dtype, **on),
                                 torch.zeros(capacity, extra_dim, dtype=dtype, **on),
                                 torch.zeros(capacity, dtype=dtype, **on),

@@ -62,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the runtime's static mode: each sector runs as one step over fixed "
                              "buffers for at most P points (replayed from CUDA graphs on a GPU, "
                              "nothing read back per sector); P must cover the largest sector. "
+                             "It runs the inference form: in --precision, float32 without it. "
                              "Default: the staged runtime. Not for the baselines with a memory")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--device", choices=("cuda", "cpu"))
@@ -109,8 +110,9 @@ def streaming_model(args: argparse.Namespace):
     sectors = args.sectors or model.config.num_sectors
     context = ContextMode(args.context or model.config.context)
     model = with_streaming(model, sectors, context).to(args.device).eval()
-    if args.precision is not None:
-        model = inference_model(model, PRECISIONS[args.precision],
+    if args.precision is not None or args.max_points is not None:
+        # the static mode runs the inference form (its bounded pillar index, no read-back)
+        model = inference_model(model, PRECISIONS[args.precision or "fp32"],
                                 channels_last=args.device == "cuda")
     return model, stream_nsweeps(args.nsweeps, model.config, options)
 

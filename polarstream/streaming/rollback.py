@@ -3,7 +3,8 @@
 The state objects of a stream (context padding, a baseline's memory, the sweep's stateful NMS and
 the runtime itself) replace their tensors rather than write into them, except the full-sweep
 buffers of the context and the memory, whose rows a sector overwrites. Restoring the attributes
-(with copies of their lists and dicts) therefore returns every object to where it was; the rows
+(with copies of their lists, dicts and plain tuples: the state keeps its sequences in these
+types, never in subclasses of them) therefore returns every object to where it was; the rows
 a failed sector may have written belong to a sector that, after the restore, never arrived, and
 are zeroed like any missing sector's before they are read.
 """
@@ -11,14 +12,20 @@ are zeroed like any missing sector's before they are read.
 from typing import Any, List, Tuple
 
 
+_PLAIN_CONTAINERS = frozenset((list, dict, tuple))
+
+
 def _copied(value: Any) -> Any:
-    """``value`` with its lists, tuples and dicts copied (recursively); tensors are shared."""
-    if isinstance(value, list):
-        return [_copied(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _copied(v) for k, v in value.items()}
-    if isinstance(value, tuple) and not hasattr(value, "_fields"):
-        return tuple(_copied(v) for v in value)
+    """``value`` with its lists, dicts and plain tuples copied (recursively); everything else
+    (tensors, named tuples, other objects) is shared. Runs on every sector, so it tests exact
+    types and does not visit the elements that are no container."""
+    kind = type(value)
+    if kind is list:
+        return [_copied(v) if type(v) in _PLAIN_CONTAINERS else v for v in value]
+    if kind is dict:
+        return {k: _copied(v) if type(v) in _PLAIN_CONTAINERS else v for k, v in value.items()}
+    if kind is tuple:
+        return tuple(_copied(v) if type(v) in _PLAIN_CONTAINERS else v for v in value)
     return value
 
 

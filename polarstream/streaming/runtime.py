@@ -37,7 +37,7 @@ from typing import Callable, List, NamedTuple, Optional, Tuple
 import numpy as np
 import torch
 
-from polarstream.data.frames import is_rigid_pose
+from polarstream.data.frames import close_to, is_rigid_pose
 from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import ContextMode, NMSMode, PanopticFusion, PolarStreamModel
 from polarstream.models.registry import memory_state
@@ -93,8 +93,9 @@ class SweepResult(NamedTuple):
 
 
 class _SectorPoints(NamedTuple):
-    """A sector's key-frame points: rows, labels, x and y, panoptic ids (stateful fusion); with
-    ``keyframe`` (deferred results) labels and xy are those of all its points, on the device."""
+    """A sector's key-frame points: rows, labels, x and y, panoptic ids (stateful fusion). With
+    deferred results the labels are on the device and, with a ``keyframe`` mask, labels and xy
+    are those of all the sector's points (None: every point is a key-frame point)."""
 
     indices: torch.Tensor
     labels: torch.Tensor
@@ -103,7 +104,8 @@ class _SectorPoints(NamedTuple):
     keyframe: Optional[torch.Tensor] = None
 
     def keyframe_labels(self) -> torch.Tensor:
-        return self.labels if self.keyframe is None else self.labels.cpu()[self.keyframe]
+        labels = self.labels.cpu()  # deferred results: from the device (else the same tensor)
+        return labels if self.keyframe is None else labels[self.keyframe]
 
     def keyframe_xy(self) -> torch.Tensor:
         return self.xy if self.keyframe is None else self.xy[self.keyframe.to(self.xy.device)]
@@ -128,7 +130,7 @@ class PendingSectorResult:
         if labels.is_cuda:
             self._packed = HostPack(tensors)
             self._copied = torch.cuda.Event()
-            self._copied.record()
+            self._copied.record(torch.cuda.current_stream(labels.device))
         self._pending = (len(candidates), tensors, timing)
         self._result: Optional[SectorResult] = None
 
@@ -278,10 +280,13 @@ class StreamingRuntime:
         if points.dim() != 2 or points.shape[1] != 5:
             raise ValueError(f"points must be [N, 5] (x, y, z, intensity, time_lag), got "
                              f"{tuple(points.shape)}")
+        if self.pose is not None and pose.shape == (4, 4) and (
+                pose.tobytes() == self.pose.tobytes() or close_to(pose, self.pose, 1e-6)):
+            return sector  # the sweep's pose, checked at its first sector
         if not is_rigid_pose(pose):
             raise ValueError("ego_pose must be a finite 4x4 world_from_lidar rigid transform "
                              "(orthonormal rotation, last row 0 0 0 1)")
-        if self.pose is not None and not np.allclose(pose, self.pose, atol=1e-6):
+        if self.pose is not None:
             raise ValueError("all sectors of a sweep must share the sweep's ego pose (the frame "
                              "of its points)")
         return sector
@@ -317,9 +322,9 @@ class StreamingRuntime:
         n = points.shape[0]
         indices = (torch.arange(self.next_index, self.next_index + n) if indices is None
                    else torch.as_tensor(indices, dtype=torch.long).reshape(-1))
-        keyframe = (torch.ones(n, dtype=torch.bool) if keyframe is None
+        keyframe = (None if keyframe is None
                     else torch.as_tensor(keyframe, dtype=torch.bool).reshape(-1))
-        if indices.shape[0] != n or keyframe.shape[0] != n:
+        if indices.shape[0] != n or (keyframe is not None and keyframe.shape[0] != n):
             raise ValueError("indices and keyframe must have one entry per point")
         if self.pose is None:
             self.pose = pose
@@ -328,6 +333,8 @@ class StreamingRuntime:
         self.timer.start()
         if self.deferred:
             return self._run_deferred_sector(points, sector, indices, keyframe)
+        if keyframe is None:
+            keyframe = torch.ones(n, dtype=torch.bool)
         angle = sector_angle(sector, self.num_sectors)
         points = points.to(self.device, self.dtype)
         canonical = torch.cat((rotate_xy(points[:, :2], -angle), points[:, 2:]), 1)
@@ -368,10 +375,11 @@ class StreamingRuntime:
         self.timer.mark()
         self.context.begin_sector(sector, self.ego)
         candidates, update, labels, stats = self.static.run_with_nms(points)
-        for _ in range(3):
-            self.timer.mark()
+        self.timer.mark()
+        self.timer.skip(2)  # the heads and the postprocess ran inside the step
         timing = self.timer.finish_later()
-        self.sector_points.append(_SectorPoints(indices[keyframe], labels, points[:, :2].clone(),
+        kept = indices if keyframe is None else indices[keyframe]
+        self.sector_points.append(_SectorPoints(kept, labels, points[:, :2].clone(),
                                                 None, keyframe))
         self.sectors.append(sector)
         self.timings.append(timing)
@@ -408,7 +416,7 @@ class StreamingRuntime:
         self.context.begin_sector(sector, self.ego)
         out = self.static(canonical)
         self.timer.mark()
-        self.timer.mark()
+        self.timer.skip(1)  # the heads ran inside the step
         return out.candidates, out.labels, out.pillar_stats
 
     def _stateful_panoptic(self, xy: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

@@ -37,6 +37,7 @@ import torch
 
 from polarstream.data.sectors import rotate_xy_by, sector_angle
 from polarstream.models.config import ContextMode
+from polarstream.models.inference.model import InferencePolarStream
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
 from polarstream.models.postprocess import Detections
 from polarstream.ops import BoundedStatefulNMS, BoundedUpdate
@@ -87,6 +88,10 @@ class StaticSector:
         self.step = SectorStep(network).eval()
         self.device = torch.device(device)
         self.graphs = self.device.type == "cuda" if graphs is None else graphs
+        if self.graphs and not isinstance(network, InferencePolarStream):
+            raise ValueError("CUDA graphs need the network's inference form "
+                             "(polarstream.models.inference.inference_model): the trained "
+                             "form's pillar index reads its sizes back to the host")
         if self.graphs and self.device.type != "cuda":
             raise ValueError("CUDA graphs need a CUDA device")
         self.max_points = max_points
@@ -191,7 +196,7 @@ class StaticSector:
         the step wrote."""
         if self.nms is None:
             raise RuntimeError("run_with_nms() needs a StaticSector built with an nms")
-        self.cap.copy_(self.nms.caps[self.nms.next_update()])
+        self.cap.fill_(self.nms.cap_values[self.nms.next_update()])
         count = self._stage(points)
         result = self._run(self.parity)
         self.nms.advance()
@@ -277,9 +282,10 @@ class StaticSector:
         if not self.graphs:
             with torch.no_grad():
                 return self._body(*key)
-        if key not in self._graphs:
-            self._capture(key)
-        self._graphs[key].replay()
+        with torch.cuda.device(self.device):  # the graph's device, whichever is current
+            if key not in self._graphs:
+                self._capture(key)
+            self._graphs[key].replay()
         return self._outputs[key]
 
     def _capture(self, key: Tuple[int, bool, int]) -> None:

@@ -33,6 +33,7 @@ class StageTimer:
                  sweep_period_ms: float = SWEEP_PERIOD_MS):
         if not sweep_period_ms > 0:
             raise ValueError(f"sweep_period_ms must be > 0, got {sweep_period_ms}")
+        self.device = device
         self.cuda = device.type == "cuda"
         self.capture = sweep_period_ms / num_sectors
         self._marks: List = []
@@ -44,10 +45,15 @@ class StageTimer:
     def mark(self) -> None:
         if self.cuda:
             event = torch.cuda.Event(enable_timing=True)
-            event.record()
+            event.record(torch.cuda.current_stream(self.device))
             self._marks.append(event)
         else:
             self._marks.append(time.perf_counter())
+
+    def skip(self, stages: int) -> None:
+        """Marks ``stages`` stages that take no time (no event recorded: they end where the
+        last marked stage ended)."""
+        self._marks.extend([self._marks[-1]] * stages)
 
     def finish(self) -> SectorTiming:
         """The timing of the marked stages (waits for the device once)."""

@@ -256,6 +256,9 @@ def test_static_mode_refuses_a_sector_over_its_capacity_and_keeps_its_state(rng,
         StreamingRuntime(network, graphs=False)
     with pytest.raises(ValueError, match="CUDA graphs need a CUDA device"):
         StreamingRuntime(network, max_points=10, graphs=True)
+    trained_form = random_eval_model(config)  # its pillar index reads sizes back to the host
+    with pytest.raises(ValueError, match="CUDA graphs need the network's inference form"):
+        StreamingRuntime(trained_form, max_points=10, graphs=True)
 
 
 def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_thread,

@@ -149,3 +149,24 @@ def test_a_pose_that_is_not_a_rigid_transform_is_refused_at_once(rng, broken):
     with pytest.raises(ValueError, match="rigid"):
         runtime.process_sector(lidar_points(rng, 100), 0, matrix)
     assert runtime.sectors == [] and runtime.pose is None
+
+
+def test_later_sectors_of_a_sweep_must_bring_the_sweeps_pose(rng):
+    """The pose is checked in full at a sweep's first sector; a later sector's must equal it
+    (within 1e-6), and one that is not even rigid is named as such."""
+    matrix = pose(*rng.uniform(-5, 5, 2), float(rng.uniform(-3, 3)))
+    points = lidar_points(rng, 800)
+    parts = slice_points(points, 4)
+    runtime = _runtime(4)
+    runtime.process_sector(points[parts[0].indices], 0, matrix)
+    nearby = matrix + rng.uniform(-1, 1, (4, 4)) * 5e-7 * np.r_[np.ones(3), 0][:, None]
+    runtime.process_sector(points[parts[1].indices], 1, nearby)  # the same pose, rounded
+    moved = pose(*(matrix[:2, 3] + 0.5), 0.0)
+    with pytest.raises(ValueError, match="share the sweep's ego pose"):
+        runtime.process_sector(points[parts[2].indices], 2, moved)
+    for broken in (np.full((4, 4), np.nan), matrix * 2.0, matrix[:3]):
+        with pytest.raises(ValueError, match="rigid"):
+            runtime.process_sector(points[parts[2].indices], 2, broken)
+    assert runtime.sectors == [0, 1]
+    runtime.process_sector(points[parts[2].indices], 2, matrix.copy())
+    assert runtime.sectors == [0, 1, 2]

@@ -181,3 +181,25 @@ def test_stream_static_mode_refuses_a_sector_over_its_capacity(tiny_dataroot, ca
                  cache_dir, "--max-points", "10"])
     assert code == 2
     assert "more than max_points = 10" in capsys.readouterr().err
+
+
+def test_the_static_mode_streams_the_inference_form_also_without_precision(tmp_path):
+    """``--max-points`` needs the bounded pillar index of the inference form (the trained form's
+    reads its sizes back, which a CUDA graph cannot hold): float32 unless --precision says."""
+    import argparse
+
+    from polarstream.models.inference.model import InferencePolarStream
+    from polarstream.streaming.cli import add_arguments, streaming_model
+
+    checkpoint = str(tmp_path / "small_n2.pt")
+    save_checkpoint(checkpoint, PolarStreamModel(small_config(2, "trailing")))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    base = ["--dataroot", str(tmp_path), "--checkpoint", checkpoint, "--out", str(tmp_path / "o"),
+            "--device", "cpu"]
+    for extra, form, dtype in (([], PolarStreamModel, torch.float32),
+                               (["--max-points", "500"], InferencePolarStream, torch.float32),
+                               (["--max-points", "500", "--precision", "fp64"],
+                                InferencePolarStream, torch.float64)):
+        model, _ = streaming_model(parser.parse_args(base + extra))
+        assert type(model) is form and next(model.parameters()).dtype == dtype
