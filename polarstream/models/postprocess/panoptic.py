@@ -40,14 +40,15 @@ def panoptic_ids(xy: torch.Tensor, semantic: torch.Tensor, boxes: Detections,
     usable = boxes.scores > score_threshold
     centres, labels, ids = boxes.boxes[usable, :2], boxes.labels[usable], box_ids[usable]
     instance = torch.zeros_like(semantic)
-    if centres.shape[0] == 0:
-        return semantic * 1000
-    for start in range(0, xy.shape[0], CHUNK):
-        part = slice(start, start + CHUNK)
-        distance = torch.cdist(xy[part].to(centres.dtype), centres)
-        distance = distance.masked_fill(point_class[part].unsqueeze(1) != labels.unsqueeze(0),
-                                        float("inf"))
-        nearest, which = distance.min(dim=1)
-        instance[part] = torch.where(torch.isfinite(nearest), ids[which],
-                                     torch.zeros_like(which))
+    # Class by class: only the points of a class with boxes, against that class's boxes (in
+    # their order, so ties go to the same box as over all boxes with the others masked).
+    for label in labels.unique().tolist():  # one read-back per sweep
+        points = (point_class == label).nonzero().squeeze(1)
+        of_class = (labels == label).nonzero().squeeze(1)
+        class_centres, class_ids = centres[of_class], ids[of_class]
+        for start in range(0, points.shape[0], CHUNK):
+            part = points[start:start + CHUNK]
+            nearest, which = torch.cdist(xy[part].to(centres.dtype), class_centres).min(dim=1)
+            instance[part] = torch.where(torch.isfinite(nearest), class_ids[which],
+                                         torch.zeros_like(which))
     return semantic * 1000 + instance
