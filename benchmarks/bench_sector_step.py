@@ -11,7 +11,9 @@ trained weights are used, so the boxes are those of a random network):
 - ``plain-compiled``: the same with its backbone and detection head under ``torch.compile``.
 
 Per mode: the median and p99 of one sector's runtime (CUDA events on a GPU, from the points on the
-device to the boxes and labels), the median sweep (the sum of its sectors), the end-to-end latency
+device to the boxes and labels), the sector's wall time (the sweep's sectors fed back to back and
+one wait for the device at its end, divided by n: the period the mode sustains, host time
+included), the median sweep (the sum of its sectors), the end-to-end latency
 (the sector's capture time 50 / n ms plus its median runtime), the peak GPU memory and the speed-up
 over plain-fp32 in the same run; with the goals on an H100 beside the numbers. Usage::
 
@@ -21,6 +23,7 @@ over plain-fp32 in the same run; with the goals on an H100 beside the numbers. U
 import argparse
 import copy
 import statistics
+import time
 
 import numpy as np
 import torch
@@ -60,30 +63,44 @@ def streamer(mode: str, model: PolarStreamModel, max_points: int):
     return plain.process_sector, plain.end_sweep
 
 
-def run_mode(mode, model, sectors, sweeps, warmup, device):
-    """Per-sector runtimes (ms) of ``sweeps`` timed sweeps after ``warmup`` untimed ones, and
-    the peak GPU memory (bytes; None on the CPU)."""
-    max_points = max(points.shape[0] for _, points in sectors)
+def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+def run_mode(mode, model, sectors, sweeps, warmup, device):
+    """Per-sector runtimes (ms) of ``sweeps`` timed sweeps after ``warmup`` untimed ones, each
+    sweep's wall time (ms: its sectors fed back to back, then one wait for the device; the
+    results are read after), and the peak GPU memory (bytes; None on the CPU)."""
+    max_points = max(points.shape[0] for _, points in sectors)
+    _sync(device)
+    if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     process_sector, end_sweep = streamer(mode, model, max_points)
-    times = []
+    times, walls = [], []
     for sweep in range(warmup + sweeps):
-        timing = [process_sector(points, index, np.eye(4)).timing.runtime
-                  for index, points in sectors]
+        _sync(device)
+        started = time.perf_counter()
+        results = [process_sector(points, index, np.eye(4)) for index, points in sectors]
+        _sync(device)
+        wall = (time.perf_counter() - started) * 1e3
+        timing = [result.timing.runtime for result in results]
         end_sweep()
         if sweep >= warmup:
             times.append(timing)
+            walls.append(wall)
     peak = torch.cuda.max_memory_allocated(device) if device.type == "cuda" else None
-    return times, peak
+    return times, walls, peak
 
 
-def summary(times, num_sectors, peak):
-    """The row of one mode from its per-sweep lists of per-sector milliseconds."""
+def summary(times, walls, num_sectors, peak):
+    """The row of one mode from its per-sweep lists of per-sector milliseconds and its sweeps'
+    wall times: ``sector_wall_ms`` is the sector period the mode sustains (host time included,
+    which the device-timed runtime leaves out where the host is the slower side)."""
     flat = sorted(t for sweep in times for t in sweep)
     median = statistics.median(flat)
     return {"sector_median_ms": round(median, 4),
+            "sector_wall_ms": round(statistics.median(walls) / num_sectors, 4),
             "sector_p99_ms": round(flat[min(len(flat) - 1, int(0.99 * len(flat)))], 4),
             "sweep_ms": round(statistics.median(sum(sweep) for sweep in times), 4),
             "end_to_end_ms": round(SWEEP_PERIOD_MS / num_sectors + median, 4),
@@ -99,8 +116,9 @@ def bench(network, num_sectors, cloud, device, modes, sweeps, warmup):
                for s in slice_points(cloud, num_sectors)]
     rows = []
     for mode in modes:
-        times, peak = run_mode(mode, model, sectors, sweeps, warmup, device)
-        rows.append({"sectors": num_sectors, "mode": mode, **summary(times, num_sectors, peak)})
+        times, walls, peak = run_mode(mode, model, sectors, sweeps, warmup, device)
+        rows.append({"sectors": num_sectors, "mode": mode,
+                     **summary(times, walls, num_sectors, peak)})
         print(rows[-1], flush=True)  # as it comes, in case a time limit stops the run
     plain = next((r for r in rows if r["mode"] == "plain-fp32"), None)
     for row in rows:
@@ -134,7 +152,8 @@ def main():
     rows = []
     for n in args.sectors:
         rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup)
-    print_table(rows, ["sectors", "mode", "sector_median_ms", "sector_p99_ms", "sweep_ms",
+    print_table(rows, ["sectors", "mode", "sector_median_ms", "sector_p99_ms", "sector_wall_ms",
+                       "sweep_ms",
                        "end_to_end_ms", "peak_mib", "speedup_vs_plain", "goal_sector_ms",
                        "meets_goal"])
     full = next((r for r in rows if r["sectors"] == 1 and r["mode"] == "static-bf16"), None)

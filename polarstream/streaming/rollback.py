@@ -21,10 +21,16 @@ def _copied(value: Any) -> Any:
     types and does not visit the elements that are no container."""
     kind = type(value)
     if kind is list:
+        if _PLAIN_CONTAINERS.isdisjoint(map(type, value)):  # flat: one copy, no loop in Python
+            return list(value)
         return [_copied(v) if type(v) in _PLAIN_CONTAINERS else v for v in value]
     if kind is dict:
+        if _PLAIN_CONTAINERS.isdisjoint(map(type, value.values())):
+            return dict(value)
         return {k: _copied(v) if type(v) in _PLAIN_CONTAINERS else v for k, v in value.items()}
     if kind is tuple:
+        if _PLAIN_CONTAINERS.isdisjoint(map(type, value)):
+            return value  # a flat tuple cannot change
         return tuple(_copied(v) if type(v) in _PLAIN_CONTAINERS else v for v in value)
     return value
 

@@ -23,6 +23,8 @@ def test_every_mode_streams_and_is_reported_against_plain_pytorch(one_thread):
     assert [r["mode"] for r in rows] == list(modes)
     for row in rows:
         assert 0 < row["sector_median_ms"] <= row["sector_p99_ms"]
+        # every sweep's wall time holds its sectors' runtimes (and the host time around them)
+        assert row["sector_wall_ms"] * 4 >= row["sweep_ms"] - 1e-3
         assert row["sweep_ms"] > 0 and row["peak_mib"] is None
         assert np.isclose(row["end_to_end_ms"], 50 / 4 + row["sector_median_ms"])
         assert row["goal_sector_ms"] == 0.6 and row["meets_goal"] is None  # judged on a GPU

@@ -304,8 +304,10 @@ def test_a_static_sector_runs_whole_sectors_with_its_nms_and_steps_without(rng, 
 @requires_cuda
 def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
     config = small_config(4, ContextMode.BIDIRECTIONAL)
-    model = random_eval_model(config, torch.float32).cuda()
-    network = inference_model(model, torch.float32)
+    # float64: the staged and the graph-mode runs do the same arithmetic up to rounding, with
+    # no TF32 convolutions or matrix products that could swap two close scores
+    model = random_eval_model(config, torch.float64).cuda()
+    network = inference_model(model, torch.float64)
     staged = StreamingRuntime(network)
     static = StreamingRuntime(network, max_points=3000)
     assert static.static.graphs
@@ -316,8 +318,8 @@ def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
         got = runtime_sweep(static, cloud, set(range(4)), world_from_lidar)
         assert torch.equal(got.box_ids, want.box_ids)
         assert (got.labels == want.labels).float().mean() > 0.999
-        torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-4,
-                                   atol=1e-4)
+        torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-9,
+                                   atol=1e-9)
     step = static.static
     # per map parity: sector 0 (NMS buffer set 0), then sectors 1-3 alternating the NMS sets
     assert set(step._graphs) == {(parity, first, side) for parity in (0, 1)
