@@ -98,12 +98,23 @@ __global__ void rank_gather_kernel(Sources<scalar_t> src, int64_t* perm,
 }
 
 // Grid (column tiles, row tiles) of kMaskTile threads; blocks below the diagonal exit at once.
+// With valid_on_device (the bounded op: its valid entries, which rank first), a block whose rows
+// or columns all rank past them writes zero words without testing overlaps: the scan never
+// keeps such a row, and its columns start removed.
 template <typename acc_t>
 __global__ void mask_kernel(const geometry::Box<acc_t>* sorted, const int64_t* labels, int64_t n,
                             int64_t words, int64_t protect, const int64_t* protect_on_device,
-                            acc_t threshold, uint64_t* mask) {
+                            const int64_t* valid_on_device, acc_t threshold, uint64_t* mask) {
   const int64_t col_tile = blockIdx.x, row_tile = blockIdx.y;
   if (col_tile < row_tile) return;
+  if (valid_on_device != nullptr) {
+    const int64_t valid = min(*valid_on_device, n);
+    if (col_tile * kMaskTile >= valid) {  // so is row_tile * kMaskTile (row_tile <= col_tile)
+      const int64_t i = row_tile * kMaskTile + threadIdx.x;
+      if (i < n) mask[i * words + col_tile] = 0;
+      return;
+    }
+  }
   if (protect_on_device != nullptr) protect = *protect_on_device;
   __shared__ geometry::Box<acc_t> tile[kMaskTile];
   __shared__ int64_t tile_labels[kMaskTile];
@@ -186,8 +197,10 @@ __global__ void __launch_bounds__(kScanThreads)
   __shared__ int warp_sums[kScanWarps];
   int chunk_total = 0;
   const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
-  // Visiting positions from `valid` on are removed from the start (past n, or invalid entries).
+  // Visiting positions from `valid` on are removed from the start (past n, or invalid entries);
+  // only the tiles that hold valid ones are walked (the others keep nothing).
   const int64_t valid = bounds.num_valid ? min(*bounds.num_valid, n) : n;
+  const int64_t valid_words = (valid + kMaskTile - 1) / kMaskTile;
   if (bounds.cap) cap = min(cap, *bounds.cap);
   const int64_t valid_state = bounds.state_count ? min(*bounds.state_count, first) : first;
   for (int64_t w = tid; w < words; w += kScanThreads) {
@@ -205,8 +218,8 @@ __global__ void __launch_bounds__(kScanThreads)
   }
   __syncthreads();
 
-  for (int64_t c = 0; c < words; ++c) {
-    const int64_t pairs = (words - c - 1) * kMaskTile;  // (row of tile c, later tile) pairs
+  for (int64_t c = 0; c < valid_words; ++c) {
+    const int64_t pairs = (valid_words - c - 1) * kMaskTile;  // (row of tile c, later tile) pairs
     uint64_t ahead[kPrefetch];
 #pragma unroll
     for (int k = 0; k < kPrefetch; ++k) {
@@ -224,7 +237,7 @@ __global__ void __launch_bounds__(kScanThreads)
         candidates &= ~row_mask & ~(uint64_t(1) << j);
       }
       if (lane == 0) tile_keep = kept;
-      if (c + 1 < words) {
+      if (c + 1 < valid_words) {
         const int64_t row = (c + 1) * kMaskTile + lane;
         diag_lo = row < n ? mask[row * words + c + 1] : 0;
         diag_hi = row + 32 < n ? mask[(row + 32) * words + c + 1] : 0;
@@ -254,6 +267,8 @@ __global__ void __launch_bounds__(kScanThreads)
     }
     __syncthreads();
   }
+  for (int64_t w = valid_words + tid; w < words; w += kScanThreads) removed[w] = 0;  // none kept
+  __syncthreads();
 
   // Kept candidates in visiting order, the first `cap` of them.
   int64_t running = 0;
@@ -326,7 +341,8 @@ inline int64_t mask_words(int64_t n) {
 
 // Steps 1-2 over the (state, new) sets: the visiting order perm [n] and the suppression words
 // mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
-// (which fixed mode protects) and candidate_valid [K] the valid candidates; nullptr otherwise.
+// (which fixed mode protects), candidate_valid [K] the valid candidates and num_valid the count
+// of both (the mask is computed only where they are); nullptr otherwise.
 struct SortedMasks {
   at::Tensor perm, mask;
 };
@@ -336,7 +352,7 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
                                  const at::Tensor& boxes, const at::Tensor& scores,
                                  const c10::optional<at::Tensor>& labels, double iou_threshold,
                                  bool fixed, const int64_t* state_count,
-                                 const bool* candidate_valid,
+                                 const bool* candidate_valid, const int64_t* num_valid,
                                  cudaStream_t stream) {
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
@@ -368,7 +384,7 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
     const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));
     mask_kernel<acc_t><<<mask_grid, kMaskTile, 0, stream>>>(
         sorted_ptr, labels_ptr, n, words, fixed ? first : 0, fixed ? state_count : nullptr,
-        static_cast<acc_t>(iou_threshold), reinterpret_cast<uint64_t*>(out.mask.data_ptr<int64_t>()));
+        num_valid, static_cast<acc_t>(iou_threshold), reinterpret_cast<uint64_t*>(out.mask.data_ptr<int64_t>()));
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   return out;

@@ -40,7 +40,7 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
   const SortedMasks sorted =
       sort_and_mask(kept_boxes, kept_scores, kept_labels, boxes, scores, labels, iou_threshold,
                     fixed, state_count.data_ptr<int64_t>(), candidate_valid.data_ptr<bool>(),
-                    stream);
+                    num_valid.data_ptr<int64_t>(), stream);
   at::Tensor in_keep = at::empty({n}, boxes.options().dtype(at::kByte));
 
   const ScanOutputs scan_out{out.keep.data_ptr<int64_t>(), out.removed.data_ptr<int64_t>(),
