@@ -4,6 +4,9 @@ Candidates mimic a detection head's top-N: clusters of 10 jittered boxes around 
 one sector; the K kept boxes lie in the previous sector and overlap its boundary. Paths:
   ours_update  StatefulNMS.update (the op plus the state gathers)
   ours_op      the stateful_nms op alone
+  ours_bounded BoundedStatefulNMS.step_into, the static mode's update (fixed buffers of
+               --capacity rows holding the K kept boxes, nothing read back): its cost should
+               follow K and N, not the capacity
   torch        vectorised pure-PyTorch IoU (hull of corners-inside + edge crossings, on the
                device, pairs pre-filtered by circumscribed circles) + greedy scan of the boolean
                suppression matrix copied to the host once
@@ -14,7 +17,7 @@ Every path's kept set is checked against ours. Goals on an H100: ours_update <= 
 N = 1000, K = 500, and >= 10x faster than the best pure-PyTorch path.
 
 Usage: python benchmarks/bench_nms.py [--device cuda] [--candidates 1000 5000] [--kept 0 500]
-       [--classes 1 10] [--threshold 0.1] [--repeats 50]
+       [--classes 1 10] [--threshold 0.1] [--capacity 2656] [--repeats 50]
 """
 
 import argparse
@@ -26,7 +29,7 @@ import numpy as np
 import torch
 
 from common import device_name, measure, print_table, write_json
-from polarstream.ops import StatefulNMS, nms_bev, stateful_nms
+from polarstream.ops import BoundedStatefulNMS, StatefulNMS, nms_bev, stateful_nms
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 import box_reference  # noqa: E402
@@ -159,6 +162,34 @@ def union_paths(kept, new, threshold, per_class, cap):
             "authors": authors, "reference": reference}
 
 
+def bounded_path(kept, new, threshold, per_class, cap, capacity):
+    """(update, kept_of): the bounded update of the candidates against the kept boxes loaded into
+    its state (ids 0..K-1; it reads one buffer set and writes the other, so every call repeats
+    the same work), and the union positions it keeps (state id i, new candidate K + j)."""
+    (kb, ks, kl), (nb, ns, nl) = kept, new
+    k = kb.shape[0]
+    nms = BoundedStatefulNMS(max(capacity, k), kb.shape[1], 2, kb.dtype, kb.device, -1.0,
+                             threshold, per_class=per_class, mode="union",
+                             max_boxes_per_sector=None)
+    state = nms.state
+    state.boxes[:k], state.scores[:k], state.labels[:k] = kb, ks, kl
+    state.ids[:k] = torch.arange(k, device=kb.device)
+    state.count.fill_(k)
+    state.num_candidates.fill_(k)
+    extra = torch.zeros(nb.shape[0], 2, dtype=nb.dtype, device=nb.device)
+    cap = torch.tensor(cap, device=kb.device)
+
+    def update():
+        return nms.step_into(nms.side, nb, extra, ns, nl, cap)
+
+    def kept_of(result):
+        _, removed, added = result.counts.tolist()
+        gone = set(result.removed_ids[:removed].tolist())
+        return (set(range(k)) - gone) | {k + a for a in result.added[:added].tolist()}
+
+    return update, kept_of
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -166,6 +197,9 @@ def main():
     parser.add_argument("--kept", type=int, nargs="+", default=[0, 500])
     parser.add_argument("--classes", type=int, nargs="+", default=[1, 10])
     parser.add_argument("--threshold", type=float, default=0.1)
+    parser.add_argument("--capacity", type=int, default=83 * 32,
+                        help="rows of the bounded update's state buffers (default: the runtime's "
+                             "at n = 32)")
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
     device = torch.device(args.device)
@@ -191,11 +225,15 @@ def main():
                     repeats = max(3, args.repeats // 10) if slow else args.repeats
                     row[f"{name}_ms"] = round(measure(fn, device, warmup=2 if slow else 10,
                                                       repeats=repeats)[0], 4)
+                update, kept_of = bounded_path(kept, new, args.threshold, per_class, cap,
+                                               args.capacity)
+                assert kept_of(update()) == expected, "ours_bounded disagrees with ours"
+                row["ours_bounded_ms"] = round(measure(update, device, repeats=args.repeats)[0], 4)
                 row["torch/ours"] = round(row["torch_ms"] / row["ours_update_ms"], 1)
                 rows.append(row)
                 print(row, flush=True)
-    print(f"device: {device_name(device)}  threshold: {args.threshold}  union mode, cap 166 "
-          f"(times in ms, median)")
+    print(f"device: {device_name(device)}  threshold: {args.threshold}  union mode, cap 166, "
+          f"bounded capacity {args.capacity} (times in ms, median)")
     print_table(rows, list(rows[0].keys()))
     write_json("bench_nms", device, rows, {"args": vars(args)})
 
