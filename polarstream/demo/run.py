@@ -136,8 +136,11 @@ def recorded_evaluations(metadata: Dict, tokens: List[str], config,
     return found
 
 
-def format_scores(label: str, scores: Dict[str, float]) -> str:
-    return f'{label:34s}' + '  '.join(f'{k} {v:.4f}' for k, v in scores.items())
+def format_score_lines(rows: List[Tuple[str, Dict[str, float]]]) -> List[str]:
+    """One line per (label, scores), the scores aligned after the longest label."""
+    width = max(len(label) for label, _ in rows)
+    return [f'{label:{width}s}  ' + '  '.join(f'{k} {v:.4f}' for k, v in scores.items())
+            for label, scores in rows]
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -194,11 +197,11 @@ def run_demo(args: argparse.Namespace) -> int:
     print(format_summary(scores.metrics))
     print(sector_latency_table(scores.records, config.num_sectors))
     measured = headline_metrics(scores.metrics)
-    print(format_scores(f'this run ({len(indices)} key frames, {args.device}):', measured))
     comparable = recorded_evaluations(metadata, sample_tokens(dataset, indices), config, nsweeps)
-    for label, entry in comparable:
-        print(format_scores(f'{label} ({entry["samples"]} key frames, {entry["device"]}):',
-                            entry['scores']))
+    print('\n'.join(format_score_lines(
+        [(f'this run ({len(indices)} key frames, {args.device}):', measured)]
+        + [(f'{label} ({entry["samples"]} key frames, {entry["device"]}):', entry['scores'])
+           for label, entry in comparable])))
     seconds = time.perf_counter() - started
     summary = {'model': source, 'random_init': args.random_init, 'sectors': config.num_sectors,
                'context': config.context.value, 'device': args.device, 'nsweeps': nsweeps,

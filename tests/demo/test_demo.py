@@ -513,3 +513,13 @@ def test_the_demo_finds_the_recorded_scores_of_its_own_device_default():
                          ("recorded, whole split", metadata["evaluation"])]
     assert demo_run.recorded_evaluations(metadata, tokens[:3], config, 10) == [
         ("recorded, whole split", metadata["evaluation"])]
+
+
+def test_score_lines_align_after_the_longest_label(rng):
+    scores = {name: float(rng.random()) for name in ("mAP", "NDS", "mIoU", "PQ")}
+    labels = ["this run (6 key frames, cpu):", "recorded, same key frames (6 key frames, cpu):",
+              "recorded, whole split (80 key frames, cpu):"]
+    lines = demo_run.format_score_lines([(label, scores) for label in labels])
+    starts = {line.index("mAP ") for line in lines}
+    assert starts == {max(map(len, labels)) + 2}
+    assert all(f"mAP {scores['mAP']:.4f}" in line for line in lines)
