@@ -42,7 +42,8 @@ def panoptic_ids(xy: torch.Tensor, semantic: torch.Tensor, boxes: Detections,
     instance = torch.zeros_like(semantic)
     # Class by class: only the points of a class with boxes, against that class's boxes (in
     # their order, so ties go to the same box as over all boxes with the others masked).
-    for label in labels.unique().tolist():  # one read-back per sweep
+    # (On a GPU this reads back the classes present and each one's point and box indices.)
+    for label in labels.unique().tolist():
         points = (point_class == label).nonzero().squeeze(1)
         of_class = (labels == label).nonzero().squeeze(1)
         class_centres, class_ids = centres[of_class], ids[of_class]
