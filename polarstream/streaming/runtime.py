@@ -94,17 +94,19 @@ class SweepResult(NamedTuple):
 
 class _SectorPoints(NamedTuple):
     """A sector's key-frame points: rows, labels, x and y, panoptic ids (stateful fusion). With
-    deferred results the labels are on the device and, with a ``keyframe`` mask, labels and xy
-    are those of all the sector's points (None: every point is a key-frame point)."""
+    deferred results the labels come from the sector's ``pending`` result (its host copy) and,
+    with a ``keyframe`` mask, labels and xy are those of all the sector's points (None: every
+    point is a key-frame point)."""
 
     indices: torch.Tensor
-    labels: torch.Tensor
+    labels: Optional[torch.Tensor]
     xy: torch.Tensor
     panoptic: Optional[torch.Tensor]
     keyframe: Optional[torch.Tensor] = None
+    pending: Optional["PendingSectorResult"] = None
 
     def keyframe_labels(self) -> torch.Tensor:
-        labels = self.labels.cpu()  # deferred results: from the device (else the same tensor)
+        labels = self.labels if self.pending is None else self.pending.point_labels()
         return labels if self.keyframe is None else labels[self.keyframe]
 
     def keyframe_xy(self) -> torch.Tensor:
@@ -114,42 +116,63 @@ class _SectorPoints(NamedTuple):
 class PendingSectorResult:
     """A :class:`SectorResult` of the static mode that is read only when one of its fields is
     asked for; ``sector`` is known at once. On a GPU its fixed-size tensors (candidates, the NMS
-    update with its counts, the point labels) start copying to pinned host memory as soon as the
-    sector is queued, behind its kernels on the same stream, packed into one buffer per dtype
-    (two copies), so the first access waits for one event and then only slices on the host;
-    nothing blocks before that."""
+    update with its counts, the point labels, the pillar stats) start copying to pinned host
+    memory as soon as the sector is queued, behind its kernels on the same stream, packed into
+    one buffer per dtype (two copies), so the first access waits for one event and then only
+    slices on the host; nothing blocks before that. The runtime's ``end_sweep`` reads the labels
+    and stats from the same host copy (:meth:`point_labels`, :meth:`pillar_stats`)."""
 
     _FIELDS = ("added", "added_ids", "removed_ids", "labels", "timing")
 
     def __init__(self, sector: int, candidates: Detections, update, labels: torch.Tensor,
-                 timing: Callable[[], SectorTiming]):
+                 stats: torch.Tensor, timing: Callable[[], SectorTiming]):
         self.sector = sector
-        tensors = (*candidates, *update, labels)
+        self._tensors: Optional[tuple] = (*candidates, *update, labels, stats)
+        self._num_candidates = len(candidates)
+        self._timing = timing
         self._copied: Optional[torch.cuda.Event] = None
         self._packed: Optional[HostPack] = None
         if labels.is_cuda:
-            self._packed = HostPack(tensors)
+            self._packed = HostPack(self._tensors)
             self._copied = torch.cuda.Event()
             self._copied.record(torch.cuda.current_stream(labels.device))
-        self._pending = (len(candidates), tensors, timing)
+        self._host: Optional[tuple] = None
         self._result: Optional[SectorResult] = None
+
+    def _host_tensors(self) -> tuple:
+        """Every tensor of the sector on the host (waits for the copy once)."""
+        if self._host is None:
+            if self._copied is not None:
+                self._copied.synchronize()
+                self._host = self._packed.unpack()
+            else:  # the CPU's own tensors
+                self._host = self._tensors
+            self._tensors = self._packed = None
+        return self._host
+
+    def point_labels(self) -> torch.Tensor:
+        """``[N]`` int64 labels of the sector's points, on the host."""
+        return self._host_tensors()[-2]
+
+    def pillar_stats(self) -> torch.Tensor:
+        """``[4]`` int64 pillar stats of the sector (SectorStepOutput), on the host."""
+        return self._host_tensors()[-1]
+
+    def nbytes(self) -> int:
+        """Bytes this result holds (its host copy, or the tensors it is made of)."""
+        tensors = self._host if self._host is not None else self._tensors
+        return sum(t.numel() * t.element_size() for t in tensors)
 
     def result(self) -> SectorResult:
         """The plain :class:`SectorResult` (CPU tensors)."""
         if self._result is None:
-            num_candidates, tensors, timing = self._pending
-            if self._copied is not None:
-                self._copied.synchronize()
-                tensors = self._packed.unpack()
-            candidates = tensors[:num_candidates]
-            added, added_ids, removed_ids, counts = tensors[num_candidates:-1]
+            host, k = self._host_tensors(), self._num_candidates
+            added, added_ids, removed_ids, counts = host[k:k + 4]
             _, removed, num_added = counts.tolist()
-            index = added[:num_added].cpu()
+            index = added[:num_added]
             self._result = SectorResult(
-                self.sector, Detections(*(t.cpu().index_select(0, index) for t in candidates)),
-                added_ids[:num_added].cpu(), removed_ids[:removed].cpu(), tensors[-1].cpu(),
-                timing())
-            self._pending = self._packed = None
+                self.sector, Detections(*(t.index_select(0, index) for t in host[:k])),
+                added_ids[:num_added], removed_ids[:removed], self.point_labels(), self._timing())
         return self._result
 
     def __getattr__(self, name: str):
@@ -264,7 +287,8 @@ class StreamingRuntime:
         self.sector_points: List[_SectorPoints] = []
         self.sectors: List[int] = []
         self.timings: List[SectorTiming] = []
-        self.pillar_stats: List[torch.Tensor] = []
+        # per sector: a tensor, or (deferred results) a function that reads it from the host copy
+        self.pillar_stats: List = []
         self.stateful_instances = {}
 
     def _check_sector(self, points, sector, pose: np.ndarray) -> int:
@@ -378,16 +402,17 @@ class StreamingRuntime:
         self.timer.mark()
         self.timer.skip(2)  # the heads and the postprocess ran inside the step
         timing = self.timer.finish_later()
+        pending = PendingSectorResult(sector, candidates, update, labels, stats, timing)
         kept = indices if keyframe is None else indices[keyframe]
-        self.sector_points.append(_SectorPoints(kept, labels, points[:, :2].clone(),
-                                                None, keyframe))
+        self.sector_points.append(_SectorPoints(kept, None, points[:, :2].clone(), None, keyframe,
+                                                pending))
         self.sectors.append(sector)
         self.timings.append(timing)
-        self.pillar_stats.append(stats)
+        self.pillar_stats.append(pending.pillar_stats)
         self.static.commit()
         self.last_sector = sector
         self.next_index += points.shape[0]
-        return PendingSectorResult(sector, candidates, update, labels, timing)
+        return pending
 
     def _staged_network(self, canonical: torch.Tensor, sector: int):
         """(candidates above the score threshold, point labels [N], pillar stats or None) of the
@@ -435,15 +460,17 @@ class StreamingRuntime:
     def _dropped(self) -> Tuple[int, int]:
         if not self.pillar_stats:
             return (0, 0)
-        pillars, points = torch.stack(self.pillar_stats).sum(0)[2:].tolist()
+        stats = [s() if callable(s) else s for s in self.pillar_stats]
+        pillars, points = torch.stack(stats).sum(0)[2:].tolist()
         return (pillars, points)
 
     def state_nbytes(self) -> int:
         """Bytes of tensors held between calls: context, memory, NMS state and the sweep's point
-        outputs."""
+        outputs (with deferred results, the host copies they are read from)."""
         points = [t for p in self.sector_points for t in p if isinstance(t, torch.Tensor)]
+        pending = sum(p.pending.nbytes() for p in self.sector_points if p.pending is not None)
         memory = 0 if self.memory is None else self.memory.nbytes()
-        return (self.context.nbytes() + memory + self.detections.nbytes()
+        return (self.context.nbytes() + memory + self.detections.nbytes() + pending
                 + sum(t.numel() * t.element_size() for t in points))
 
     @torch.no_grad()

@@ -57,8 +57,8 @@ class StaticSectorUpdate(NamedTuple):
     """One sector of :meth:`StaticSector.run_with_nms`: the top-k ``candidates`` in the sweep
     frame (those under the score threshold included), the NMS ``update``
     (:class:`~polarstream.ops.BoundedUpdate`), ``labels [N]`` of the points and
-    ``pillar_stats [4]``. The candidates and the update are the step's own buffers on a GPU
-    (copy or read them before the next sector); the labels are a copy."""
+    ``pillar_stats [4]``. On a GPU all of them are the step's own buffers: copy or read them
+    before the next sector (the runtime queues their copy to the host at once)."""
 
     candidates: Detections
     update: BoundedUpdate
@@ -201,8 +201,7 @@ class StaticSector:
         result = self._run(self.parity)
         self.nms.advance()
         return StaticSectorUpdate(result.candidates, result.update,
-                                  result.step.point_labels[:count].clone(),
-                                  result.step.pillar_stats.clone())
+                                  result.step.point_labels[:count], result.step.pillar_stats)
 
     def _stage(self, points: torch.Tensor) -> int:
         """Writes ``points`` and the sector index into the step's input buffers; their count."""

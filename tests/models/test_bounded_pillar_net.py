@@ -90,8 +90,8 @@ def test_max_pillars_must_be_positive():
             replace(small_config().pillars, max_pillars=bad)
 
 
-def stream_sweep(model, cloud, num_sectors):
-    runtime = StreamingRuntime(model)
+def stream_sweep(model, cloud, num_sectors, max_points=None):
+    runtime = StreamingRuntime(model, max_points=max_points)
     for part in slice_points(cloud, num_sectors):
         runtime.process_sector(cloud[part.indices], part.sector, np.eye(4), indices=part.indices)
     return runtime.end_sweep()
@@ -108,6 +108,10 @@ def test_stream_reports_the_pillars_dropped_for_capacity(rng):
     pillars, points = result.dropped
     assert pillars > 0 and points >= pillars
     assert len(result.labels) == len(cloud)  # dropped points still get a label
+    # the static mode's deferred results: labels and drop counts read from their host copies
+    static = stream_sweep(inference_model(tight_model, torch.float32), cloud, 4, len(cloud))
+    assert static.dropped == result.dropped
+    assert (static.labels == result.labels).float().mean() > 0.999
 
 
 class CanvasOf(torch.nn.Module):
