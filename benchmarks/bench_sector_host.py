@@ -25,15 +25,10 @@ import time
 import numpy as np
 import torch
 
-from common import device_name, print_table, write_json
+from common import device_name, print_table, synchronize, write_json
 from profile_sector_step import static_setup
 from polarstream.models.registry import NETWORKS
 from polarstream.streaming import StreamingRuntime
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def host_times(device, network, num_points, num_sectors, sweeps, warmup):
@@ -53,7 +48,7 @@ def host_times(device, network, num_points, num_sectors, sweeps, warmup):
     runtime.static._run = timed_step
     calls, steps, ends = [], [], []
     for sweep in range(warmup + sweeps):
-        _sync(device)
+        synchronize(device)
         for index, points in sectors:
             inside[0] = 0.0
             started = time.perf_counter()
@@ -61,7 +56,7 @@ def host_times(device, network, num_points, num_sectors, sweeps, warmup):
             if sweep >= warmup:
                 calls.append(time.perf_counter() - started)
                 steps.append(inside[0])
-        _sync(device)
+        synchronize(device)
         started = time.perf_counter()
         runtime.end_sweep()
         if sweep >= warmup:

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from common import device_name, lidar_like_cloud, print_table, write_json
+from common import device_name, lidar_like_cloud, print_table, synchronize, write_json
 from plain_pytorch import PlainPolarStream
 from polarstream.data.sectors import slice_points
 from polarstream.models import ContextMode, PolarStreamModel
@@ -63,26 +63,21 @@ def streamer(mode: str, model: PolarStreamModel, max_points: int):
     return plain.process_sector, plain.end_sweep
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def run_mode(mode, model, sectors, sweeps, warmup, device):
     """Per-sector runtimes (ms) of ``sweeps`` timed sweeps after ``warmup`` untimed ones, each
     sweep's wall time (ms: its sectors fed back to back, then one wait for the device; the
     results are read after), and the peak GPU memory (bytes; None on the CPU)."""
     max_points = max(points.shape[0] for _, points in sectors)
-    _sync(device)
+    synchronize(device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     process_sector, end_sweep = streamer(mode, model, max_points)
     times, walls = [], []
     for sweep in range(warmup + sweeps):
-        _sync(device)
+        synchronize(device)
         started = time.perf_counter()
         results = [process_sector(points, index, np.eye(4)) for index, points in sectors]
-        _sync(device)
+        synchronize(device)
         wall = (time.perf_counter() - started) * 1e3
         timing = [result.timing.runtime for result in results]
         end_sweep()
@@ -153,9 +148,8 @@ def main():
     for n in args.sectors:
         rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup)
     print_table(rows, ["sectors", "mode", "sector_median_ms", "sector_p99_ms", "sector_wall_ms",
-                       "sweep_ms",
-                       "end_to_end_ms", "peak_mib", "speedup_vs_plain", "goal_sector_ms",
-                       "meets_goal"])
+                       "sweep_ms", "end_to_end_ms", "peak_mib", "speedup_vs_plain",
+                       "goal_sector_ms", "meets_goal"])
     full = next((r for r in rows if r["sectors"] == 1 and r["mode"] == "static-bf16"), None)
     if full is not None and full["speedup_vs_plain"] is not None:
         print(f"full sweep static-bf16: {full['sweep_ms']} ms, {full['speedup_vs_plain']}x "

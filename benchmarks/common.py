@@ -48,6 +48,12 @@ def measure(fn, device, warmup=10, repeats=50):
     return statistics.median(times), times[int(0.9 * (len(times) - 1))]
 
 
+def synchronize(device):
+    """Waits for ``device`` (a no-op on the CPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def copy_bandwidth(device, num_bytes=256 * 2**20):
     """Measured device copy bandwidth in bytes/s (bytes read + written per second)."""
     src = torch.empty(num_bytes // 4, dtype=torch.float32, device=device)
