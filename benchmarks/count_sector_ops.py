@@ -7,7 +7,9 @@ streamed by ``StreamingRuntime(inference form, max_points=P, graphs=False)`` (th
 eagerly: the operators a graph replay launches, plus those outside it). After ``--warmup``
 sweeps, one sweep runs under a ``TorchDispatchMode`` that counts every ATen and polarstream
 operator except views, allocations and size queries (each counted one launches at least one
-kernel on a GPU), per sector and by the two innermost polarstream frames that called it. Usage::
+kernel on a GPU), per sector and by the two innermost polarstream frames that called it; the
+summary also counts those dispatched outside the step (``StaticSector._run``, timed by wrapping
+it): on a GPU they are launched one by one, outside the graph. Usage::
 
     python benchmarks/count_sector_ops.py --device cpu --sectors 32 --top 30 --json
 """
@@ -41,6 +43,8 @@ class OperatorCounter(TorchDispatchMode):
     def __init__(self):
         super().__init__()
         self.counts = collections.Counter()
+        self.in_step = False  # set while the step runs
+        self.outside_step = 0
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         name = func.__name__.split(".")[0]
@@ -50,6 +54,7 @@ class OperatorCounter(TorchDispatchMode):
             site = " < ".join(f"{f.filename.rsplit(PACKAGE, 1)[-1]}:{f.lineno}"
                               for f in reversed(frames[-2:]))
             self.counts[(f"{func.namespace}::{name}", site)] += 1
+            self.outside_step += not self.in_step
         return func(*args, **(kwargs or {}))
 
 
@@ -60,13 +65,24 @@ def count_sector_ops(device, network, num_points, num_sectors, precision, warmup
     runtime = StreamingRuntime(model, max_points=max_points, graphs=False)
     stream(runtime, sectors, warmup)
     counter = OperatorCounter()
+    step = runtime.static._run
+
+    def counted_step(parity):
+        counter.in_step = True
+        try:
+            return step(parity)
+        finally:
+            counter.in_step = False
+
+    runtime.static._run = counted_step
     with counter:
         stream(runtime, sectors, 1)
     rows = [{"operator": op, "site": site, "calls_per_sector": round(n / num_sectors, 2)}
             for (op, site), n in counter.counts.most_common()]
     summary = {"device": device_name(device), "network": network, "points": num_points,
                "sectors": num_sectors, "precision": precision, "weights": "random",
-               "operators_per_sector": round(sum(counter.counts.values()) / num_sectors, 2)}
+               "operators_per_sector": round(sum(counter.counts.values()) / num_sectors, 2),
+               "outside_step_per_sector": round(counter.outside_step / num_sectors, 2)}
     return rows, summary
 
 

@@ -27,5 +27,7 @@ def test_the_count_names_each_operator_and_where_it_is_called(one_thread):
     assert not {"aten::view", "aten::empty", "aten::slice"} & set(by_op)
     assert summary["operators_per_sector"] == pytest.approx(
         sum(r["calls_per_sector"] for r in rows), abs=0.05)
+    # the staging and the bookkeeping around the step: a few, the network's many inside
+    assert 0 < summary["outside_step_per_sector"] < 0.2 * summary["operators_per_sector"]
     counts = [r["calls_per_sector"] for r in rows]
     assert counts == sorted(counts, reverse=True)
