@@ -20,7 +20,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from common import device_name, print_table, write_json
+from common import device_name, print_table, synchronize, write_json
 from polarstream import ops
 
 CALLS = 100
@@ -68,8 +68,7 @@ def host_us(fn, grad, device, repeats):
         t0 = time.perf_counter()
         for _ in range(CALLS):
             fn(grad)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
+        synchronize(device)
         return (time.perf_counter() - t0) * 1e6 / CALLS
 
     for _ in range(3):

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from common import device_name, lidar_like_cloud, print_table, write_json
+from common import device_name, lidar_like_cloud, print_table, synchronize, write_json
 from polarstream.data.sectors import slice_points
 from polarstream.models import ContextMode, PolarStreamModel
 from polarstream.models.inference import PRECISIONS, inference_model
@@ -119,8 +119,7 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
                                            else [])
     with profile(activities=activities) as prof:
         stream(eager, sectors, sweeps)
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
+        synchronize(device)
     rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
     summary = {"device": device_name(device), "network": network, "points": num_points,
                "sectors": num_sectors, "precision": precision, "weights": "random",
