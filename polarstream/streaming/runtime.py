@@ -47,6 +47,7 @@ from polarstream.models.postprocess import (BoundedSweepDetections, Detections,
                                             PanopticFusionTable, SweepDetections,
                                             decode_detections, panoptic_ids)
 from polarstream.streaming.context import StreamContext
+from polarstream.streaming.host_copy import HostPack
 from polarstream.streaming.rollback import StateSnapshot
 from polarstream.streaming.static_sector import StaticSector
 from polarstream.streaming.timing import SWEEP_PERIOD_MS, SectorTiming, StageTimer
@@ -105,6 +106,14 @@ class _SectorPoints(NamedTuple):
     keyframe: Optional[torch.Tensor] = None
     pending: Optional["PendingSectorResult"] = None
 
+    def nbytes(self) -> int:
+        """Bytes it holds: its tensors and its pending result's host copy; with deferred results
+        ``xy`` are rows of the static mode's sweep buffer, counted with the context."""
+        own = (self.indices, self.labels, self.panoptic, self.keyframe,
+               self.xy if self.pending is None else None)
+        pending = 0 if self.pending is None else self.pending.nbytes()
+        return pending + sum(t.numel() * t.element_size() for t in own if t is not None)
+
     def keyframe_labels(self) -> torch.Tensor:
         labels = self.labels if self.pending is None else self.pending.point_labels()
         return labels if self.keyframe is None else labels[self.keyframe]
@@ -116,35 +125,43 @@ class _SectorPoints(NamedTuple):
 class PendingSectorResult:
     """A :class:`SectorResult` of the static mode that is read only when one of its fields is
     asked for; ``sector`` is known at once. On a GPU its fixed-size tensors (candidates, the NMS
-    update with its counts, the point labels, the pillar stats) start copying to pinned host
-    memory as soon as the sector is queued, behind its kernels on the same stream, packed into
-    one buffer per dtype (two copies), so the first access waits for one event and then only
-    slices on the host; nothing blocks before that. The runtime's ``end_sweep`` reads the labels
-    and stats from the same host copy (:meth:`point_labels`, :meth:`pillar_stats`)."""
+    update with its counts, the point labels, the pillar stats) are packed into one buffer per
+    dtype inside the step and start copying to pinned host memory as soon as the sector is
+    queued (``host``, a :class:`~polarstream.streaming.host_copy.HostPack`, behind the step on
+    the same stream), so the first access waits for one event and then only slices on the host;
+    nothing blocks before that (the packed labels are those of all ``max_points`` rows; the
+    first ``labels.shape[0]`` are the sector's). On the CPU (``host`` None) it holds the step's
+    own tensors. The runtime's ``end_sweep`` reads the labels and stats from the same host copy
+    (:meth:`point_labels`, :meth:`pillar_stats`)."""
 
     _FIELDS = ("added", "added_ids", "removed_ids", "labels", "timing")
 
     def __init__(self, sector: int, candidates: Detections, update, labels: torch.Tensor,
-                 stats: torch.Tensor, timing: Callable[[], SectorTiming]):
+                 stats: torch.Tensor, timing: Callable[[], SectorTiming],
+                 host: Optional[HostPack] = None):
         self.sector = sector
-        self._tensors: Optional[tuple] = (*candidates, *update, labels, stats)
+        self._tensors: Optional[tuple] = None if host is not None else (*candidates, *update,
+                                                                         labels, stats)
         self._num_candidates = len(candidates)
+        self._num_points = labels.shape[0]
         self._timing = timing
+        self._packed = host
         self._copied: Optional[torch.cuda.Event] = None
-        self._packed: Optional[HostPack] = None
-        if labels.is_cuda:
-            self._packed = HostPack(self._tensors)
+        if host is not None and labels.is_cuda:
             self._copied = torch.cuda.Event()
             self._copied.record(torch.cuda.current_stream(labels.device))
         self._host: Optional[tuple] = None
         self._result: Optional[SectorResult] = None
 
     def _host_tensors(self) -> tuple:
-        """Every tensor of the sector on the host (waits for the copy once)."""
+        """Every tensor of the sector on the host (waits for the copy once); the labels are
+        those of the sector's points (the step's buffer holds ``max_points``)."""
         if self._host is None:
-            if self._copied is not None:
-                self._copied.synchronize()
-                self._host = self._packed.unpack()
+            if self._packed is not None:
+                if self._copied is not None:
+                    self._copied.synchronize()
+                *head, labels, stats = self._packed.unpack()
+                self._host = (*head, labels[:self._num_points], stats)
             else:  # the CPU's own tensors
                 self._host = self._tensors
             self._tensors = self._packed = None
@@ -160,6 +177,8 @@ class PendingSectorResult:
 
     def nbytes(self) -> int:
         """Bytes this result holds (its host copy, or the tensors it is made of)."""
+        if self._host is None and self._packed is not None:
+            return self._packed.nbytes()
         tensors = self._host if self._host is not None else self._tensors
         return sum(t.numel() * t.element_size() for t in tensors)
 
@@ -179,30 +198,6 @@ class PendingSectorResult:
         if name in PendingSectorResult._FIELDS:
             return getattr(self.result(), name)
         raise AttributeError(name)
-
-
-class HostPack:
-    """Device ``tensors`` queued for a copy to pinned host memory, packed into one buffer per
-    dtype (a ``cat`` and one non-blocking copy each, on the current stream; not waited for).
-    ``unpack()``, once the copy is done, gives host tensors with the shapes and order of
-    ``tensors``."""
-
-    def __init__(self, tensors):
-        self._layout = [(t.dtype, t.shape, t.numel()) for t in tensors]
-        self._host = {}
-        for dtype in dict.fromkeys(t.dtype for t in tensors):
-            packed = torch.cat([t.reshape(-1) for t in tensors if t.dtype == dtype])
-            host = torch.empty(packed.shape, dtype=dtype, pin_memory=packed.is_cuda)
-            self._host[dtype] = host.copy_(packed, non_blocking=True)
-
-    def unpack(self):
-        offsets = dict.fromkeys(self._host, 0)
-        out = []
-        for dtype, shape, numel in self._layout:
-            start = offsets[dtype]
-            out.append(self._host[dtype][start:start + numel].view(shape))
-            offsets[dtype] = start + numel
-        return tuple(out)
 
 
 def ego_motion(previous_pose: np.ndarray, pose: np.ndarray) -> torch.Tensor:
@@ -398,14 +393,13 @@ class StreamingRuntime:
         points = self.static.upload(points)
         self.timer.mark()
         self.context.begin_sector(sector, self.ego)
-        candidates, update, labels, stats = self.static.run_with_nms(points)
+        candidates, update, labels, stats, host, xy = self.static.run_with_nms(points)
         self.timer.mark()
         self.timer.skip(2)  # the heads and the postprocess ran inside the step
         timing = self.timer.finish_later()
-        pending = PendingSectorResult(sector, candidates, update, labels, stats, timing)
+        pending = PendingSectorResult(sector, candidates, update, labels, stats, timing, host)
         kept = indices if keyframe is None else indices[keyframe]
-        self.sector_points.append(_SectorPoints(kept, None, points[:, :2].clone(), None, keyframe,
-                                                pending))
+        self.sector_points.append(_SectorPoints(kept, None, xy, None, keyframe, pending))
         self.sectors.append(sector)
         self.timings.append(timing)
         self.pillar_stats.append(pending.pillar_stats)
@@ -467,11 +461,9 @@ class StreamingRuntime:
     def state_nbytes(self) -> int:
         """Bytes of tensors held between calls: context, memory, NMS state and the sweep's point
         outputs (with deferred results, the host copies they are read from)."""
-        points = [t for p in self.sector_points for t in p if isinstance(t, torch.Tensor)]
-        pending = sum(p.pending.nbytes() for p in self.sector_points if p.pending is not None)
         memory = 0 if self.memory is None else self.memory.nbytes()
-        return (self.context.nbytes() + memory + self.detections.nbytes() + pending
-                + sum(t.numel() * t.element_size() for t in points))
+        return (self.context.nbytes() + memory + self.detections.nbytes()
+                + sum(p.nbytes() for p in self.sector_points))
 
     @torch.no_grad()
     def end_sweep(self) -> SweepResult:

@@ -41,6 +41,7 @@ from polarstream.models.inference.model import InferencePolarStream
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
 from polarstream.models.postprocess import Detections
 from polarstream.ops import BoundedStatefulNMS, BoundedUpdate
+from polarstream.streaming.host_copy import HostPack, Packed, pack_by_dtype
 
 
 class StaticSectorOutput(NamedTuple):
@@ -57,22 +58,29 @@ class StaticSectorUpdate(NamedTuple):
     """One sector of :meth:`StaticSector.run_with_nms`: the top-k ``candidates`` in the sweep
     frame (those under the score threshold included), the NMS ``update``
     (:class:`~polarstream.ops.BoundedUpdate`), ``labels [N]`` of the points and
-    ``pillar_stats [4]``. On a GPU all of them are the step's own buffers: copy or read them
-    before the next sector (the runtime queues their copy to the host at once)."""
+    ``pillar_stats [4]``. On a GPU all of them are the step's own buffers, and ``host`` is their
+    copy to the host, already queued (:class:`~polarstream.streaming.host_copy.HostPack` of the
+    candidates, the update, the labels of all ``max_points`` rows and the stats, in this order,
+    packed inside the step); None on the CPU. ``xy [N, 2]``: the points' x, y in the sweep frame,
+    rows of the step's sweep buffer (:attr:`StaticSector.sweep_xy`, rewritten when this sector
+    of the next sweep runs)."""
 
     candidates: Detections
     update: BoundedUpdate
     labels: torch.Tensor
     pillar_stats: torch.Tensor
+    host: Optional[HostPack]
+    xy: torch.Tensor
 
 
 class _StepResult(NamedTuple):
     """What one run of the step returns: the step's outputs and, with an NMS, the sweep-frame
-    candidates and the NMS update."""
+    candidates, the NMS update and (on a GPU) the host-bound outputs packed per dtype."""
 
     step: SectorStepOutput
     candidates: Optional[Detections]
     update: Optional[BoundedUpdate]
+    packed: Optional[Packed]
 
 
 class StaticSector:
@@ -126,6 +134,9 @@ class StaticSector:
             [[math.cos(-a), math.sin(-a), math.cos(a), math.sin(a), a] for a in angles],
             dtype=torch.float64, **on)
         self.cap = torch.zeros((), dtype=torch.long, **on)  # the NMS update's cap
+        # with an NMS: the sweep-frame x, y of every sector's points, written by the step
+        self.sweep_xy = (torch.zeros(self.num_sectors, max_points, 2, dtype=point_dtype, **on)
+                         if nms is not None else None)
         # pinned staging of CPU points (two buffers, each with the event of its last copy)
         pinned_upload = self.device.type == "cuda"
         self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
@@ -151,12 +162,16 @@ class StaticSector:
 
     def begin_sector(self, sector: int, ego: Optional[torch.Tensor]) -> None:
         """Prepares sector ``sector`` of the current sweep; ``ego [1, 3]`` current -> previous
-        (None: no previous sweep)."""
+        (None: no previous sweep), the sweep's: it is written at the sweep's first sector (after
+        ``reset`` or ``end_sweep``) and kept for the others (no copy per sector)."""
+        first_of_sweep = self.last_sector == -1
         if sector != self.last_sector + 1:
             for rows in self.trailing_in:
                 rows.zero_()
             self._zero_rows(range(self.last_sector + 1, sector))
         self.sector = self.last_sector = sector
+        if not first_of_sweep:
+            return
         if ego is None:
             self.ego_motion.zero_()
         else:
@@ -172,8 +187,11 @@ class StaticSector:
         self.sector = self.last_sector = -1
 
     def nbytes(self) -> int:
-        """Bytes of the state buffers (both sweeps' maps and the trailing rows)."""
+        """Bytes of the state buffers (both sweeps' maps, the trailing rows and, with an NMS,
+        the sweep's point coordinates)."""
         buffers = self.trailing_in + self.trailing_out + [m for maps in self.maps for m in maps]
+        if self.sweep_xy is not None:
+            buffers.append(self.sweep_xy)
         return sum(t.numel() * t.element_size() for t in buffers)
 
     # --- the sector ---------------------------------------------------------------------------
@@ -200,8 +218,10 @@ class StaticSector:
         count = self._stage(points)
         result = self._run(self.parity)
         self.nms.advance()
+        host = HostPack(result.packed) if result.packed is not None else None
         return StaticSectorUpdate(result.candidates, result.update,
-                                  result.step.point_labels[:count], result.step.pillar_stats)
+                                  result.step.point_labels[:count], result.step.pillar_stats,
+                                  host, self.sweep_xy[self.sector, :count])
 
     def _stage(self, points: torch.Tensor) -> int:
         """Writes ``points`` and the sector index into the step's input buffers; their count."""
@@ -252,6 +272,7 @@ class StaticSector:
     def _body(self, parity: int, first: bool, side: int) -> _StepResult:
         points = self.points
         if self.nms is not None:  # sweep frame -> the sector's canonical frame
+            self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), points[None, :, :2])
             rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
             cos, sin = rotation[:2].to(points.dtype).unbind()
             points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
@@ -269,12 +290,14 @@ class StaticSector:
                 if current:
                     current[layer].index_copy_(2, rows[layer], x)
         if self.nms is None:
-            return _StepResult(out, None, None)
+            return _StepResult(out, None, None, None)
         cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()
         candidates = Detections(out.boxes, out.velocities, out.scores,
                                 out.labels).rotated_by(cos, sin, angle)
         update = self.nms.step_into(side, *candidates, self.cap)
-        return _StepResult(out, candidates, update)
+        packed = (pack_by_dtype((*candidates, *update, out.point_labels, out.pillar_stats))
+                  if self.device.type == "cuda" else None)
+        return _StepResult(out, candidates, update, packed)
 
     def _run(self, parity: int) -> _StepResult:
         key = (parity, self.sector == 0, self.nms.side if self.nms is not None else 0)

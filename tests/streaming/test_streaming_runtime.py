@@ -174,15 +174,53 @@ def test_two_hundred_sectors_keep_memory_flat(rng):
 @pytest.mark.parametrize("device", DEVICES)
 def test_a_host_pack_gives_back_every_tensor_with_its_shape_and_dtype(rng, device):
     """A pending result's tensors travel to the host as one buffer per dtype."""
-    from polarstream.streaming.runtime import HostPack
+    from polarstream.streaming.host_copy import HostPack, pack_by_dtype
     shapes = [(int(rng.integers(0, 5)), 7), (int(rng.integers(0, 5)),), (0, 2), (3,), ()]
     tensors = []
     for shape in shapes:
         for dtype in (torch.float32, torch.int64, torch.float64):
             tensors.append((torch.randn(shape) * 100).to(dtype).to(device))
-    back = HostPack(tensors)
+    packed = pack_by_dtype(tensors)
+    assert list(packed.buffers) == [torch.float32, torch.int64, torch.float64]
+    back = HostPack(packed)
     if device == "cuda":
         torch.cuda.synchronize()
     for got, want in zip(back.unpack(), tensors, strict=True):
         assert got.device.type == "cpu" and got.dtype == want.dtype and got.shape == want.shape
         assert torch.equal(got, want.cpu())
+    assert back.nbytes() == sum(t.numel() * t.element_size() for t in tensors)
+
+
+def test_a_pending_result_reads_the_same_fields_from_its_packed_host_copy(rng):
+    """The GPU form of a deferred sector result (its outputs packed per dtype, the labels of all
+    ``max_points`` rows) gives the fields of the one holding its tensors."""
+    from polarstream.models.postprocess import Detections
+    from polarstream.ops import BoundedUpdate
+    from polarstream.streaming.host_copy import HostPack, pack_by_dtype
+    from polarstream.streaming.runtime import PendingSectorResult
+    from polarstream.streaming.timing import SectorTiming
+    k, s, capacity, n = (int(v) for v in rng.integers(1, 9, size=4))
+    num_added, removed = int(rng.integers(0, k + 1)), int(rng.integers(0, s + 1))
+    candidates = Detections(torch.randn(k, 7, dtype=torch.float64),
+                            torch.randn(k, 2, dtype=torch.float64),
+                            torch.rand(k, dtype=torch.float64), torch.randint(0, 10, (k,)))
+    added = torch.full((k,), -1)
+    added[:num_added] = torch.from_numpy(np.sort(rng.choice(k, num_added, replace=False)))
+    update = BoundedUpdate(added, torch.randint(0, 99, (k,)), torch.randint(0, 99, (s,)),
+                           torch.tensor([capacity, removed, num_added]))
+    all_labels = torch.randint(1, 17, (n + int(rng.integers(0, 5)),))
+    stats = torch.randint(0, 50, (4,))
+    timing = SectorTiming(*([0.0] * len(SectorTiming._fields)))
+    packed = HostPack(pack_by_dtype((*candidates, *update, all_labels, stats)))
+    host = PendingSectorResult(3, candidates, update, all_labels[:n], stats, lambda: timing,
+                               packed)
+    own = PendingSectorResult(3, candidates, update, all_labels[:n], stats, lambda: timing)
+    assert host.nbytes() == packed.nbytes()
+    assert torch.equal(host.point_labels(), all_labels[:n])
+    assert torch.equal(host.pillar_stats(), stats)
+    for name in ("added_ids", "removed_ids", "labels"):
+        assert torch.equal(getattr(host, name), getattr(own, name)), name
+    assert host.added_ids.shape == (num_added,) and host.removed_ids.shape == (removed,)
+    for got, want in zip(host.added, own.added, strict=True):
+        assert torch.equal(got, want)
+    assert host.timing == timing
