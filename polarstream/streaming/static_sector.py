@@ -2,9 +2,10 @@
 captured in CUDA graphs on a GPU (``StreamingRuntime(model, max_points=P)``).
 
 Every shape is fixed by the point capacity ``P`` of a sector and the config: a sector's points are
-written into a ``[P, 5]`` buffer whose unused rows are NaN (dropped like any non-finite point, so
-the canvas is the same as with the sector's own points), and the context state lives in buffers
-the step reads and writes in place:
+written into a ``[P, 5]`` buffer, and the step sees the rows past the sector's point count (an
+input, like the sector index) as NaN (dropped like any non-finite point, so the canvas is the
+same as with the sector's own points); the context state lives in buffers the step reads and
+writes in place:
 
 - ``maps[0]``, ``maps[1]``: per conv, the full-sweep inputs of two sweeps; the step reads the
   previous sweep's (``maps[parity]``) and writes its rows of the current one (``maps[1 - parity]``),
@@ -109,7 +110,11 @@ class StaticSector:
         dtype = getattr(network, "dtype", point_dtype)
         on = dict(device=self.device)
         self.points = torch.full((max_points, 5), float("nan"), dtype=point_dtype, **on)
-        self.sector_index = torch.zeros((), dtype=torch.long, **on)
+        # The step's scalar inputs, written by one copy per sector: the sector, the NMS
+        # update's cap and the sector's point count (rows from it on are NaN for the step).
+        self.inputs = torch.zeros(3, dtype=torch.long, **on)
+        self.sector_index, self.cap, self.point_count = self.inputs.unbind()
+        self._point_rows = torch.arange(max_points, **on).unsqueeze(1)
         self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
         shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
         self.trailing_in = [torch.zeros(1, c, 1, w, dtype=dtype, **on) for c, _, w in shapes]
@@ -133,7 +138,6 @@ class StaticSector:
         self._rotations = torch.tensor(
             [[math.cos(-a), math.sin(-a), math.cos(a), math.sin(a), a] for a in angles],
             dtype=torch.float64, **on)
-        self.cap = torch.zeros((), dtype=torch.long, **on)  # the NMS update's cap
         # with an NMS: the sweep-frame x, y of every sector's points, written by the step
         self.sweep_xy = (torch.zeros(self.num_sectors, max_points, 2, dtype=point_dtype, **on)
                          if nms is not None else None)
@@ -214,8 +218,7 @@ class StaticSector:
         the step wrote."""
         if self.nms is None:
             raise RuntimeError("run_with_nms() needs a StaticSector built with an nms")
-        self.cap.fill_(self.nms.cap_values[self.nms.next_update()])
-        count = self._stage(points)
+        count = self._stage(points, self.nms.cap_values[self.nms.next_update()])
         result = self._run(self.parity)
         self.nms.advance()
         host = HostPack(result.packed) if result.packed is not None else None
@@ -223,12 +226,15 @@ class StaticSector:
                                   result.step.point_labels[:count], result.step.pillar_stats,
                                   host, self.sweep_xy[self.sector, :count])
 
-    def _stage(self, points: torch.Tensor) -> int:
-        """Writes ``points`` and the sector index into the step's input buffers; their count."""
+    def _stage(self, points: torch.Tensor, cap: int = 0) -> int:
+        """Writes ``points`` and the scalar inputs (sector, NMS ``cap``, point count) into the
+        step's input buffers (the latter with one copy, from pinned memory on a GPU); the count."""
         count = self._checked_count(points)
         self.points[:count].copy_(points)
-        self.points[count:].fill_(float("nan"))
-        self.sector_index.fill_(self.sector)
+        values = torch.tensor([self.sector, cap, count], dtype=torch.long)
+        if self.inputs.is_cuda:  # the host block is kept until the copy is done
+            values = values.pin_memory()
+        self.inputs.copy_(values, non_blocking=True)
         return count
 
     def upload(self, points: torch.Tensor) -> torch.Tensor:
@@ -270,7 +276,9 @@ class StaticSector:
             released.record(torch.cuda.current_stream(self.device))
 
     def _body(self, parity: int, first: bool, side: int) -> _StepResult:
-        points = self.points
+        # rows past the sector's points hold an earlier sector's: NaN, dropped like any
+        # non-finite point
+        points = torch.where(self._point_rows < self.point_count, self.points, float("nan"))
         if self.nms is not None:  # sweep frame -> the sector's canonical frame
             self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), points[None, :, :2])
             rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
