@@ -1,52 +1,54 @@
-"""Device tensors queued for one copy per dtype to pinned host memory (the static mode's results).
+"""Device tensors queued for one copy to pinned host memory (the static mode's results).
 
-:func:`pack_by_dtype` concatenates tensors into one flat buffer per dtype; the static mode calls
-it inside its step, so that on a GPU the packing is part of the captured graph. :class:`HostPack`
-then queues one non-blocking copy per buffer and gives the tensors back on the host.
+:func:`pack_bytes` concatenates the bytes of tensors of any dtypes into one buffer; the static
+mode calls it inside its step, so that on a GPU the packing is part of the captured graph.
+:class:`HostPack` then queues one non-blocking copy of that buffer and gives the tensors back on
+the host.
 """
 
-from typing import Dict, NamedTuple, Sequence, Tuple
+from typing import NamedTuple, Sequence, Tuple
 
 import torch
 
 
 class Packed(NamedTuple):
-    """``buffers``: one flat tensor per dtype (first-seen order); ``layout``: per packed tensor
-    (dtype, shape, numel), in the order given."""
+    """``buffer``: the bytes of the packed tensors, widest dtype first (so that each one starts
+    at a multiple of its element size); ``layout``: per packed tensor, in the order given,
+    (dtype, shape, numel, byte offset)."""
 
-    buffers: Dict[torch.dtype, torch.Tensor]
-    layout: Tuple[Tuple[torch.dtype, torch.Size, int], ...]
+    buffer: torch.Tensor
+    layout: Tuple[Tuple[torch.dtype, torch.Size, int, int], ...]
 
 
-def pack_by_dtype(tensors: Sequence[torch.Tensor]) -> Packed:
-    """``tensors`` flattened and concatenated into one buffer per dtype (a ``cat`` each)."""
-    layout = tuple((t.dtype, t.shape, t.numel()) for t in tensors)
-    buffers = {dtype: torch.cat([t.reshape(-1) for t in tensors if t.dtype == dtype])
-               for dtype in dict.fromkeys(t.dtype for t in tensors)}
-    return Packed(buffers, layout)
+def pack_bytes(tensors: Sequence[torch.Tensor]) -> Packed:
+    """The bytes of ``tensors`` (at least one; flattened) in one ``uint8`` buffer (one ``cat``)."""
+    order = sorted(range(len(tensors)), key=lambda i: -tensors[i].element_size())
+    offsets, offset = [0] * len(tensors), 0
+    for i in order:
+        offsets[i] = offset
+        offset += tensors[i].numel() * tensors[i].element_size()
+    parts = [tensors[i].contiguous().view(-1).view(torch.uint8) for i in order
+             if tensors[i].numel() > 0]  # (an empty tensor may have no unit stride to view)
+    buffer = torch.cat(parts) if parts else tensors[0].new_empty(0, dtype=torch.uint8)
+    layout = tuple((t.dtype, t.shape, t.numel(), start) for t, start in zip(tensors, offsets))
+    return Packed(buffer, layout)
 
 
 class HostPack:
-    """The buffers of ``packed`` queued for a copy to host memory (pinned when they are on a GPU;
-    one non-blocking copy each, on the current stream; not waited for). ``unpack()``, once the
-    copies are done, gives host tensors with the shapes and order of the packed tensors."""
+    """The buffer of ``packed`` queued for a copy to host memory (pinned when it is on a GPU; one
+    non-blocking copy on the current stream; not waited for). ``unpack()``, once the copy is
+    done, gives host tensors with the shapes, dtypes and order of the packed tensors."""
 
     def __init__(self, packed: Packed):
         self._layout = packed.layout
-        self._host = {}
-        for dtype, buffer in packed.buffers.items():
-            host = torch.empty(buffer.shape, dtype=dtype, pin_memory=buffer.is_cuda)
-            self._host[dtype] = host.copy_(buffer, non_blocking=True)
+        buffer = packed.buffer
+        host = torch.empty(buffer.shape, dtype=buffer.dtype, pin_memory=buffer.is_cuda)
+        self._host = host.copy_(buffer, non_blocking=True)
 
     def nbytes(self) -> int:
         """Bytes of the host copy."""
-        return sum(t.numel() * t.element_size() for t in self._host.values())
+        return self._host.numel()
 
     def unpack(self) -> Tuple[torch.Tensor, ...]:
-        offsets = dict.fromkeys(self._host, 0)
-        out = []
-        for dtype, shape, numel in self._layout:
-            start = offsets[dtype]
-            out.append(self._host[dtype][start:start + numel].view(shape))
-            offsets[dtype] = start + numel
-        return tuple(out)
+        return tuple(self._host[start:start + numel * dtype.itemsize].view(dtype).view(shape)
+                     for dtype, shape, numel, start in self._layout)

@@ -125,8 +125,8 @@ class _SectorPoints(NamedTuple):
 class PendingSectorResult:
     """A :class:`SectorResult` of the static mode that is read only when one of its fields is
     asked for; ``sector`` is known at once. On a GPU its fixed-size tensors (candidates, the NMS
-    update with its counts, the point labels, the pillar stats) are packed into one buffer per
-    dtype inside the step and start copying to pinned host memory as soon as the sector is
+    update with its counts, the point labels, the pillar stats) are packed into one buffer of
+    bytes inside the step and start copying to pinned host memory as soon as the sector is
     queued (``host``, a :class:`~polarstream.streaming.host_copy.HostPack`, behind the step on
     the same stream), so the first access waits for one event and then only slices on the host;
     nothing blocks before that (the packed labels are those of all ``max_points`` rows; the

@@ -42,7 +42,7 @@ from polarstream.models.inference.model import InferencePolarStream
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
 from polarstream.models.postprocess import Detections
 from polarstream.ops import BoundedStatefulNMS, BoundedUpdate
-from polarstream.streaming.host_copy import HostPack, Packed, pack_by_dtype
+from polarstream.streaming.host_copy import HostPack, Packed, pack_bytes
 
 
 class StaticSectorOutput(NamedTuple):
@@ -76,7 +76,7 @@ class StaticSectorUpdate(NamedTuple):
 
 class _StepResult(NamedTuple):
     """What one run of the step returns: the step's outputs and, with an NMS, the sweep-frame
-    candidates, the NMS update and (on a GPU) the host-bound outputs packed per dtype."""
+    candidates, the NMS update and (on a GPU) the host-bound outputs packed into one buffer."""
 
     step: SectorStepOutput
     candidates: Optional[Detections]
@@ -132,6 +132,8 @@ class StaticSector:
         self._outputs: Dict[Tuple[int, bool, int], _StepResult] = {}
         self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
         self.nms = nms
+        # with an NMS: pack the results for the host inside the step (where they are copied)
+        self.pack_results = nms is not None and self.device.type == "cuda"
         # Per sector: cos, sin of the rotation into its canonical frame, then of the way back,
         # and that angle, in float64 (cast to the points' and the boxes' dtypes in the step).
         angles = [sector_angle(s, self.num_sectors) for s in range(self.num_sectors)]
@@ -303,8 +305,8 @@ class StaticSector:
         candidates = Detections(out.boxes, out.velocities, out.scores,
                                 out.labels).rotated_by(cos, sin, angle)
         update = self.nms.step_into(side, *candidates, self.cap)
-        packed = (pack_by_dtype((*candidates, *update, out.point_labels, out.pillar_stats))
-                  if self.device.type == "cuda" else None)
+        packed = (pack_bytes((*candidates, *update, out.point_labels, out.pillar_stats))
+                  if self.pack_results else None)
         return _StepResult(out, candidates, update, packed)
 
     def _run(self, parity: int) -> _StepResult:

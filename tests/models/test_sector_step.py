@@ -335,13 +335,17 @@ def test_static_mode_on_cuda_replays_graphs_without_host_synchronisation(rng):
 
 
 @pytest.mark.parametrize("nms_mode", ["union", "fixed"])
+@pytest.mark.parametrize("packed", [False, True])
 def test_deferred_sector_results_equal_the_staged_ones_when_read_later(rng, one_thread,
-                                                                        nms_mode):
+                                                                        nms_mode, packed):
+    """Also with the results packed inside the step as on a GPU (``packed``: their host copy
+    then comes from the packed buffer)."""
     config = small_config(4, ContextMode.BIDIRECTIONAL)
     config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
     network = inference_model(random_eval_model(config), torch.float64)
     staged, static = StreamingRuntime(network), StreamingRuntime(network, max_points=3000)
-    assert static.deferred and not staged.deferred
+    assert static.deferred and not staged.deferred and not static.static.pack_results
+    static.static.pack_results = packed
     for sweep in range(2):
         cloud = lidar_points(rng, 3000)
         parts = slice_points(cloud, 4)
@@ -351,6 +355,7 @@ def test_deferred_sector_results_equal_the_staged_ones_when_read_later(rng, one_
         got = [static.process_sector(cloud[p.indices], p.sector, world_from_lidar)
                for p in parts]
         assert [g.sector for g in got] == [p.sector for p in parts]
+        assert all((g._packed is not None) == packed for g in got)  # not read yet
         for g, w in zip(got, want):  # read after every sector of the sweep ran
             assert torch.equal(g.added_ids, w.added_ids)
             assert torch.equal(g.removed_ids, w.removed_ids)
@@ -359,8 +364,10 @@ def test_deferred_sector_results_equal_the_staged_ones_when_read_later(rng, one_
                 torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
             assert g.timing.runtime > 0
         assert sum(len(w.added_ids) for w in want) > 0
-        staged.end_sweep()
-        static.end_sweep()
+        want_sweep, got_sweep = staged.end_sweep(), static.end_sweep()
+        assert torch.equal(got_sweep.box_ids, want_sweep.box_ids)
+        assert torch.equal(got_sweep.labels, want_sweep.labels)
+        assert torch.equal(got_sweep.panoptic, want_sweep.panoptic)
 
 
 @requires_cuda

@@ -173,15 +173,21 @@ def test_two_hundred_sectors_keep_memory_flat(rng):
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_a_host_pack_gives_back_every_tensor_with_its_shape_and_dtype(rng, device):
-    """A pending result's tensors travel to the host as one buffer per dtype."""
-    from polarstream.streaming.host_copy import HostPack, pack_by_dtype
-    shapes = [(int(rng.integers(0, 5)), 7), (int(rng.integers(0, 5)),), (0, 2), (3,), ()]
+    """A pending result's tensors travel to the host as one buffer of bytes."""
+    from polarstream.streaming.host_copy import HostPack, pack_bytes
+    dtypes = [torch.float32, torch.int64, torch.float64, torch.bool, torch.bfloat16, torch.int32,
+              torch.uint8, torch.float16]
     tensors = []
-    for shape in shapes:
-        for dtype in (torch.float32, torch.int64, torch.float64):
-            tensors.append((torch.randn(shape) * 100).to(dtype).to(device))
-    packed = pack_by_dtype(tensors)
-    assert list(packed.buffers) == [torch.float32, torch.int64, torch.float64]
+    for _ in range(int(rng.integers(1, 12))):
+        dtype = dtypes[int(rng.integers(len(dtypes)))]
+        shape = [(int(rng.integers(0, 5)), 7), (int(rng.integers(0, 5)),), (0, 2), (3,), ()][
+            int(rng.integers(5))]
+        values = torch.from_numpy(np.asarray(rng.normal(size=shape) * 100)).to(dtype).to(device)
+        if values.dim() == 2 and rng.random() < 0.5:
+            values = values[:, ::2]  # not contiguous
+        tensors.append(values)
+    packed = pack_bytes(tensors)
+    assert packed.buffer.dtype == torch.uint8 and packed.buffer.dim() == 1
     back = HostPack(packed)
     if device == "cuda":
         torch.cuda.synchronize()
@@ -192,11 +198,11 @@ def test_a_host_pack_gives_back_every_tensor_with_its_shape_and_dtype(rng, devic
 
 
 def test_a_pending_result_reads_the_same_fields_from_its_packed_host_copy(rng):
-    """The GPU form of a deferred sector result (its outputs packed per dtype, the labels of all
+    """The GPU form of a deferred sector result (its outputs packed into bytes, the labels of all
     ``max_points`` rows) gives the fields of the one holding its tensors."""
     from polarstream.models.postprocess import Detections
     from polarstream.ops import BoundedUpdate
-    from polarstream.streaming.host_copy import HostPack, pack_by_dtype
+    from polarstream.streaming.host_copy import HostPack, pack_bytes
     from polarstream.streaming.runtime import PendingSectorResult
     from polarstream.streaming.timing import SectorTiming
     k, s, capacity, n = (int(v) for v in rng.integers(1, 9, size=4))
@@ -211,7 +217,7 @@ def test_a_pending_result_reads_the_same_fields_from_its_packed_host_copy(rng):
     all_labels = torch.randint(1, 17, (n + int(rng.integers(0, 5)),))
     stats = torch.randint(0, 50, (4,))
     timing = SectorTiming(*([0.0] * len(SectorTiming._fields)))
-    packed = HostPack(pack_by_dtype((*candidates, *update, all_labels, stats)))
+    packed = HostPack(pack_bytes((*candidates, *update, all_labels, stats)))
     host = PendingSectorResult(3, candidates, update, all_labels[:n], stats, lambda: timing,
                                packed)
     own = PendingSectorResult(3, candidates, update, all_labels[:n], stats, lambda: timing)
