@@ -10,9 +10,11 @@ writes in place:
 - ``maps[0]``, ``maps[1]``: per conv, the full-sweep inputs of two sweeps; the step reads the
   previous sweep's (``maps[parity]``) and writes its rows of the current one (``maps[1 - parity]``),
   and ``end_sweep`` flips ``parity`` instead of copying;
-- ``trailing_in`` / ``trailing_out``: per conv, the last input row of the preceding sector, and the
-  one this sector writes; ``commit()`` copies the latter into the former once the whole sector
-  succeeded, so a failing sector leaves the context as it was (streaming/rollback.py).
+- ``trailing[0]``, ``trailing[1]``: per conv, two sets of a sector's last input row; the step
+  reads the preceding sector's from set ``side`` and writes its own into the other, and the
+  side flips once the whole sector succeeded (with an NMS, with the NMS's own buffer set, whose
+  ``side`` it is; else in ``commit()``), so a failing sector leaves the context as it was
+  (streaming/rollback.py) and nothing is copied.
 
 With ``nms`` (a :class:`~polarstream.ops.BoundedStatefulNMS`, the runtime's union or fixed
 NMS), the step also rotates the sector's points into its canonical frame and the candidates back
@@ -21,7 +23,7 @@ NMS update into the other buffer set: :meth:`StaticSector.run_with_nms` is then 
 points in, kept boxes and labels out.
 
 On CUDA the step is captured once per map parity, kind of sector (sector 0, which pads with the
-previous sweep's seam row, and every other sector) and NMS buffer set, in CUDA graphs that share
+previous sweep's seam row, and every other sector) and side, in CUDA graphs that share
 one memory pool, and replayed for every sector: no launch overhead and no host synchronisation
 inside the step. The same class runs on the CPU without graphs (same buffers), which is how CI
 tests it. Its boxes, ids and labels are those of the staged runtime; the floats agree up to
@@ -117,8 +119,8 @@ class StaticSector:
         self._point_rows = torch.arange(max_points, **on).unsqueeze(1)
         self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
         shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
-        self.trailing_in = [torch.zeros(1, c, 1, w, dtype=dtype, **on) for c, _, w in shapes]
-        self.trailing_out = [t.clone() for t in self.trailing_in]
+        self.trailing = tuple([torch.zeros(1, c, 1, w, dtype=dtype, **on) for c, _, w in shapes]
+                              for _ in range(2))
         two = 2 if self.mode == ContextMode.BIDIRECTIONAL else 0
         self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
                      for _ in range(two)]
@@ -159,10 +161,12 @@ class StaticSector:
 
     def reset(self) -> None:
         """Forgets everything: the next sector starts a stream (no previous sweep)."""
-        for buffer in self.trailing_in + [m for maps in self.maps for m in maps]:
-            buffer.zero_()
+        buffers = [*self.trailing[0], *self.trailing[1], *(m for maps in self.maps for m in maps)]
+        if buffers:
+            torch._foreach_zero_(buffers)
         self.ego_motion.zero_()
         self.parity = 0
+        self.side = 0  # without an NMS: the trailing set the next sector reads
         self.sector = -1
         self.last_sector = -1
 
@@ -172,7 +176,7 @@ class StaticSector:
         ``reset`` or ``end_sweep``) and kept for the others (no copy per sector)."""
         first_of_sweep = self.last_sector == -1
         if sector != self.last_sector + 1:
-            for rows in self.trailing_in:
+            for rows in self.trailing[self._side()]:
                 rows.zero_()
             self._zero_rows(range(self.last_sector + 1, sector))
         self.sector = self.last_sector = sector
@@ -188,14 +192,14 @@ class StaticSector:
         self._zero_rows(range(self.last_sector + 1, self.num_sectors))
         if self.mode == ContextMode.BIDIRECTIONAL:
             self.parity = 1 - self.parity
-        for rows in self.trailing_in:
-            rows.zero_()
+        if self.trailing[0]:  # both sets: the next sweep may start on either side
+            torch._foreach_zero_([*self.trailing[0], *self.trailing[1]])
         self.sector = self.last_sector = -1
 
     def nbytes(self) -> int:
         """Bytes of the state buffers (both sweeps' maps, the trailing rows and, with an NMS,
         the sweep's point coordinates)."""
-        buffers = self.trailing_in + self.trailing_out + [m for maps in self.maps for m in maps]
+        buffers = [*self.trailing[0], *self.trailing[1], *(m for maps in self.maps for m in maps)]
         if self.sweep_xy is not None:
             buffers.append(self.sweep_xy)
         return sum(t.numel() * t.element_size() for t in buffers)
@@ -270,9 +274,10 @@ class StaticSector:
 
     def commit(self) -> None:
         """Keeps this sector's last conv input rows as the next sector's trailing rows (call once
-        the whole sector succeeded)."""
-        if self.trailing_in:  # one multi-tensor copy
-            torch._foreach_copy_(self.trailing_in, self.trailing_out)
+        the whole sector succeeded): without an NMS the side flips here (with one it flipped
+        with the NMS update)."""
+        if self.nms is None:
+            self.side = 1 - self.side
         if self._uploaded:  # the sector's uploaded points may be overwritten after this
             released = self._released[self._slot] = torch.cuda.Event()
             released.record(torch.cuda.current_stream(self.device))
@@ -288,7 +293,7 @@ class StaticSector:
             points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
         out = SectorStepOutput.of(self.step(points, self.sector_index, self.ego_motion,
-                                            self.trailing_in, previous, first_sector=first))
+                                            self.trailing[side], previous, first_sector=first))
         if self.mode != ContextMode.NONE:
             current = self.maps[1 - parity] if self.maps else []
             if current:
@@ -296,7 +301,7 @@ class StaticSector:
                 rows = rows.split(self._row_splits)
             for layer, x in enumerate(out.conv_inputs):
                 h = x.shape[2]
-                self.trailing_out[layer].copy_(x[:, :, h - 1:])
+                self.trailing[1 - side][layer].copy_(x[:, :, h - 1:])
                 if current:
                     current[layer].index_copy_(2, rows[layer], x)
         if self.nms is None:
@@ -309,8 +314,12 @@ class StaticSector:
                   if self.pack_results else None)
         return _StepResult(out, candidates, update, packed)
 
+    def _side(self) -> int:
+        """The buffer set the next step reads (trailing rows, and the NMS state with an NMS)."""
+        return self.nms.side if self.nms is not None else self.side
+
     def _run(self, parity: int) -> _StepResult:
-        key = (parity, self.sector == 0, self.nms.side if self.nms is not None else 0)
+        key = (parity, self.sector == 0, self._side())
         if not self.graphs:
             with torch.no_grad():
                 return self._body(*key)
@@ -321,9 +330,9 @@ class StaticSector:
         return self._outputs[key]
 
     def _capture(self, key: Tuple[int, bool, int]) -> None:
-        """Captures the step of ``key`` = (parity, first sector, NMS buffer set) (warm-up on a
-        side stream first). The captured run writes the current sector's rows, trailing_out and
-        the NMS's other buffer set, which the replay rewrites. The graphs share one pool: they
+        """Captures the step of ``key`` = (parity, first sector, side) (warm-up on a side stream
+        first). The captured run writes the current sector's rows and the other side's trailing
+        rows and NMS buffer set, which the replay rewrites. The graphs share one pool: they
         never run at once, and every output a caller keeps is copied (or, in the runtime, queued
         for a copy) right after its replay, before another graph can reuse that memory."""
         stream = torch.cuda.Stream(self.device)

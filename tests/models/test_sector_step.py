@@ -261,9 +261,13 @@ def test_static_mode_refuses_a_sector_over_its_capacity_and_keeps_its_state(rng,
         StreamingRuntime(trained_form, max_points=10, graphs=True)
 
 
+@pytest.mark.parametrize("nms_mode", ["union", "sector"])
 def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_thread,
-                                                                      monkeypatch):
+                                                                      monkeypatch, nms_mode):
+    """With the NMS in the step (union) and without it (sector): the trailing rows the next
+    sector reads are those of the last sector that succeeded."""
     config = small_config(4, ContextMode.BIDIRECTIONAL)
+    config = replace(config, postprocess=replace(config.postprocess, nms_mode=nms_mode))
     network = inference_model(random_eval_model(config), torch.float64)
     staged, static = StreamingRuntime(network), StreamingRuntime(network, max_points=2000)
     clouds = [lidar_points(rng, 2400) for _ in range(2)]
