@@ -36,6 +36,7 @@ for missing sectors and sweeps.
 import math
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
+import numpy as np
 import torch
 
 from polarstream.data.sectors import rotate_xy_by, sector_angle
@@ -112,10 +113,11 @@ class StaticSector:
         dtype = getattr(network, "dtype", point_dtype)
         on = dict(device=self.device)
         self.points = torch.full((max_points, 5), float("nan"), dtype=point_dtype, **on)
-        # The step's scalar inputs, written by one copy per sector: the sector, the NMS
-        # update's cap and the sector's point count (rows from it on are NaN for the step).
+        # The step's scalar inputs, written once per sector: the sector, the NMS update's cap
+        # and the sector's point count (rows from it on are NaN for the step).
         self.inputs = torch.zeros(3, dtype=torch.long, **on)
         self.sector_index, self.cap, self.point_count = self.inputs.unbind()
+        self._inputs_on_host = self.inputs.numpy() if self.device.type == "cpu" else None
         self._point_rows = torch.arange(max_points, **on).unsqueeze(1)
         self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
         shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
@@ -234,13 +236,16 @@ class StaticSector:
 
     def _stage(self, points: torch.Tensor, cap: int = 0) -> int:
         """Writes ``points`` and the scalar inputs (sector, NMS ``cap``, point count) into the
-        step's input buffers (the latter with one copy, from pinned memory on a GPU); the count."""
+        step's input buffers (the latter through a NumPy view on the CPU, with one copy from
+        pinned memory on a GPU); the count."""
         count = self._checked_count(points)
         self.points[:count].copy_(points)
-        values = torch.tensor([self.sector, cap, count], dtype=torch.long)
-        if self.inputs.is_cuda:  # the host block is kept until the copy is done
-            values = values.pin_memory()
-        self.inputs.copy_(values, non_blocking=True)
+        values = (self.sector, cap, count)
+        if self._inputs_on_host is not None:  # the CPU: written through a NumPy view
+            self._inputs_on_host[:] = values
+        else:  # the pinned block is kept until the copy is done
+            pinned = torch.from_numpy(np.array(values, dtype=np.int64)).pin_memory()
+            self.inputs.copy_(pinned, non_blocking=True)
         return count
 
     def upload(self, points: torch.Tensor) -> torch.Tensor:
