@@ -6,6 +6,8 @@ trained weights are used, so the boxes are those of a random network):
 
 - ``static-bf16`` / ``static-fp32``: ``StreamingRuntime(inference form, max_points=P)``, the
   static mode (one SectorStep over fixed buffers, replayed from CUDA graphs on a GPU);
+- ``static-bf16-compiled``: the same in bf16 with ``compile_step=True`` (the step's network
+  under ``torch.compile`` before the capture; its compile time falls in the warm-up sweeps);
 - ``eager-fp32``: ``StreamingRuntime(model)``, the staged eager runtime;
 - ``plain-fp32``: the same network with plain PyTorch ops (``plain_pytorch.PlainPolarStream``);
 - ``plain-compiled``: the same with its backbone and detection head under ``torch.compile``.
@@ -37,7 +39,8 @@ from polarstream.models.registry import NETWORKS, network_config
 from polarstream.streaming import StreamingRuntime
 from polarstream.streaming.timing import SWEEP_PERIOD_MS
 
-MODES = ("static-bf16", "static-fp32", "eager-fp32", "plain-fp32", "plain-compiled")
+MODES = ("static-bf16", "static-bf16-compiled", "static-fp32", "eager-fp32", "plain-fp32",
+         "plain-compiled")
 # Goals on an H100 (median ms): one sector of n sectors, and the full sweep at n = 1.
 SECTOR_GOALS_MS = {1: 1.5, 4: 0.6, 32: 0.25}
 SPEEDUP_GOAL = 6.0  # full sweep, static-bf16 against plain-fp32
@@ -46,8 +49,9 @@ SPEEDUP_GOAL = 6.0  # full sweep, static-bf16 against plain-fp32
 def streamer(mode: str, model: PolarStreamModel, max_points: int):
     """(process_sector, end_sweep) of ``mode`` over ``model``'s weights."""
     if mode.startswith("static"):
-        dtype = torch.bfloat16 if mode.endswith("bf16") else torch.float32
-        runtime = StreamingRuntime(inference_model(model, dtype), max_points=max_points)
+        dtype = torch.bfloat16 if "bf16" in mode else torch.float32
+        runtime = StreamingRuntime(inference_model(model, dtype), max_points=max_points,
+                                   compile_step=mode.endswith("compiled"))
         return runtime.process_sector, runtime.end_sweep
     if mode == "eager-fp32":
         runtime = StreamingRuntime(model)

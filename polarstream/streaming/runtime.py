@@ -224,11 +224,14 @@ class StreamingRuntime:
     the backbone stage (pillarization is then the rotation into the canonical frame, heads 0).
     Not for a streaming baseline's memory. ``graphs`` (static mode; default: on CUDA) captures the
     step in CUDA graphs; off, the same kernels run eagerly (e.g. to profile them one by one).
+    ``compile_step`` (static mode) compiles the step's network with ``torch.compile`` (Inductor
+    fuses its elementwise operators into few kernels) before the graphs are captured; the first
+    sectors then take the compile time (about a minute for the small network on a CPU).
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,
                  sweep_period_ms: float = SWEEP_PERIOD_MS, max_points: Optional[int] = None,
-                 graphs: Optional[bool] = None):
+                 graphs: Optional[bool] = None, compile_step: bool = False):
         config = model.config
         self.model = model.eval()
         self.config = config
@@ -240,8 +243,9 @@ class StreamingRuntime:
         self.sector_grid = config.sector_grid
         self.head_grid = grid_at_stride(self.sector_grid, config.head_stride)
         self.static: Optional[StaticSector] = None
-        if graphs is not None and max_points is None:
-            raise ValueError("graphs applies to the static mode only: give max_points too")
+        if (graphs is not None or compile_step) and max_points is None:
+            raise ValueError("graphs and compile_step apply to the static mode only: give "
+                             "max_points too")
         # Deferred results: the static mode with an NMS that keeps its state on the device, run
         # inside the step.
         self.deferred = (max_points is not None
@@ -253,7 +257,8 @@ class StreamingRuntime:
                            if self.deferred else SweepDetections(config.postprocess))
         if max_points is not None:
             self.static = StaticSector(self.model, max_points, self.device, graphs,
-                                       self.detections.nms if self.deferred else None)
+                                       self.detections.nms if self.deferred else None,
+                                       compile_step)
             self.context = self.static
         elif config.grid.polar:
             self.context = StreamContext(config.context, config.grid, config.num_sectors,

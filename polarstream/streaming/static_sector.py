@@ -91,13 +91,18 @@ class StaticSector:
     """:class:`SectorStep` of ``network`` over fixed buffers for sectors of at most
     ``max_points`` points on ``device`` (module docstring); ``graphs`` (default: on CUDA)
     captures the step in CUDA graphs; ``nms`` puts the rotations and the NMS update into the
-    step."""
+    step; ``compile_step`` runs the SectorStep under ``torch.compile`` (compiled at its first
+    run, before any capture, once for sector 0 and once for the others)."""
 
     def __init__(self, network, max_points: int, device: torch.device,
-                 graphs: Optional[bool] = None, nms: Optional[BoundedStatefulNMS] = None):
+                 graphs: Optional[bool] = None, nms: Optional[BoundedStatefulNMS] = None,
+                 compile_step: bool = False):
         if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
             raise ValueError(f"max_points must be a positive integer, got {max_points!r}")
         self.step = SectorStep(network).eval()
+        # dynamic=False: every shape is fixed by max_points and the config
+        self._network_step = (torch.compile(self.step, dynamic=False) if compile_step
+                              else self.step)
         self.device = torch.device(device)
         self.graphs = self.device.type == "cuda" if graphs is None else graphs
         if self.graphs and not isinstance(network, InferencePolarStream):
@@ -297,8 +302,9 @@ class StaticSector:
             cos, sin = rotation[:2].to(points.dtype).unbind()
             points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
-        out = SectorStepOutput.of(self.step(points, self.sector_index, self.ego_motion,
-                                            self.trailing[side], previous, first_sector=first))
+        out = SectorStepOutput.of(self._network_step(points, self.sector_index, self.ego_motion,
+                                                     self.trailing[side], previous,
+                                                     first_sector=first))
         if self.mode != ContextMode.NONE:
             current = self.maps[1 - parity] if self.maps else []
             if current:

@@ -252,8 +252,9 @@ def test_static_mode_refuses_a_sector_over_its_capacity_and_keeps_its_state(rng,
     assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
     with pytest.raises(ValueError, match="max_points must be a positive integer"):
         StreamingRuntime(network, max_points=0)
-    with pytest.raises(ValueError, match="graphs applies to the static mode only"):
-        StreamingRuntime(network, graphs=False)
+    for static_only in (dict(graphs=False), dict(compile_step=True)):
+        with pytest.raises(ValueError, match="apply to the static mode only"):
+            StreamingRuntime(network, **static_only)
     with pytest.raises(ValueError, match="CUDA graphs need a CUDA device"):
         StreamingRuntime(network, max_points=10, graphs=True)
     trained_form = random_eval_model(config)  # its pillar index reads sizes back to the host
@@ -290,6 +291,25 @@ def test_static_mode_rolls_back_a_sector_that_fails_after_the_network(rng, one_t
     assert torch.equal(got.box_ids, want.box_ids) and torch.equal(got.labels, want.labels)
     for g, w in zip(got.detections, want.detections):
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
+
+
+def test_the_compiled_static_mode_streams_as_the_staged_runtime(rng, one_thread):
+    """``compile_step``: the SectorStep under torch.compile (Inductor), with the NMS in the step
+    and a missing sector (both compiled variants: sector 0 and the others)."""
+    config = small_config(2, ContextMode.BIDIRECTIONAL)
+    network = inference_model(random_eval_model(config), torch.float64)
+    staged = StreamingRuntime(network)
+    compiled = StreamingRuntime(network, max_points=2000, compile_step=True)
+    sweeps = [(lidar_points(rng, 2000), {0, 1}, pose(0.0, 0.0, 0.0)),
+              (lidar_points(rng, 2000), {1}, pose(0.9, -0.3, 0.04)),
+              (lidar_points(rng, 2000), {0, 1}, pose(1.7, -0.5, 0.09))]
+    for cloud, sectors, world_from_lidar in sweeps:
+        want = runtime_sweep(staged, cloud, sectors, world_from_lidar)
+        got = runtime_sweep(compiled, cloud, sectors, world_from_lidar)
+        assert len(want.box_ids) > 0 and torch.equal(got.box_ids, want.box_ids)
+        for g, w in zip(got.detections, want.detections):
+            torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-9)
+        assert torch.equal(got.labels, want.labels) and torch.equal(got.panoptic, want.panoptic)
 
 
 def test_a_static_sector_runs_whole_sectors_with_its_nms_and_steps_without(rng, one_thread):

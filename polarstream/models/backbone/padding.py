@@ -30,7 +30,10 @@ def padded_relu(padding: Padding, layer: int, y: torch.Tensor) -> torch.Tensor:
     if halo is None:
         return padding(layer, torch.relu(y))
     padded = ops.padded_buffer(y.shape, y)
-    torch.clamp_min(y, 0, out=ops.padded_interior(padded))  # what torch.relu computes
+    if torch.compiler.is_compiling():  # (no strided out=): the compiler fuses the copy
+        ops.padded_interior(padded).copy_(torch.relu(y))
+    else:
+        torch.clamp_min(y, 0, out=ops.padded_interior(padded))  # what torch.relu computes
     return halo(layer, padded)
 
 
