@@ -312,6 +312,38 @@ def test_the_compiled_static_mode_streams_as_the_staged_runtime(rng, one_thread)
         assert torch.equal(got.labels, want.labels) and torch.equal(got.panoptic, want.panoptic)
 
 
+@requires_cuda
+def test_the_compiled_static_mode_on_cuda_replays_graphs_as_the_staged_runtime(rng):
+    """The compiled step (Triton kernels) captured in the CUDA graphs: compiled during the
+    warm-ups before each capture, replayed with nothing read back."""
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    network = inference_model(random_eval_model(config, torch.float64).cuda(), torch.float64)
+    staged = StreamingRuntime(network)
+    compiled = StreamingRuntime(network, max_points=3000, compile_step=True)
+    assert compiled.static.graphs
+    for sweep in range(3):
+        cloud = lidar_points(rng, 3000)
+        world_from_lidar = pose(0.8 * sweep, 0.1 * sweep, 0.03 * sweep)
+        want = runtime_sweep(staged, cloud, set(range(4)), world_from_lidar)
+        parts = slice_points(cloud, 4)
+        # sector 0 computes the sweep's ego motion (one copy); the first two sweeps compile
+        # and capture
+        compiled.process_sector(cloud[parts[0].indices], 0, world_from_lidar,
+                                indices=parts[0].indices)
+        torch.cuda.set_sync_debug_mode("error" if sweep == 2 else "default")
+        try:
+            for part in parts[1:]:
+                compiled.process_sector(cloud[part.indices], part.sector, world_from_lidar,
+                                        indices=part.indices)
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+        got = compiled.end_sweep()
+        assert torch.equal(got.box_ids, want.box_ids)
+        assert (got.labels == want.labels).float().mean() > 0.999
+        torch.testing.assert_close(got.detections.boxes, want.detections.boxes, rtol=1e-9,
+                                   atol=1e-9)
+
+
 def test_a_static_sector_runs_whole_sectors_with_its_nms_and_steps_without(rng, one_thread):
     from polarstream.streaming.static_sector import StaticSector
     network = inference_model(random_eval_model(small_config(4)), torch.float64)
