@@ -7,7 +7,9 @@ One nuScenes-like cloud (``--points``, default 250k) is cut into ``--sectors`` s
 (``graphs=False``: the same kernels as the graph, one by one), and the kernels are summed per
 sector: calls, mean microseconds and share of the sector's kernel time, largest first. The same
 sectors are then timed replayed from CUDA graphs (CUDA events), so the table shows how much of a
-graph-mode sector is kernel time. On a CPU the rows are the CPU operators (self time). Usage::
+graph-mode sector is kernel time. ``--compile-step`` profiles the step compiled by
+``torch.compile`` (``StreamingRuntime(..., compile_step=True)``: its fused kernels). On a CPU the
+rows are the CPU operators (self time). Usage::
 
     python benchmarks/profile_sector_step.py --device cuda --sectors 32 --precision bf16 --json
 """
@@ -70,9 +72,12 @@ def main():
     add_setup_arguments(parser, precision="bf16", result="sector_profile")
     parser.add_argument("--sweeps", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--compile-step", action="store_true",
+                        help="the step under torch.compile (compiled in the warm-up)")
     args = parser.parse_args()
     rows, summary = profile_sectors(torch.device(args.device), args.network, args.points,
-                                    args.sectors, args.precision, args.sweeps, args.warmup)
+                                    args.sectors, args.precision, args.sweeps, args.warmup,
+                                    args.compile_step)
     print_table(rows[:args.top], [name_column(torch.device(args.device)), "calls_per_sector",
                                   "us_per_sector", "share"])
     print(", ".join(f"{k}: {v}" for k, v in summary.items()))
@@ -109,11 +114,13 @@ def static_setup(device, network, num_points, num_sectors, precision):
     return model, sectors, max(points.shape[0] for _, points in sectors)
 
 
-def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup):
+def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup,
+                    compile_step=False):
     """(rows, summary): the kernel rows and the sector's kernel time against its graph time."""
     model, sectors, max_points = static_setup(device, network, num_points, num_sectors,
                                               precision)
-    eager = StreamingRuntime(model, max_points=max_points, graphs=False)
+    eager = StreamingRuntime(model, max_points=max_points, graphs=False,
+                             compile_step=compile_step)
     stream(eager, sectors, warmup)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda"
                                            else [])
@@ -123,10 +130,11 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
     rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
     summary = {"device": device_name(device), "network": network, "points": num_points,
                "sectors": num_sectors, "precision": precision, "weights": "random",
+               "compiled_step": compile_step,
                "profiled_us_per_sector": round(kernel_us, 2),
                "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1)}
     if device.type == "cuda":
-        graphed = StreamingRuntime(model, max_points=max_points)
+        graphed = StreamingRuntime(model, max_points=max_points, compile_step=compile_step)
         stream(graphed, sectors, warmup)
         median = statistics.median(stream(graphed, sectors, max(sweeps, 5)))
         summary["graph_sector_median_us"] = round(median * 1e3, 2)

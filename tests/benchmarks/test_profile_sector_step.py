@@ -25,3 +25,4 @@ def test_the_profile_lists_the_ops_of_a_sector(one_thread):
                                                         reverse=True)
     assert summary["sectors"] == 4 and summary["profiled_us_per_sector"] > 0
     assert "graph_sector_median_us" not in summary  # CUDA only
+    assert summary["compiled_step"] is False
