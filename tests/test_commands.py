@@ -56,6 +56,8 @@ def _mistakes(root, tmp_path, bad):
                                       "--dataroot"),
         "stream: not a checkpoint": (["stream", "--dataroot", root, "--checkpoint", bad, "--out", run,
                                       *cpu], bad),
+        "stream: compile without the static mode": (["stream", "--dataroot", root, "--out", run,
+                                                     "--compile-step", *cpu], "--compile-step"),
         "train: a previous run": (["train", "--dataroot", root, "--out", run, *cpu], "--overwrite"),
         "train: zero epochs": (["train", "--dataroot", root, "--out", empty, "--epochs", "0", *cpu],
                                "--epochs"),
@@ -79,7 +81,8 @@ def _mistakes(root, tmp_path, bad):
 
 MISTAKES = [
     "synth: an existing dataset", "eval: an empty dataroot", "eval: no results",
-    "stream: an empty dataroot", "stream: not a checkpoint", "train: a previous run",
+    "stream: an empty dataroot", "stream: not a checkpoint",
+    "stream: compile without the static mode", "train: a previous run",
     "train: zero epochs", "train: resume not a checkpoint", "export: an empty dataroot",
     "export: not a checkpoint", "demo: not a checkpoint", "export aoti: not a checkpoint",
     "export aoti: not a package name", "export aoti: an existing package"]

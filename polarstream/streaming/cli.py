@@ -64,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "nothing read back per sector); P must cover the largest sector. "
                              "It runs the inference form: in --precision, float32 without it. "
                              "Default: the staged runtime. Not for the baselines with a memory")
+    parser.add_argument("--compile-step", action="store_true",
+                        help="with --max-points: compile the step with torch.compile before its "
+                             "graphs are captured (fewer, fused kernels; the first sectors take "
+                             "the compile time, about a minute)")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--device", choices=("cuda", "cpu"))
     parser.add_argument("--nsweeps", type=int,
@@ -131,7 +135,8 @@ def stream_split(args: argparse.Namespace, model, nsweeps: int) -> None:
     dataset = streaming_dataset(args.dataroot, args.version, args.split, model.config, nsweeps,
                                 args.cache_dir, nusc)
     scores = stream_and_score(model, nusc, dataset, range(len(dataset)), args.out,
-                              torch.device(args.device), max_points=args.max_points)
+                              torch.device(args.device), max_points=args.max_points,
+                              compile_step=args.compile_step)
     print(format_summary(scores.metrics))
     print(format_latency(scores.latency))
 
@@ -144,7 +149,7 @@ def stream_points(args: argparse.Namespace, model, nsweeps: int) -> None:
     from polarstream.streaming.latency import format_latency, latency_summary
 
     runtime = StreamingRuntime(model, sweep_period_ms=args.sweep_period * 1e3,
-                               max_points=args.max_points)
+                               max_points=args.max_points, compile_step=args.compile_step)
     records = []
     for sweep in folder_sweeps(args.points, args.poses, args.layout, nsweeps, args.sweep_period):
         recorder = SweepRecorder(sweep.points, sweep.num_own) if args.picture else None
@@ -179,6 +184,8 @@ def main(args: argparse.Namespace) -> int:
 
     check_device(args.device)
     check_source_options(args)
+    if args.compile_step and args.max_points is None:
+        raise ValueError("--compile-step: only with --max-points (the static mode)")
     model, nsweeps = streaming_model(args)
     if args.points is None:
         stream_split(args, model, nsweeps)

@@ -142,17 +142,19 @@ class StreamScores(NamedTuple):
 
 def stream_and_score(model: PolarStreamModel, nusc, dataset, indices: Sequence[int], out: str,
                      device: torch.device, on_item: Optional[ItemCallback] = None,
-                     max_points: Optional[int] = None) -> StreamScores:
+                     max_points: Optional[int] = None,
+                     compile_step: bool = False) -> StreamScores:
     """Streams ``dataset[i]`` for ``i`` in ``indices`` (n sectors and context of
     ``model.config``), writes the results folder ``out`` (with ``latency.json``) and scores
     exactly those key frames with the devkit (the whole split through ``nusc`` itself).
-    ``max_points``: stream in the runtime's static mode (``StreamingRuntime``)."""
+    ``max_points`` (and ``compile_step``): stream in the runtime's static mode
+    (``StreamingRuntime``)."""
     from polarstream.eval.evaluate import evaluate_all
 
     indices = list(indices)
     if not indices:
         raise ValueError("no sample to stream")
-    runtime = StreamingRuntime(model, device, max_points=max_points)
+    runtime = StreamingRuntime(model, device, max_points=max_points, compile_step=compile_step)
     records = stream_samples(runtime, dataset, indices, out, on_item)
     latency = write_latency(out, records, device.type, model.config.num_sectors,
                             model.config.context, dataset.nsweeps)
