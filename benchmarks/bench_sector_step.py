@@ -6,8 +6,9 @@ trained weights are used, so the boxes are those of a random network):
 
 - ``static-bf16`` / ``static-fp32``: ``StreamingRuntime(inference form, max_points=P)``, the
   static mode (one SectorStep over fixed buffers, replayed from CUDA graphs on a GPU);
-- ``static-bf16-compiled``: the same in bf16 with ``compile_step=True`` (the step's network
-  under ``torch.compile`` before the capture; its compile time falls in the warm-up sweeps);
+- ``static-bf16-compiled`` / ``static-fp32-compiled``: the same with ``compile_step=True`` (the
+  step's network under ``torch.compile`` before the capture; its compile time falls in the
+  warm-up sweeps; the fp32 one only when ``--modes`` names it);
 - ``eager-fp32``: ``StreamingRuntime(model)``, the staged eager runtime;
 - ``plain-fp32``: the same network with plain PyTorch ops (``plain_pytorch.PlainPolarStream``);
 - ``plain-compiled``: the same with its backbone and detection head under ``torch.compile``.
@@ -39,8 +40,9 @@ from polarstream.models.registry import NETWORKS, network_config
 from polarstream.streaming import StreamingRuntime
 from polarstream.streaming.timing import SWEEP_PERIOD_MS
 
-MODES = ("static-bf16", "static-bf16-compiled", "static-fp32", "eager-fp32", "plain-fp32",
-         "plain-compiled")
+MODES = ("static-bf16", "static-bf16-compiled", "static-fp32", "static-fp32-compiled",
+         "eager-fp32", "plain-fp32", "plain-compiled")
+DEFAULT_MODES = [mode for mode in MODES if mode != "static-fp32-compiled"]
 # Goals on an H100 (median ms): one sector of n sectors, and the full sweep at n = 1.
 SECTOR_GOALS_MS = {1: 1.5, 4: 0.6, 32: 0.25}
 SPEEDUP_GOAL = 6.0  # full sweep, static-bf16 against plain-fp32
@@ -137,7 +139,7 @@ def main():
     parser.add_argument("--network", default="paper", choices=tuple(NETWORKS))
     parser.add_argument("--points", type=int, default=250_000)
     parser.add_argument("--sectors", type=int, nargs="+", default=[1, 4, 32])
-    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    parser.add_argument("--modes", nargs="+", default=DEFAULT_MODES, choices=MODES)
     parser.add_argument("--sweeps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--json", action="store_true",
