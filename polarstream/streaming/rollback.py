@@ -24,10 +24,12 @@ def _copied(value: Any) -> Any:
         if _PLAIN_CONTAINERS.isdisjoint(map(type, value)):  # flat: one copy, no loop in Python
             return list(value)
         return [_copied(v) if type(v) in _PLAIN_CONTAINERS else v for v in value]
-    if kind is dict:
-        if _PLAIN_CONTAINERS.isdisjoint(map(type, value.values())):
-            return dict(value)
-        return {k: _copied(v) if type(v) in _PLAIN_CONTAINERS else v for k, v in value.items()}
+    if kind is dict:  # one C-level copy, then only the (few) containers replaced
+        out = value.copy()
+        for key, item in value.items():
+            if type(item) in _PLAIN_CONTAINERS:
+                out[key] = _copied(item)
+        return out
     if kind is tuple:
         if _PLAIN_CONTAINERS.isdisjoint(map(type, value)):
             return value  # a flat tuple cannot change
@@ -35,25 +37,15 @@ def _copied(value: Any) -> Any:
     return value
 
 
-def _copied_attributes(attributes: dict) -> dict:
-    """A copy of an object's ``vars()`` with :func:`_copied` containers: one C-level copy of
-    the dict, then only the (few) container attributes replaced."""
-    out = attributes.copy()
-    for name, value in attributes.items():
-        if type(value) in _PLAIN_CONTAINERS:
-            out[name] = _copied(value)
-    return out
-
-
 class StateSnapshot:
     """The attributes of ``objects`` (None entries are skipped) as they are now."""
 
     def __init__(self, *objects: Any):
-        self._saved: List[Tuple[Any, dict]] = [(o, _copied_attributes(vars(o)))
-                                               for o in objects if o is not None]
+        self._saved: List[Tuple[Any, dict]] = [(o, _copied(vars(o))) for o in objects
+                                               if o is not None]
 
     def restore(self) -> None:
         """Puts every object's attributes back as they were at the snapshot."""
         for obj, attributes in self._saved:
             vars(obj).clear()
-            vars(obj).update(_copied_attributes(attributes))
+            vars(obj).update(_copied(attributes))
