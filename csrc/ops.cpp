@@ -43,6 +43,15 @@ TORCH_LIBRARY(polarstream, m) {
   m.def(
       "warped_rows_backward(Tensor grad, Tensor rows, Tensor ego, float[] low, float[] high, "
       "float azimuth_offset, SymInt height) -> Tensor");
+  // The sector step's context state, every conv at once: the previous sweep's rows that pad a
+  // sector (one launch per sector), and the store of its conv inputs (rows for the next sector
+  // and the next sweep).
+  m.def(
+      "sector_context_rows(Tensor[] prev_maps, Tensor sector, Tensor ego, float[] low, "
+      "float[] high, float azimuth_offset, int num_sectors, bool seam) -> Tensor[]");
+  m.def(
+      "store_sector_rows_(Tensor(a!)[] trailing, Tensor(b!)[] maps, Tensor[] inputs, "
+      "Tensor sector) -> ()");
   m.def(
       "range_stratified_norm_train(Tensor x, Tensor? weight, Tensor? bias, int num_strata, "
       "int num_groups, bool per_sample, float eps, bool relu) -> (Tensor out, Tensor mean, "

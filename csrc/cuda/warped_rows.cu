@@ -1,12 +1,12 @@
 // CUDA kernel of polarstream::warped_rows: one thread per output element, the bilinear taps of
-// its cell computed with the same warp_taps as on the CPU.
+// its cell computed with the same warp_taps as on the CPU (csrc/cuda/warp_sample.cuh).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <torch/library.h>
 
 #include "../host/warped_rows.h"
-#include "../warp_taps.h"
 #include "cuda_utils.cuh"
+#include "warp_sample.cuh"
 
 namespace polarstream {
 namespace {
@@ -37,23 +37,10 @@ __global__ void warped_rows_kernel(WarpGeometry g, const scalar_t* __restrict__ 
       b = i / (g.width * g.rows * g.channels);
     }
     const acc_t* e = ego + 3 * b;
-    const acc_t cy = std::cos(e[2]), sy = std::sin(e[2]);
-    const BilinearTaps<acc_t> tp = warp_taps<acc_t>(wrap_row(row_ids[k], g.height), col, g.height,
-                                                    g.width, r0, dr, th0, dth, e[0], e[1], cy, sy);
-    acc_t acc = tp.finite ? acc_t(0) : acc_t(NAN);
-    if (tp.finite) {
-      const scalar_t* plane = map + b * g.mb + c * g.mc;
-      const int64_t c1 = tp.col0 + 1;
-      if (tp.col0 >= 0 && tp.col0 < g.width) {
-        acc += (1 - tp.frow) * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row0 * g.mh + tp.col0 * g.mw]);
-        acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row1 * g.mh + tp.col0 * g.mw]);
-      }
-      if (c1 >= 0 && c1 < g.width) {
-        acc += (1 - tp.frow) * tp.fcol * static_cast<acc_t>(plane[tp.row0 * g.mh + c1 * g.mw]);
-        acc += tp.frow * tp.fcol * static_cast<acc_t>(plane[tp.row1 * g.mh + c1 * g.mw]);
-      }
-    }
-    out[b * g.ob + c * g.oc + k * g.oh + col * g.ow] = static_cast<scalar_t>(acc);
+    const acc_t value = warped_sample<scalar_t, acc_t>(
+        map + b * g.mb + c * g.mc, g.mh, g.mw, wrap_row(row_ids[k], g.height), col, g.height,
+        g.width, r0, dr, th0, dth, e[0], e[1], std::cos(e[2]), std::sin(e[2]));
+    out[b * g.ob + c * g.oc + k * g.oh + col * g.ow] = static_cast<scalar_t>(value);
   }
 }
 

@@ -160,6 +160,13 @@ void check_warped_rows_grid(c10::ArrayRef<double> low, c10::ArrayRef<double> hig
               "(high - low) / H = ", dth, " is too small: row coordinates would overflow int64");
 }
 
+void check_sector_index(const at::Tensor& sector, const at::Tensor& like) {
+  TORCH_CHECK_VALUE(sector.scalar_type() == at::kLong && sector.numel() == 1,
+                    "sector must be one int64 value, got ", sector.scalar_type(), " of shape ",
+                    sector.sizes());
+  check_same_device(like, "the maps", sector, "sector");
+}
+
 at::ScalarType stats_dtype(at::ScalarType input) {
   return input == at::kDouble ? at::kDouble : at::kFloat;
 }

@@ -54,6 +54,9 @@ void check_warped_rows_args(const at::Tensor& map, const char* map_name, const a
 void check_warped_rows_grid(c10::ArrayRef<double> low, c10::ArrayRef<double> high,
                             double azimuth_offset, int64_t height, int64_t width);
 
+// A sector index: one int64 value (any shape of one element) on the device of `like`.
+void check_sector_index(const at::Tensor& sector, const at::Tensor& like);
+
 // Statistics and accumulation dtype of the range-stratified norm ops: float64 for float64 inputs,
 // float32 otherwise.
 at::ScalarType stats_dtype(at::ScalarType input);

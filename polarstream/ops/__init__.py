@@ -8,7 +8,8 @@ have autograd formulas; box IoU and the NMS ops have no gradient.
 from polarstream.ops._library import cuda_kernels_built
 from polarstream.ops.box_iou_bev import box_iou_bev
 from polarstream.ops.context_pad import (context_pad, fill_context_halo_, padded_buffer,
-                                         padded_interior, warped_rows)
+                                         padded_interior, sector_context_rows,
+                                         store_sector_rows_, warped_rows)
 from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
@@ -33,7 +34,7 @@ __all__ = [
     "pillar_segments", "scatter_to_canvas", "segment_max_to_canvas",
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
-    "range_stratified_norm", "warped_rows",
+    "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",
     # rotated IoU and NMS
     "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
     "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "gather_nms_state",

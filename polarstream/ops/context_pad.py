@@ -1,4 +1,6 @@
-"""Context padding of a sector's conv input (DESIGN.md §3): ``context_pad`` and ``warped_rows``.
+"""Context padding of a sector's conv input (DESIGN.md §3): ``context_pad`` and ``warped_rows``,
+and the sector step's forms of them for every conv at once (``sector_context_rows``,
+``store_sector_rows_``).
 
 Before every 3x3 conv of the backbone a sector ``[B, C, H, W]`` (H azimuth rows, W range columns)
 gets ``pad_rows`` rows above row 0 from the preceding sector (``trailing``), ``pad_rows`` rows below
@@ -7,7 +9,7 @@ by :func:`warped_rows`) and ``pad_cols`` zero columns on both range sides.
 See docs/context_padding.md for the conventions of ``ego``, ``rows`` and the azimuth seam.
 """
 
-from typing import Optional, Sequence, Union
+from typing import List, Optional, Sequence, Union
 
 import torch
 from torch._prims_common import suggest_memory_format
@@ -92,6 +94,55 @@ def warped_rows(prev_map: torch.Tensor, rows: Union[torch.Tensor, Sequence[int]]
     return ops.warped_rows(prev_map, rows, ego, low, high, float(grid.azimuth_offset))
 
 
+def sector_context_rows(prev_maps: Sequence[torch.Tensor], sector: torch.Tensor,
+                        ego: torch.Tensor, grids: Sequence[PolarGrid], num_sectors: int,
+                        seam: bool = False) -> List[torch.Tensor]:
+    """The previous sweep's rows that pad sector ``sector`` at every conv, in one native call.
+
+    ``prev_maps[l] [B, C_l, H_l, W_l]`` is conv l's full-sweep input of the previous sweep on
+    ``grids[l]`` (the layers' grids differ in shape only), ``H_l = num_sectors * h_l``;
+    ``sector`` one int64 on the maps' device; ``ego [B, 3]`` as in :func:`warped_rows`. Returns
+    per layer ``[B, C_l, R, W_l]`` (R = 2 with ``seam``, else 1): row 0 is
+    ``warped_rows(prev_maps[l], [(sector + 1) * h_l], ego, grids[l])`` (the next sector's first
+    row: the leading edge), row 1 ``warped_rows(prev_maps[l], [-1], ...)`` (the last row: sector
+    0's trailing edge at the azimuth seam), bit for bit. One kernel for up to 16 layers on a GPU,
+    where the sector is read on the device (taken modulo ``num_sectors``; the CPU raises
+    ``ValueError`` outside ``[0, num_sectors)``): a CUDA graph replays it for every sector.
+    Inference only: it raises for tensors that require grad.
+    """
+    if len(grids) != len(prev_maps):
+        raise ValueError(f"grids must hold one grid per map ({len(prev_maps)}), got {len(grids)}")
+    for layer, (grid, prev_map) in enumerate(zip(grids, prev_maps)):
+        if not isinstance(grid, PolarGrid):
+            raise TypeError(f"grids[{layer}] must be a PolarGrid, got {type(grid).__name__}")
+        if prev_map.dim() != 4 or tuple(prev_map.shape[2:]) != tuple(grid.shape):
+            raise ValueError(f"prev_maps[{layer}] must be [B, C, H, W] with (H, W) = "
+                             f"grids[{layer}].shape {grid.shape}, got {tuple(prev_map.shape)}")
+        if _bounds(grid) != _bounds(grids[0]) or grid.azimuth_offset != grids[0].azimuth_offset:
+            raise ValueError(f"grids[{layer}] covers another extent than grids[0]: the layers' "
+                             "grids may differ in shape only")
+    if not grids:
+        raise ValueError("prev_maps must hold at least one map")
+    low, high = _bounds(grids[0])
+    return ops.sector_context_rows(list(prev_maps), sector, ego, low, high,
+                                   float(grids[0].azimuth_offset), num_sectors, seam)
+
+
+def store_sector_rows_(trailing: Sequence[torch.Tensor], maps: Sequence[torch.Tensor],
+                       inputs: Sequence[torch.Tensor], sector: torch.Tensor) -> None:
+    """Stores a sector's conv inputs for the context of what follows, every conv in one native
+    call: ``trailing[l] [B, C_l, 1, W_l]`` gets the last row of ``inputs[l] [B, C_l, h_l, W_l]``
+    (the next sector's trailing edge) and, unless ``maps`` is empty, rows
+    ``[sector * h_l, (sector + 1) * h_l)`` of ``maps[l] [B, C_l, n * h_l, W_l]`` get the whole
+    input (the next sweep's previous map). Any strides, one dtype and device; ``sector`` one
+    int64 on that device. One kernel for up to 16 layers on a GPU, where the sector is read on
+    the device (outside ``[0, n)`` no map row is written there; the CPU raises ``ValueError``).
+    Outputs must not overlap the inputs. Inference only: it raises for tensors that require
+    grad.
+    """
+    ops.store_sector_rows_(list(trailing), list(maps), list(inputs), sector)
+
+
 def _bounds(grid: PolarGrid):
     return ([float(grid.range_bounds[0]), float(grid.azimuth_bounds[0])],
             [float(grid.range_bounds[1]), float(grid.azimuth_bounds[1])])
@@ -117,4 +168,16 @@ def _(grad, rows, ego, low, high, azimuth_offset, height):
 
 @torch.library.register_fake("polarstream::fill_context_halo_")
 def _(padded, trailing, leading, pad_rows, pad_cols):
+    return None
+
+
+@torch.library.register_fake("polarstream::sector_context_rows")
+def _(prev_maps, sector, ego, low, high, azimuth_offset, num_sectors, seam):
+    rows = 2 if seam else 1
+    return [m.new_empty((m.shape[0], m.shape[1], rows, m.shape[3])).contiguous(
+        memory_format=suggest_memory_format(m)) for m in prev_maps]
+
+
+@torch.library.register_fake("polarstream::store_sector_rows_")
+def _(trailing, maps, inputs, sector):
     return None

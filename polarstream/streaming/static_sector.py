@@ -39,6 +39,7 @@ from typing import Dict, List, NamedTuple, Optional, Tuple
 import numpy as np
 import torch
 
+from polarstream import ops
 from polarstream.data.sectors import rotate_xy_by, sector_angle
 from polarstream.models.config import ContextMode
 from polarstream.models.inference.model import InferencePolarStream
@@ -131,12 +132,6 @@ class StaticSector:
         two = 2 if self.mode == ContextMode.BIDIRECTIONAL else 0
         self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
                      for _ in range(two)]
-        # The rows of sector s in the maps, for every conv at once: s * h_l + (0 .. h_l - 1).
-        heights = [h // self.num_sectors for _, h, _ in shapes] if self.maps else []
-        self._row_base = torch.cat([torch.arange(h, **on) for h in heights]) if heights else None
-        self._row_scale = (torch.cat([torch.full((h,), h, **on) for h in heights]) if heights
-                           else None)
-        self._row_splits = heights
         self._graphs: Dict[Tuple[int, bool, int], torch.cuda.CUDAGraph] = {}
         self._outputs: Dict[Tuple[int, bool, int], _StepResult] = {}
         self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
@@ -305,16 +300,10 @@ class StaticSector:
         out = SectorStepOutput.of(self._network_step(points, self.sector_index, self.ego_motion,
                                                      self.trailing[side], previous,
                                                      first_sector=first))
-        if self.mode != ContextMode.NONE:
+        if self.mode != ContextMode.NONE:  # every conv's rows for what follows, in one call
             current = self.maps[1 - parity] if self.maps else []
-            if current:
-                rows = torch.addcmul(self._row_base, self._row_scale, self.sector_index)
-                rows = rows.split(self._row_splits)
-            for layer, x in enumerate(out.conv_inputs):
-                h = x.shape[2]
-                self.trailing[1 - side][layer].copy_(x[:, :, h - 1:])
-                if current:
-                    current[layer].index_copy_(2, rows[layer], x)
+            ops.store_sector_rows_(self.trailing[1 - side], current, out.conv_inputs,
+                                   self.sector_index)
         if self.nms is None:
             return _StepResult(out, None, None, None)
         cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()

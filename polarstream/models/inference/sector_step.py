@@ -75,9 +75,10 @@ class StepPadding:
 
     def __init__(self, mode: ContextMode, layer_grids, sector: torch.Tensor, ego: torch.Tensor,
                  trailing: Sequence[torch.Tensor], previous: Sequence[torch.Tensor],
-                 first_sector: Optional[bool] = None):
+                 first_sector: Optional[bool] = None, num_sectors: int = 1):
         self.mode = mode
         self.layer_grids = layer_grids
+        self.num_sectors = num_sectors
         self.sector = sector
         self.ego = ego
         self.trailing = trailing
@@ -109,15 +110,14 @@ class StepPadding:
     def _edges(self, layer: int, x: torch.Tensor):
         trailing, leading = self.trailing[layer], None
         if self.mode == ContextMode.BIDIRECTIONAL:
-            grid, previous = self.layer_grids[layer], self.previous[layer]
-            h = x.shape[2]
-            next_sector = self._once("next", lambda: (self.sector + 1).reshape(1))
-            rows = self._once(("leading", h), lambda: next_sector * h)
-            leading = ops.warped_rows(previous, rows, self.ego, grid).to(x.dtype)
+            # every conv's rows of the previous sweep at once, on the first conv's call: the
+            # next sector's first row (leading edge) and, for sector 0, the last row (seam)
+            rows = self._once("rows", lambda: ops.sector_context_rows(
+                self.previous, self.sector, self.ego, self.layer_grids, self.num_sectors,
+                seam=self.first_sector is not False))[layer].to(x.dtype)
+            leading = rows[:, :, :1]
             if self.first_sector is not False:
-                seam_row = self._once("seam", lambda: torch.full(
-                    (1,), -1, dtype=torch.long, device=self.sector.device))
-                seam = ops.warped_rows(previous, seam_row, self.ego, grid).to(x.dtype)
+                seam = rows[:, :, 1:]
                 if self.first_sector:
                     trailing = seam
                 else:
@@ -177,7 +177,7 @@ class SectorStep(nn.Module):
                 trailing: List[torch.Tensor], previous: List[torch.Tensor],
                 first_sector: Optional[bool] = None) -> Tuple[torch.Tensor, ...]:
         padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous,
-                              first_sector)
+                              first_sector, self.config.num_sectors)
         pillars = self.network.pillarize(points)
         features = self.network.backbone(pillars.canvas, padding)
         maps, seg_logits = self.network.heads(features, pillars.canvas)

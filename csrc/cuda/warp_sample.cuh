@@ -1,0 +1,36 @@
+// The CUDA sample of warped_rows, shared with sector_context_rows: the bilinear sample of one
+// channel plane of the previous sweep's map at the warped position of a current-frame cell.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#include "../warp_taps.h"
+
+namespace polarstream {
+
+// plane: one (batch, channel) plane of the map with row stride mh and column stride mw, height
+// x width cells; (row, col): the current-frame cell (row already wrapped into [0, height)). The
+// grid and motion as in warp_taps; NaN when the motion is not finite.
+template <typename scalar_t, typename acc_t>
+__device__ inline acc_t warped_sample(const scalar_t* __restrict__ plane, int64_t mh, int64_t mw,
+                                      int64_t row, int64_t col, int64_t height, int64_t width,
+                                      acc_t r0, acc_t dr, acc_t th0, acc_t dth, acc_t dx,
+                                      acc_t dy, acc_t cos_yaw, acc_t sin_yaw) {
+  const BilinearTaps<acc_t> tp = warp_taps<acc_t>(row, col, height, width, r0, dr, th0, dth, dx,
+                                                  dy, cos_yaw, sin_yaw);
+  if (!tp.finite) return acc_t(NAN);
+  acc_t acc = acc_t(0);
+  const int64_t c1 = tp.col0 + 1;
+  if (tp.col0 >= 0 && tp.col0 < width) {
+    acc += (1 - tp.frow) * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row0 * mh + tp.col0 * mw]);
+    acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row1 * mh + tp.col0 * mw]);
+  }
+  if (c1 >= 0 && c1 < width) {
+    acc += (1 - tp.frow) * tp.fcol * static_cast<acc_t>(plane[tp.row0 * mh + c1 * mw]);
+    acc += tp.frow * tp.fcol * static_cast<acc_t>(plane[tp.row1 * mh + c1 * mw]);
+  }
+  return acc;
+}
+
+}  // namespace polarstream
