@@ -127,11 +127,16 @@ class StaticSector:
         self._point_rows = torch.arange(max_points, **on).unsqueeze(1)
         self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
         shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
-        self.trailing = tuple([torch.zeros(1, c, 1, w, dtype=dtype, **on) for c, _, w in shapes]
-                              for _ in range(2))
+        # the state in the conv inputs' layout (channels_last for the inference form), so that
+        # the rows read from it pad the inputs with no copy and the stores write in order
+        layout = getattr(network.backbone, "memory_format", torch.contiguous_format)
+
+        def zeros(*shape):
+            return torch.zeros(shape, dtype=dtype, **on).contiguous(memory_format=layout)
+
+        self.trailing = tuple([zeros(1, c, 1, w) for c, _, w in shapes] for _ in range(2))
         two = 2 if self.mode == ContextMode.BIDIRECTIONAL else 0
-        self.maps = [[torch.zeros(1, c, h, w, dtype=dtype, **on) for c, h, w in shapes]
-                     for _ in range(two)]
+        self.maps = [[zeros(1, c, h, w) for c, h, w in shapes] for _ in range(two)]
         self._graphs: Dict[Tuple[int, bool, int], torch.cuda.CUDAGraph] = {}
         self._outputs: Dict[Tuple[int, bool, int], _StepResult] = {}
         self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
