@@ -9,9 +9,12 @@ sweeps, one sweep runs under a ``TorchDispatchMode`` that counts every ATen and 
 operator except views, allocations and size queries (each counted one launches at least one
 kernel on a GPU), per sector and by the two innermost polarstream frames that called it; the
 summary also counts those dispatched outside the step (``StaticSector._run``, timed by wrapping
-it): on a GPU they are launched one by one, outside the graph. Usage::
+it): on a GPU they are launched one by one, outside the graph. ``--runtime eager`` counts the
+default runtime instead (``StreamingRuntime(inference form)``: stage by stage, every operator
+launched one by one; no step, so nothing is counted as outside it). Usage::
 
     python benchmarks/count_sector_ops.py --device cpu --sectors 32 --top 30 --json
+    python benchmarks/count_sector_ops.py --device cpu --sectors 32 --runtime eager
 """
 
 import argparse
@@ -58,31 +61,38 @@ class OperatorCounter(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def count_sector_ops(device, network, num_points, num_sectors, precision, warmup):
-    """(rows, summary): operators per sector by call site, most frequent first."""
+def count_sector_ops(device, network, num_points, num_sectors, precision, warmup,
+                     runtime_kind="static"):
+    """(rows, summary): operators per sector by call site, most frequent first, of the static
+    mode (``runtime_kind`` "static") or of the default runtime ("eager")."""
     model, sectors, max_points = static_setup(device, network, num_points, num_sectors,
                                               precision)
-    runtime = StreamingRuntime(model, max_points=max_points, graphs=False)
+    static = runtime_kind == "static"
+    runtime = (StreamingRuntime(model, max_points=max_points, graphs=False) if static
+               else StreamingRuntime(model))
     stream(runtime, sectors, warmup)
     counter = OperatorCounter()
-    step = runtime.static._run
+    if static:
+        step = runtime.static._run
 
-    def counted_step(parity):
-        counter.in_step = True
-        try:
-            return step(parity)
-        finally:
-            counter.in_step = False
+        def counted_step(parity):
+            counter.in_step = True
+            try:
+                return step(parity)
+            finally:
+                counter.in_step = False
 
-    runtime.static._run = counted_step
+        runtime.static._run = counted_step
     with counter:
         stream(runtime, sectors, 1)
     rows = [{"operator": op, "site": site, "calls_per_sector": round(n / num_sectors, 2)}
             for (op, site), n in counter.counts.most_common()]
-    summary = {"device": device_name(device), "network": network, "points": num_points,
-               "sectors": num_sectors, "precision": precision, "weights": "random",
-               "operators_per_sector": round(sum(counter.counts.values()) / num_sectors, 2),
-               "outside_step_per_sector": round(counter.outside_step / num_sectors, 2)}
+    summary = {"device": device_name(device), "runtime": runtime_kind, "network": network,
+               "points": num_points, "sectors": num_sectors, "precision": precision,
+               "weights": "random",
+               "operators_per_sector": round(sum(counter.counts.values()) / num_sectors, 2)}
+    if static:
+        summary["outside_step_per_sector"] = round(counter.outside_step / num_sectors, 2)
     return rows, summary
 
 
@@ -90,13 +100,17 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_setup_arguments(parser, precision="fp32", result="sector_ops")
     parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--runtime", choices=("static", "eager"), default="static",
+                        help="the static mode (default) or the default, stage-by-stage runtime "
+                             "(--json then writes sector_ops_eager_<device>.json)")
     args = parser.parse_args()
     rows, summary = count_sector_ops(torch.device(args.device), args.network, args.points,
-                                     args.sectors, args.precision, args.warmup)
+                                     args.sectors, args.precision, args.warmup, args.runtime)
     print_table(rows[:args.top], ["calls_per_sector", "operator", "site"])
     print(", ".join(f"{k}: {v}" for k, v in summary.items()))
     if args.json:
-        write_json("sector_ops", torch.device(args.device), rows, summary)
+        name = "sector_ops" if args.runtime == "static" else "sector_ops_eager"
+        write_json(name, torch.device(args.device), rows, summary)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ class StreamContext:
         self.ego: Optional[torch.Tensor] = None
         self.sector = -1
         self.last_sector = -1
+        self._rows: Optional[List[torch.Tensor]] = None
 
     def begin_sector(self, sector: int, ego: Optional[torch.Tensor]) -> None:
         """Prepares sector ``sector`` of the current sweep; ``ego [B, 3]`` current -> previous."""
@@ -48,6 +49,7 @@ class StreamContext:
             self._zero_rows(range(self.last_sector + 1, sector))
         self.sector = self.last_sector = sector
         self.ego = ego
+        self._rows = None  # the sector's rows of the previous sweep, read at its first conv
 
     def end_sweep(self) -> None:
         """Zeros the rows of sectors that never arrived and makes this sweep the previous one."""
@@ -83,12 +85,18 @@ class StreamContext:
             for s in sectors:
                 buffer[:, :, s * rows:(s + 1) * rows] = 0
 
-    def _warped(self, layer: int, row: int, like: torch.Tensor) -> torch.Tensor:
-        prev = self.previous[layer]
-        ego = self.ego if self.ego is not None else prev.new_zeros(prev.shape[0], 3)
-        rows = torch.tensor([row], dtype=torch.long, device=prev.device)
-        # ego keeps its precision: the op computes positions in the maps' accumulation type.
-        return ops.warped_rows(prev, rows, ego, self.layer_grids[layer]).to(like.dtype)
+    def _previous_rows(self, layer: int, like: torch.Tensor) -> torch.Tensor:
+        """``[B, C, R, W]`` of conv ``layer``: the previous sweep's rows that pad this sector
+        (row 0 the leading edge, row 1 in sector 0 the seam), warped by the ego motion; every
+        conv's at once (``ops.sector_context_rows``), at the sector's first conv."""
+        if self._rows is None:
+            first = self.previous[0]
+            ego = self.ego if self.ego is not None else first.new_zeros(first.shape[0], 3)
+            sector = torch.tensor(self.sector, device=first.device)
+            # ego keeps its precision: the op computes positions in the maps' accumulation type.
+            self._rows = ops.sector_context_rows(self.previous, sector, ego, self.layer_grids,
+                                                 self.num_sectors, seam=self.sector == 0)
+        return self._rows[layer].to(like.dtype)
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         """Padded input of conv ``layer`` for sector ``self.sector``'s input ``x [B, C, h, W]``."""
@@ -111,9 +119,10 @@ class StreamContext:
         if self.mode == ContextMode.BIDIRECTIONAL:
             self._store(layer, x)
             if self.has_previous:
-                leading = self._warped(layer, (self.sector + 1) * h, x)
+                rows = self._previous_rows(layer, x)
+                leading = rows[:, :, :1]
                 if self.sector == 0:
-                    trailing = self._warped(layer, -1, x)
+                    trailing = rows[:, :, 1:]
         self.trailing[layer] = x[:, :, h - 1:].clone()
         return trailing, leading
 

@@ -1,5 +1,6 @@
 """``benchmarks/count_sector_ops.py`` counts the operators of a static-mode sector by call site."""
 
+import collections
 import os
 import sys
 
@@ -31,3 +32,17 @@ def test_the_count_names_each_operator_and_where_it_is_called(one_thread):
     assert 0 < summary["outside_step_per_sector"] < 0.2 * summary["operators_per_sector"]
     counts = [r["calls_per_sector"] for r in rows]
     assert counts == sorted(counts, reverse=True)
+
+
+def test_the_default_runtime_reads_every_convs_context_rows_in_one_call(one_thread):
+    rows, summary = count_sector_ops.count_sector_ops(torch.device("cpu"), "small", 4000, 4,
+                                                      "fp32", warmup=1, runtime_kind="eager")
+    calls = collections.Counter()
+    for row in rows:
+        calls[row["operator"]] += row["calls_per_sector"]
+    assert summary["runtime"] == "eager" and "outside_step_per_sector" not in summary
+    # after the warm-up sweep every sector pads from the previous sweep: one call, no per-conv
+    # warped_rows
+    assert calls["polarstream::sector_context_rows"] == 1.0
+    assert "polarstream::warped_rows" not in calls
+    assert calls["polarstream::stateful_nms"] == 1.0
