@@ -58,6 +58,15 @@ def plain_warped_row(prev_map: torch.Tensor, row: int, ego: torch.Tensor,
 class PlainStreamContext(StreamContext):
     """The runtime's context state; the padded input is built with ``torch.cat`` + ``F.pad``."""
 
+    def _store(self, layer: int, x: torch.Tensor) -> None:
+        """Writes ``x`` into this sweep's map of conv ``layer`` at once (no commit step)."""
+        b, c, h, w = x.shape
+        shape = (b, c, h * self.num_sectors, w)
+        buffer = self.current[layer]
+        if buffer is None or tuple(buffer.shape) != shape or buffer.dtype != x.dtype:
+            buffer = self.current[layer] = x.new_zeros(shape)
+        buffer[:, :, self.sector * h:(self.sector + 1) * h] = x
+
     def _plain_warped(self, layer: int, row: int) -> torch.Tensor:
         prev = self.previous[layer]
         ego = self.ego if self.ego is not None else prev.new_zeros(prev.shape[0], 3)

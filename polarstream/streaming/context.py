@@ -8,7 +8,11 @@ For every backbone 3x3 conv ``l`` the state holds
   (filled sector by sector as it streams) and of the previous sweep (bidirectional mode). At the
   end of a sweep the two buffers swap, so nothing is recomputed and nothing grows.
 
-A skipped sector leaves zeros in ``current`` and no trailing row for the next sector.
+A sector's conv inputs are kept as the backbone pads them and written into the state by
+``commit()``, once the whole sector succeeded (every conv's rows in one ``store_sector_rows_``
+call): a sector that fails before its commit leaves the state as it was. A skipped sector
+leaves zeros in ``current`` and no trailing row for the next sector. For inference: the stores
+refuse tensors that require grad.
 """
 
 from typing import List, Optional, Sequence
@@ -41,6 +45,7 @@ class StreamContext:
         self.sector = -1
         self.last_sector = -1
         self._rows: Optional[List[torch.Tensor]] = None
+        self._inputs: List[Optional[torch.Tensor]] = [None] * count
 
     def begin_sector(self, sector: int, ego: Optional[torch.Tensor]) -> None:
         """Prepares sector ``sector`` of the current sweep; ``ego [B, 3]`` current -> previous."""
@@ -50,6 +55,22 @@ class StreamContext:
         self.sector = self.last_sector = sector
         self.ego = ego
         self._rows = None  # the sector's rows of the previous sweep, read at its first conv
+        self._inputs: List[Optional[torch.Tensor]] = [None] * len(self.layer_grids)
+
+    def commit(self) -> None:
+        """Keeps the sector's conv inputs (call once the whole sector succeeded): their last
+        rows become the next sector's trailing rows and, in bidirectional mode, their rows of
+        this sweep's maps are written; every conv's in one native call."""
+        layers = [layer for layer, x in enumerate(self._inputs) if x is not None]
+        if not layers:
+            return
+        inputs = [self._inputs[layer] for layer in layers]
+        trailing = [self._buffer(self.trailing, layer, False) for layer in layers]
+        maps = ([self._buffer(self.current, layer, True) for layer in layers]
+                if self.mode == ContextMode.BIDIRECTIONAL else [])
+        sector = torch.tensor(self.sector, device=inputs[0].device)
+        ops.store_sector_rows_(trailing, maps, inputs, sector)
+        self._inputs = [None] * len(self.layer_grids)
 
     def end_sweep(self) -> None:
         """Zeros the rows of sectors that never arrived and makes this sweep the previous one."""
@@ -112,24 +133,26 @@ class StreamContext:
         return ops.fill_context_halo_(padded, *self._edges(layer, ops.padded_interior(padded)))
 
     def _edges(self, layer: int, x: torch.Tensor):
-        """(trailing, leading) rows of conv ``layer``'s input ``x``; keeps x in the state."""
-        h = x.shape[2]
+        """(trailing, leading) rows of conv ``layer``'s input ``x``; keeps x for ``commit``."""
         trailing = self.trailing[layer]
         leading = None
-        if self.mode == ContextMode.BIDIRECTIONAL:
-            self._store(layer, x)
-            if self.has_previous:
-                rows = self._previous_rows(layer, x)
-                leading = rows[:, :, :1]
-                if self.sector == 0:
-                    trailing = rows[:, :, 1:]
-        self.trailing[layer] = x[:, :, h - 1:].clone()
+        if self.mode == ContextMode.BIDIRECTIONAL and self.has_previous:
+            rows = self._previous_rows(layer, x)
+            leading = rows[:, :, :1]
+            if self.sector == 0:
+                trailing = rows[:, :, 1:]
+        self._inputs[layer] = x
         return trailing, leading
 
-    def _store(self, layer: int, x: torch.Tensor) -> None:
+    def _buffer(self, buffers: List[Optional[torch.Tensor]], layer: int,
+                sweep_rows: bool) -> torch.Tensor:
+        """``buffers[layer]`` for the kept input ``[B, C, h, W]`` of ``layer``: ``[B, C, 1, W]``,
+        or ``[B, C, n * h, W]`` with ``sweep_rows``; allocated (zeros) when missing or of another
+        shape or dtype."""
+        x = self._inputs[layer]
         b, c, h, w = x.shape
-        shape = (b, c, h * self.num_sectors, w)
-        buffer = self.current[layer]
+        shape = (b, c, self.num_sectors * h if sweep_rows else 1, w)
+        buffer = buffers[layer]
         if buffer is None or tuple(buffer.shape) != shape or buffer.dtype != x.dtype:
-            buffer = self.current[layer] = x.new_zeros(shape)
-        buffer[:, :, self.sector * h:(self.sector + 1) * h] = x
+            buffer = buffers[layer] = x.new_zeros(shape)
+        return buffer

@@ -383,8 +383,7 @@ class StreamingRuntime:
         self.timings.append(timing)
         if stats is not None:
             self.pillar_stats.append(stats)
-        if self.static is not None:
-            self.static.commit()
+        self.context.commit()  # the sector succeeded: its context state is kept
         self.last_sector = sector
         self.next_index += n
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
@@ -408,7 +407,7 @@ class StreamingRuntime:
         self.sectors.append(sector)
         self.timings.append(timing)
         self.pillar_stats.append(pending.pillar_stats)
-        self.static.commit()
+        self.context.commit()
         self.last_sector = sector
         self.next_index += points.shape[0]
         return pending

@@ -62,6 +62,7 @@ class SweepLoss(nn.Module):
                 if memory is not None:
                     memory.begin_sector(index, None)
                 self.model.backbone(pillars.canvas, context, memory)
+                context.commit()
         context.end_sweep()
         if memory is not None:
             memory.end_sweep()

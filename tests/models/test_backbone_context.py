@@ -34,6 +34,7 @@ def stream_sweep(model, context, canvas, num_sectors):
     for i in range(num_sectors):
         context.begin_sector(i, None)
         outputs.append(model.backbone(canvas[:, :, i * h:(i + 1) * h], context))
+        context.commit()
     context.end_sweep()
     return torch.cat(outputs, dim=2)
 
@@ -102,3 +103,27 @@ def test_trailing_sectors_equal_full_sweep_with_zero_top_edge(seed):
         # sector 0 alone with zero padding equals the streamed sector 0
         alone = model.backbone(canvas[:, :, :h], ZeroPadding())
     torch.testing.assert_close(streamed[:, :, :alone.shape[2]], alone, rtol=0, atol=0)
+
+
+def test_a_sector_keeps_its_context_only_once_committed(seed):
+    """Until ``commit()`` a sector's conv inputs are not in the state: a sector that fails
+    after its backbone leaves the next one the context it would have had without it."""
+    num_sectors = 4
+    config = small_config(num_sectors, ContextMode.BIDIRECTIONAL)
+    model = randomized_model(config)
+    canvas = random_canvas(config, model.pillar_net.out_channels)
+    h = canvas.shape[2] // num_sectors
+    with torch.no_grad():
+        context = StreamContext(ContextMode.BIDIRECTIONAL, config.grid, num_sectors,
+                                model.backbone.conv_strides)
+        stream_sweep(model, context, canvas, num_sectors)  # a previous sweep
+        context.begin_sector(0, None)
+        model.backbone(canvas[:, :, :h], context)
+        context.commit()
+        kept = [t.clone() for t in context.trailing], [m.clone() for m in context.current]
+        context.begin_sector(1, None)
+        model.backbone(torch.randn_like(canvas[:, :, h:2 * h]), context)  # never committed
+        for before, after in zip(kept[0] + kept[1], context.trailing + context.current):
+            assert torch.equal(before, after)
+        context.commit()
+        assert not all(torch.equal(b, a) for b, a in zip(kept[0], context.trailing))

@@ -59,6 +59,7 @@ def test_training_padding_equals_the_streaming_context(seed, mode):
         for sector in range(num_sectors):  # the previous sweep
             stream.begin_sector(sector, None)
             model.backbone(torch.randn(shape), stream)
+            stream.commit()
         stream.end_sweep()
         previous = [m.clone() for m in stream.previous] if mode == ContextMode.BIDIRECTIONAL else None
         padding = SweepPadding(mode, grids, previous, ego if previous is not None else None)
@@ -68,6 +69,7 @@ def test_training_padding_equals_the_streaming_context(seed, mode):
             padding.begin_sector(sector)
             torch.testing.assert_close(model.backbone(canvas, padding),
                                        model.backbone(canvas, stream), rtol=1e-5, atol=1e-5)
+            stream.commit()
 
 
 def test_sectors_out_of_order_and_inconsistent_previous_sweeps_are_rejected():
