@@ -29,8 +29,8 @@ inside the step. The same class runs on the CPU without graphs (same buffers), w
 tests it. Its boxes, ids and labels are those of the staged runtime; the floats agree up to
 rounding (the pillar net's matrix products see ``max_points`` rows instead of the sector's N). It
 implements the interface of :class:`~polarstream.streaming.context.StreamContext` that the
-runtime uses (``reset``, ``begin_sector``, ``commit``, ``end_sweep``, ``nbytes``), with the same semantics
-for missing sectors and sweeps.
+runtime uses (``reset``, ``begin_sector``, ``commit``, ``end_sweep``, ``nbytes``), with the same
+semantics for missing sectors and sweeps.
 """
 
 import math
