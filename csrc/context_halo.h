@@ -1,7 +1,8 @@
 // The halo of a context-padded conv input, shared by the CPU and CUDA kernels of
 // fill_context_halo_: every element of padded [B, C, H + 2 p, W + 2 q] outside its interior
 // [p, p + H) x [q, q + W), written from the trailing / leading rows [B, C, p, W] above / below the
-// interior (zeros for a missing source) and zeros in the q side columns, as context_pad writes it.
+// interior (zeros for a missing source) and zeros in the q side columns, as context_pad writes it;
+// with a ReLU input [B, C, H, W], also the interior as its ReLU (NaN stays NaN, as torch.relu).
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -21,6 +22,8 @@ struct ContextHalo {
   int64_t rb[2], rc[2], rh[2], rw[2];
   int64_t batch, channels, height, width, pad_rows, pad_cols;  // height, width: the interior's
   bool channels_inner;             // channels vary fastest (channels_last padded)
+  const scalar_t* relu_input;      // the interior's source; nullptr: the interior is kept
+  int64_t xb, xc, xh, xw;
 
   // Halo cells of one (batch, channel) plane: the p rows above and below, whole, then the q
   // columns on each side of the H interior rows.
@@ -28,6 +31,38 @@ struct ContextHalo {
     return 2 * pad_rows * (width + 2 * pad_cols) + height * 2 * pad_cols;
   }
   PS_HOST_DEVICE int64_t size() const { return batch * channels * cells(); }
+  // Interior elements written (all of them with a ReLU input, else none).
+  PS_HOST_DEVICE int64_t interior_size() const {
+    return relu_input == nullptr ? 0 : batch * channels * height * width;
+  }
+
+  // Writes interior element e in [0, interior_size()) (in padded's memory order): the ReLU of
+  // the input's element.
+  template <typename index_t>
+  PS_HOST_DEVICE void write_interior(index_t e) const {
+    const index_t channels_ = static_cast<index_t>(channels), h = static_cast<index_t>(height);
+    const index_t w = static_cast<index_t>(width);
+    index_t b, c, row, col;
+    if (channels_inner) {
+      c = e % channels_;
+      const index_t t = e / channels_;
+      col = t % w;
+      row = (t / w) % h;
+      b = t / (w * h);
+    } else {
+      col = e % w;
+      const index_t t = e / w;
+      row = t % h;
+      c = (t / h) % channels_;
+      b = t / (h * channels_);
+    }
+    const scalar_t v = relu_input[static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
+                                  static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw];
+    const scalar_t zero(0);
+    out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
+        static_cast<int64_t>(row + pad_rows) * sh + static_cast<int64_t>(col + pad_cols) * sw] =
+        (v > zero || v != v) ? v : zero;
+  }
 
   // Writes halo element e in [0, size()); the index arithmetic is done in index_t (int64_t, or
   // uint32_t when size() and every dimension fit, which is much cheaper on a GPU).
@@ -79,7 +114,8 @@ template <typename scalar_t>
 ContextHalo<scalar_t> context_halo(const at::Tensor& padded,
                                    const c10::optional<at::Tensor>& trailing,
                                    const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                                   int64_t pad_cols) {
+                                   int64_t pad_cols,
+                                   const c10::optional<at::Tensor>& relu_input) {
   ContextHalo<scalar_t> h{};
   h.out = padded.data_ptr<scalar_t>();
   h.sb = padded.stride(0);
@@ -103,6 +139,12 @@ ContextHalo<scalar_t> context_halo(const at::Tensor& padded,
   h.pad_rows = pad_rows;
   h.pad_cols = pad_cols;
   h.channels_inner = padded.stride(1) == 1 && padded.size(1) > 1;
+  const bool relu = relu_input.has_value() && relu_input->defined();
+  h.relu_input = relu ? relu_input->data_ptr<scalar_t>() : nullptr;
+  h.xb = relu ? relu_input->stride(0) : 0;
+  h.xc = relu ? relu_input->stride(1) : 0;
+  h.xh = relu ? relu_input->stride(2) : 0;
+  h.xw = relu ? relu_input->stride(3) : 0;
   return h;
 }
 

@@ -2,7 +2,8 @@
 // csrc/context_halo.h describes (the CUDA kernel's per-element form). One task per (batch, padded
 // row): a row above or below the interior gets its source row (zeros without one) between zero
 // side columns; an interior row gets its side columns zeroed. Channels run innermost when they
-// are contiguous (channels_last), so that every row is written in address order.
+// are contiguous (channels_last), so that every row is written in address order. With a ReLU
+// input the interior is written too (ContextHalo::write_interior, in padded's memory order).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -57,12 +58,23 @@ void fill_rows(const ContextHalo<scalar_t>& h) {
   });
 }
 
+template <typename scalar_t>
+void fill_interior(const ContextHalo<scalar_t>& h) {
+  const int64_t size = h.interior_size();
+  at::parallel_for(0, size, 16384, [&](int64_t begin, int64_t end) {
+    for (int64_t e = begin; e < end; ++e) h.template write_interior<int64_t>(e);
+  });
+}
+
 void fill_context_halo_cpu(const at::Tensor& padded, const c10::optional<at::Tensor>& trailing,
                            const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                           int64_t pad_cols) {
+                           int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, padded.scalar_type(),
                                   "fill_context_halo_", [&] {
-    fill_rows(context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols));
+    const ContextHalo<scalar_t> halo =
+        context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols, relu_input);
+    fill_interior(halo);
+    fill_rows(halo);
   });
 }
 

@@ -1,6 +1,7 @@
 // CUDA kernel of polarstream::fill_context_halo_: one thread per halo element of
 // csrc/context_halo.h (channels fastest for a channels_last buffer, so that neighbouring threads
-// write neighbouring addresses), 32-bit index arithmetic where it fits; the interior is not
+// write neighbouring addresses), then, with a ReLU input, one per interior element (in the same
+// launch); 32-bit index arithmetic where it fits. Without a ReLU input the interior is not
 // touched.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
@@ -13,22 +14,27 @@ namespace polarstream {
 namespace {
 
 template <typename scalar_t, typename index_t>
-__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, index_t size) {
+__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, index_t halo_size,
+                                         index_t size) {
   const index_t stride = static_cast<index_t>(blockDim.x) * gridDim.x;
   for (index_t e = static_cast<index_t>(blockIdx.x) * blockDim.x + threadIdx.x; e < size;
        e += stride) {
-    halo.template write<index_t>(e);
+    if (e < halo_size) {
+      halo.template write<index_t>(e);
+    } else {
+      halo.template write_interior<index_t>(e - halo_size);
+    }
   }
 }
 
 void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Tensor>& trailing,
                             const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                            int64_t pad_cols) {
+                            int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, padded.scalar_type(),
                                   "fill_context_halo_", [&] {
     const ContextHalo<scalar_t> halo =
-        context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols);
-    const int64_t size = halo.size();
+        context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols, relu_input);
+    const int64_t halo_size = halo.size(), size = halo_size + halo.interior_size();
     const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
     // 32-bit index arithmetic when the element count and the padded sizes fit (a grid-stride
     // index stays below size + the grid's threads, well under 2^32).
@@ -36,10 +42,10 @@ void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Te
                        padded.size(3) < (int64_t(1) << 31);
     if (small) {
       fill_context_halo_kernel<scalar_t, uint32_t><<<blocks_for(size), kThreads, 0, stream>>>(
-          halo, static_cast<uint32_t>(size));
+          halo, static_cast<uint32_t>(halo_size), static_cast<uint32_t>(size));
     } else {
       fill_context_halo_kernel<scalar_t, int64_t><<<blocks_for(size), kThreads, 0, stream>>>(
-          halo, size);
+          halo, halo_size, size);
     }
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });

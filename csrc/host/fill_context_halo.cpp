@@ -1,6 +1,6 @@
 // Host function of polarstream::fill_context_halo_: checks padded [B, C, H + 2 pad_rows,
-// W + 2 pad_cols] and the optional trailing / leading rows [B, C, pad_rows, W]. Shape errors are
-// ValueErrors in Python.
+// W + 2 pad_cols], the optional trailing / leading rows [B, C, pad_rows, W] and the optional
+// relu_input [B, C, H, W] of the interior. Shape errors are ValueErrors in Python.
 #include "fill_context_halo.h"
 
 #include <c10/core/DeviceGuard.h>
@@ -13,7 +13,7 @@ namespace polarstream {
 void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
                         const c10::optional<at::Tensor>& trailing,
                         const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                        int64_t pad_cols) {
+                        int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
   TORCH_CHECK_VALUE(padded.dim() == 4,
                     "padded must be [B, C, H + 2 * pad_rows, W + 2 * pad_cols], got ",
                     padded.sizes());
@@ -38,9 +38,21 @@ void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
                       ", got ", t.sizes(), " ", t.scalar_type());
     check_same_device(padded, "padded", t, names[k]);
   }
+  const bool interior = relu_input.has_value() && relu_input->defined();
+  if (interior) {
+    const at::Tensor& x = relu_input.value();
+    TORCH_CHECK_VALUE(x.dim() == 4 && x.size(0) == padded.size(0) && x.size(1) == padded.size(1) &&
+                          x.size(2) == h && x.size(3) == w &&
+                          x.scalar_type() == padded.scalar_type(),
+                      "relu_input must be the interior's [B, C, H, W] = [", padded.size(0), ", ",
+                      padded.size(1), ", ", h, ", ", w, "] in ", padded.scalar_type(), ", got ",
+                      x.sizes(), " ", x.scalar_type());
+    check_same_device(padded, "padded", x, "relu_input");
+  }
   const c10::DeviceGuard guard(padded.device());
-  if (padded.size(0) > 0 && padded.size(1) > 0 && (pad_rows > 0 || (pad_cols > 0 && h > 0))) {
-    kernel(padded, trailing, leading, pad_rows, pad_cols);
+  const bool halo = pad_rows > 0 || (pad_cols > 0 && h > 0);
+  if (padded.size(0) > 0 && padded.size(1) > 0 && (halo || (interior && h > 0 && w > 0))) {
+    kernel(padded, trailing, leading, pad_rows, pad_cols, relu_input);
   }
 }
 

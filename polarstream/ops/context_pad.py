@@ -53,15 +53,19 @@ def padded_interior(padded: torch.Tensor, pad_rows: int = 1, pad_cols: int = 1) 
 
 def fill_context_halo_(padded: torch.Tensor, trailing: Optional[torch.Tensor] = None,
                        leading: Optional[torch.Tensor] = None, pad_rows: int = 1,
-                       pad_cols: int = 1) -> torch.Tensor:
+                       pad_cols: int = 1,
+                       relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Writes the edges of ``padded [B, C, H + 2 * pad_rows, W + 2 * pad_cols]`` as
     :func:`context_pad` would (``trailing`` / ``leading [B, C, pad_rows, W]`` above and below the
-    interior, zeros for a missing one and in the side columns) and leaves its interior as it is;
-    returns ``padded``. With the interior written by the layer that produced the conv input,
-    ``context_pad``'s copy of the whole input is saved. One native kernel per call, any strides;
-    inference only (it raises for tensors that require grad); a bad shape raises ``ValueError``.
+    interior, zeros for a missing one and in the side columns); returns ``padded``. Without
+    ``relu_input`` the interior is left as it is (written by the layer that produced the conv
+    input: ``context_pad``'s copy of the whole input is saved); with ``relu_input [B, C, H, W]``
+    the same call also writes the interior as ``torch.relu(relu_input)`` (a conv's ReLU and its
+    output's padding in one pass). The sources must not overlap the interior when it is written.
+    One native kernel per call, any strides; inference only (it raises for tensors that require
+    grad); a bad shape raises ``ValueError``.
     """
-    ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols)
+    ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols, relu_input)
     return padded
 
 
@@ -167,7 +171,7 @@ def _(grad, rows, ego, low, high, azimuth_offset, height):
 
 
 @torch.library.register_fake("polarstream::fill_context_halo_")
-def _(padded, trailing, leading, pad_rows, pad_cols):
+def _(padded, trailing, leading, pad_rows, pad_cols, relu_input=None):
     return None
 
 

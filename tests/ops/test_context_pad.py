@@ -320,6 +320,58 @@ def test_halo_fill_in_any_layout_matches_reference_bit_for_bit(device, shape, pa
     assert_same_bits(padded, reference(interior, t, l, p, q))
 
 
+def relu_reference(y):
+    """ReLU written independently: positive values and NaN kept (same bits), the rest +0."""
+    return torch.where((y > 0) | torch.isnan(y), y, torch.zeros_like(y))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=100, deadline=None, database=None)
+@given(**PADDING_CASES, input_layout=st.sampled_from(LAYOUTS))
+def test_halo_fill_with_a_relu_input_writes_the_whole_padded_relu(device, shape, pads, dtype,
+                                                                   sources, layouts,
+                                                                   special_fraction, seed,
+                                                                   input_layout):
+    """With ``relu_input`` one call writes the interior as its ReLU (NaN kept, -0.0 and
+    negatives to +0) and the edges as before: context_pad of the ReLU, bit for bit, in any
+    layout of the buffer, the sources and the input."""
+    p, q = pads
+    b, c, h, w = shape
+    gen = torch.Generator().manual_seed(seed)
+    padded_shape = (b, c, h + 2 * p, w + 2 * q)
+    values = [random_values(s, dtype, gen, special_fraction).to(device)
+              for s in (padded_shape, (b, c, p, w), (b, c, p, w), shape)]
+    padded, t, l = (arrange(v, layout) for v, layout in zip(values[:3], layouts))
+    y = arrange(values[3], input_layout)
+    t, l = (v if present else None for v, present in zip((t, l), sources))
+    got = ops.fill_context_halo_(padded, t, l, p, q, relu_input=y)
+    assert got is padded
+    assert_same_bits(padded, reference(relu_reference(y), t, l, p, q))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_halo_fill_with_a_relu_input_is_context_pad_of_the_relu(rng, device):
+    y = torch.from_numpy(rng.normal(size=(2, 6, 5, 7))).float().to(device).contiguous(
+        memory_format=torch.channels_last)
+    trailing, leading = (torch.from_numpy(rng.normal(size=(2, 6, 1, 7))).float().to(device)
+                         for _ in range(2))
+    padded = ops.padded_buffer(y.shape, y).fill_(float("nan"))
+    ops.fill_context_halo_(padded, trailing, leading, relu_input=y)
+    assert torch.equal(padded, ops.context_pad(torch.relu(y), trailing, leading))
+
+
+def test_halo_fill_rejects_a_bad_relu_input_and_its_gradient():
+    padded = torch.zeros(1, 2, 5, 6)
+    with pytest.raises(ValueError, match=r"relu_input must be the interior's \[B, C, H, W\]"):
+        ops.fill_context_halo_(padded, relu_input=torch.zeros(1, 2, 3, 5))
+    with pytest.raises(ValueError, match="relu_input must be"):
+        ops.fill_context_halo_(padded, relu_input=torch.zeros(1, 2, 3, 4, dtype=torch.float64))
+    with pytest.raises(RuntimeError, match="no gradient"):
+        ops.fill_context_halo_(padded, relu_input=torch.zeros(1, 2, 3, 4, requires_grad=True))
+    torch.library.opcheck(torch.ops.polarstream.fill_context_halo_,
+                          (padded, torch.randn(1, 2, 1, 4), None, 1, 1, torch.randn(1, 2, 3, 4)))
+
+
 def test_halo_fill_has_no_gradient_and_counts_its_write():
     padded = torch.zeros(1, 2, 5, 6, requires_grad=True)
     with pytest.raises(RuntimeError, match="no gradient"):

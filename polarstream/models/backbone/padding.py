@@ -5,10 +5,12 @@ input ``x [B, C, H, W]`` and uses the result ``[B, C, H + 2, W + 2]`` with no fu
 Range edges are always zero. :class:`ZeroPadding` and :class:`CircularPadding` serve a full sweep
 (or an isolated sector); the streaming runtime has its own padding that reads and writes its state.
 
-A padding may also offer ``halo(layer, padded)``: the same for an input that its producer already
-wrote into the interior of ``padded`` (``ops.padded_buffer``), filling only the edges. The
-inference backbone then writes each conv's ReLU straight into the next conv's padded input
-(:func:`padded_relu`), which saves ``context_pad``'s copy of the whole input.
+A padding may also offer ``halo(layer, padded, relu_input=None)``: the same for the input
+``relu(relu_input)`` of a conv, written into the interior of ``padded`` (``ops.padded_buffer``)
+together with the edges, or, without ``relu_input``, for an input its producer already wrote
+there (only the edges are filled). The inference backbone then writes each conv's ReLU straight
+into the next conv's padded input (:func:`padded_relu`): one pass instead of a ReLU and
+``context_pad``'s copy of the whole input.
 """
 
 from typing import List, Optional, Protocol
@@ -24,17 +26,12 @@ class Padding(Protocol):
 
 
 def padded_relu(padding: Padding, layer: int, y: torch.Tensor) -> torch.Tensor:
-    """``padding(layer, relu(y))``: with a padding that offers ``halo``, the ReLU writes into the
-    interior of the padded buffer and only its edges are filled (the same values, no copy)."""
+    """``padding(layer, relu(y))``: with a padding that offers ``halo``, the ReLU is written into
+    the interior of the padded buffer with its edges (the same values, no copy)."""
     halo = getattr(padding, "halo", None)
     if halo is None:
         return padding(layer, torch.relu(y))
-    padded = ops.padded_buffer(y.shape, y)
-    if torch.compiler.is_compiling():  # (no strided out=): the compiler fuses the copy
-        ops.padded_interior(padded).copy_(torch.relu(y))
-    else:
-        torch.clamp_min(y, 0, out=ops.padded_interior(padded))  # what torch.relu computes
-    return halo(layer, padded)
+    return halo(layer, ops.padded_buffer(y.shape, y), relu_input=y)
 
 
 class ConvInputs:
@@ -55,8 +52,9 @@ class ZeroPadding:
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         return ops.context_pad(x, None, None)
 
-    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
-        return ops.fill_context_halo_(padded)
+    def halo(self, layer: int, padded: torch.Tensor,
+             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
+        return ops.fill_context_halo_(padded, relu_input=relu_input)
 
 
 class CircularPadding:
@@ -73,7 +71,10 @@ class CircularPadding:
             self.record.store(layer, x)
         return ops.context_pad(x, x[:, :, -1:], x[:, :, :1])
 
-    def halo(self, layer: int, padded: torch.Tensor) -> torch.Tensor:
+    def halo(self, layer: int, padded: torch.Tensor,
+             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
+        if relu_input is not None:  # the edges come from the interior: it is written first
+            ops.fill_context_halo_(padded, relu_input=relu_input)
         x = ops.padded_interior(padded)
         if self.record is not None:
             self.record.store(layer, x)
