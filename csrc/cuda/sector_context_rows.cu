@@ -45,18 +45,8 @@ __global__ void sector_context_rows_kernel(LayerTable<acc_t> table, int64_t batc
   if (s < 0) s += num_sectors;
   const int64_t next_row = wrap_row((s + 1) * g.sector_rows, g.height);
   PS_CUDA_LOOP(i, batch * g.channels * g.rows * g.width) {
-    int64_t b, c, k, col;
-    if (g.channels_last) {
-      c = i % g.channels;
-      col = (i / g.channels) % g.width;
-      k = (i / (g.channels * g.width)) % g.rows;
-      b = i / (g.channels * g.width * g.rows);
-    } else {
-      col = i % g.width;
-      k = (i / g.width) % g.rows;
-      c = (i / (g.width * g.rows)) % g.channels;
-      b = i / (g.width * g.rows * g.channels);
-    }
+    const Index4 idx = index4(i, g.channels, g.rows, g.width, g.channels_last);
+    const int64_t b = idx.b, c = idx.c, k = idx.row, col = idx.col;
     // as warped_rows: the motion in the op-math type
     const acc_t dx = static_cast<acc_t>(ego[3 * b]), dy = static_cast<acc_t>(ego[3 * b + 1]);
     const acc_t yaw = static_cast<acc_t>(ego[3 * b + 2]);

@@ -40,18 +40,8 @@ __global__ void store_sector_rows_kernel(StoreTable table, int64_t batch,
   const int64_t s = *sector;
   const bool to_map = map != nullptr && 0 <= s && s < g.num_sectors;  // else no map rows
   PS_CUDA_LOOP(i, batch * g.channels * g.rows * g.width) {
-    int64_t b, c, r, col;
-    if (g.channels_last) {
-      c = i % g.channels;
-      col = (i / g.channels) % g.width;
-      r = (i / (g.channels * g.width)) % g.rows;
-      b = i / (g.channels * g.width * g.rows);
-    } else {
-      col = i % g.width;
-      r = (i / g.width) % g.rows;
-      c = (i / (g.width * g.rows)) % g.channels;
-      b = i / (g.width * g.rows * g.channels);
-    }
+    const Index4 idx = index4(i, g.channels, g.rows, g.width, g.channels_last);
+    const int64_t b = idx.b, c = idx.c, r = idx.row, col = idx.col;
     const scalar_t v = input[b * g.ib + c * g.ic + r * g.ih + col * g.iw];
     if (to_map) map[b * g.mb + c * g.mc + (s * g.rows + r) * g.mh + col * g.mw] = v;
     if (r == g.rows - 1) trailing[b * g.tb + c * g.tc + col * g.tw] = v;

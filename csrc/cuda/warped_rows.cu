@@ -24,18 +24,8 @@ __global__ void warped_rows_kernel(WarpGeometry g, const scalar_t* __restrict__ 
                                    const acc_t* __restrict__ ego, acc_t r0, acc_t dr, acc_t th0,
                                    acc_t dth, scalar_t* __restrict__ out) {
   PS_CUDA_LOOP(i, g.batch * g.channels * g.rows * g.width) {
-    int64_t b, c, k, col;
-    if (g.channels_last) {
-      c = i % g.channels;
-      col = (i / g.channels) % g.width;
-      k = (i / (g.channels * g.width)) % g.rows;
-      b = i / (g.channels * g.width * g.rows);
-    } else {
-      col = i % g.width;
-      k = (i / g.width) % g.rows;
-      c = (i / (g.width * g.rows)) % g.channels;
-      b = i / (g.width * g.rows * g.channels);
-    }
+    const Index4 idx = index4(i, g.channels, g.rows, g.width, g.channels_last);
+    const int64_t b = idx.b, c = idx.c, k = idx.row, col = idx.col;
     const acc_t* e = ego + 3 * b;
     const acc_t value = warped_sample<scalar_t, acc_t>(
         map + b * g.mb + c * g.mc, g.mh, g.mw, wrap_row(row_ids[k], g.height), col, g.height,
