@@ -55,7 +55,7 @@ class StreamContext:
         self.sector = self.last_sector = sector
         self.ego = ego
         self._rows = None  # the sector's rows of the previous sweep, read at its first conv
-        self._inputs: List[Optional[torch.Tensor]] = [None] * len(self.layer_grids)
+        self._inputs = [None] * len(self.layer_grids)  # the conv inputs, kept until commit()
 
     def commit(self) -> None:
         """Keeps the sector's conv inputs (call once the whole sector succeeded): their last
