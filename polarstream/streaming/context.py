@@ -32,6 +32,7 @@ class StreamContext:
         self.mode = ContextMode(mode)
         self.num_sectors = num_sectors
         self.layer_grids = [grid.downsampled(s) for s in conv_strides]
+        self._sector_ids: Optional[torch.Tensor] = None  # 0 .. n - 1 on the maps' device
         self.reset()
 
     def reset(self) -> None:
@@ -68,8 +69,7 @@ class StreamContext:
         trailing = [self._buffer(self.trailing, layer, False) for layer in layers]
         maps = ([self._buffer(self.current, layer, True) for layer in layers]
                 if self.mode == ContextMode.BIDIRECTIONAL else [])
-        sector = torch.tensor(self.sector, device=inputs[0].device)
-        ops.store_sector_rows_(trailing, maps, inputs, sector)
+        ops.store_sector_rows_(trailing, maps, inputs, self._sector_index(inputs[0].device))
         self._inputs = [None] * len(self.layer_grids)
 
     def end_sweep(self) -> None:
@@ -113,10 +113,10 @@ class StreamContext:
         if self._rows is None:
             first = self.previous[0]
             ego = self.ego if self.ego is not None else first.new_zeros(first.shape[0], 3)
-            sector = torch.tensor(self.sector, device=first.device)
             # ego keeps its precision: the op computes positions in the maps' accumulation type.
-            self._rows = ops.sector_context_rows(self.previous, sector, ego, self.layer_grids,
-                                                 self.num_sectors, seam=self.sector == 0)
+            self._rows = ops.sector_context_rows(self.previous, self._sector_index(first.device),
+                                                 ego, self.layer_grids, self.num_sectors,
+                                                 seam=self.sector == 0)
         return self._rows[layer].to(like.dtype)
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
@@ -146,6 +146,13 @@ class StreamContext:
                 trailing = rows[:, :, 1:]
         self._inputs[layer] = x
         return trailing, leading
+
+    def _sector_index(self, device: torch.device) -> torch.Tensor:
+        """This sector's index as an int64 tensor on ``device``: a view of a table made once,
+        so that no sector copies a number from the host (a synchronising copy on a GPU)."""
+        if self._sector_ids is None or self._sector_ids.device != device:
+            self._sector_ids = torch.arange(self.num_sectors, device=device)
+        return self._sector_ids[self.sector]
 
     def _buffer(self, buffers: List[Optional[torch.Tensor]], layer: int,
                 sweep_rows: bool) -> torch.Tensor:
