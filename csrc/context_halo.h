@@ -14,6 +14,13 @@
 
 namespace polarstream {
 
+// The ReLU the interior gets: positive values and NaN kept (as torch.relu), the rest +0.
+template <typename scalar_t>
+PS_HOST_DEVICE inline scalar_t relu_value(scalar_t v) {
+  const scalar_t zero(0);
+  return (v > zero || v != v) ? v : zero;
+}
+
 template <typename scalar_t>
 struct ContextHalo {
   scalar_t* out;
@@ -58,10 +65,9 @@ struct ContextHalo {
     }
     const scalar_t v = relu_input[static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
                                   static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw];
-    const scalar_t zero(0);
     out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
         static_cast<int64_t>(row + pad_rows) * sh + static_cast<int64_t>(col + pad_cols) * sw] =
-        (v > zero || v != v) ? v : zero;
+        relu_value(v);
   }
 
   // Writes halo element e in [0, size()); the index arithmetic is done in index_t (int64_t, or

@@ -3,7 +3,8 @@
 // row): a row above or below the interior gets its source row (zeros without one) between zero
 // side columns; an interior row gets its side columns zeroed. Channels run innermost when they
 // are contiguous (channels_last), so that every row is written in address order. With a ReLU
-// input the interior is written too (ContextHalo::write_interior, in padded's memory order).
+// input the interior is written too, row by row in the same order (relu_value of
+// csrc/context_halo.h; the CUDA kernel's per-element form is ContextHalo::write_interior).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -60,9 +61,42 @@ void fill_rows(const ContextHalo<scalar_t>& h) {
 
 template <typename scalar_t>
 void fill_interior(const ContextHalo<scalar_t>& h) {
-  const int64_t size = h.interior_size();
-  at::parallel_for(0, size, 16384, [&](int64_t begin, int64_t end) {
-    for (int64_t e = begin; e < end; ++e) h.template write_interior<int64_t>(e);
+  if (h.relu_input == nullptr || h.height == 0 || h.width == 0) return;
+  const int64_t height = h.height, width = h.width, channels = h.channels;
+  const int64_t sb = h.sb, sc = h.sc, sh = h.sh, sw = h.sw;
+  const int64_t xb = h.xb, xc = h.xc, xh = h.xh, xw = h.xw;
+  scalar_t* const base = h.out + h.pad_rows * sh + h.pad_cols * sw;
+  const scalar_t* const input = h.relu_input;
+  const bool channels_inner = h.channels_inner;
+  // One task per interior row: (batch, row) with the channels innermost, else (batch, channel,
+  // row) along the columns; unit strides take the plain loop, which the compiler vectorises.
+  const int64_t rows = (channels_inner ? h.batch : h.batch * channels) * height;
+  const int64_t cost = std::max<int64_t>(1, (channels_inner ? channels : 1) * width);
+  at::parallel_for(0, rows, std::max<int64_t>(1, 16384 / cost), [&](int64_t begin, int64_t end) {
+    for (int64_t t = begin; t < end; ++t) {
+      const int64_t row = t % height, plane = t / height;
+      const int64_t b = channels_inner ? plane : plane / channels;
+      const int64_t c = channels_inner ? 0 : plane % channels;
+      scalar_t* out = base + b * sb + c * sc + row * sh;
+      const scalar_t* in = input + b * xb + c * xc + row * xh;
+      if (!channels_inner) {
+        if (sw == 1 && xw == 1) {
+          for (int64_t col = 0; col < width; ++col) out[col] = relu_value(in[col]);
+        } else {
+          for (int64_t col = 0; col < width; ++col) out[col * sw] = relu_value(in[col * xw]);
+        }
+        continue;
+      }
+      for (int64_t col = 0; col < width; ++col) {
+        scalar_t* o = out + col * sw;
+        const scalar_t* x = in + col * xw;
+        if (sc == 1 && xc == 1) {
+          for (int64_t k = 0; k < channels; ++k) o[k] = relu_value(x[k]);
+        } else {
+          for (int64_t k = 0; k < channels; ++k) o[k * sc] = relu_value(x[k * xc]);
+        }
+      }
+    }
   });
 }
 
