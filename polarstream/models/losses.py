@@ -1,6 +1,6 @@
 """Losses (DESIGN.md §2.8, §2.10): focal + weighted L1 for detection, CE + Lovasz for segmentation."""
 
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -19,16 +19,29 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return -(pos + neg) / positive.sum().clamp(min=1)
 
 
-def regression_loss(maps: DetectionMaps, targets: DetectionTargets,
-                    code_weights: torch.Tensor) -> torch.Tensor:
-    """Weighted L1 of the 10 regression channels at the box-centre cells, per box."""
+# The channels of each part of the box regression (the order of DetectionTargets.regression).
+REGRESSION_PARTS: Tuple[Tuple[str, slice], ...] = (
+    ("offset", slice(0, 2)), ("height", slice(2, 3)), ("size", slice(3, 6)),
+    ("velocity", slice(6, 8)), ("rotation", slice(8, 10)))
+
+
+def regression_channel_losses(maps: DetectionMaps, targets: DetectionTargets,
+                              code_weights: torch.Tensor) -> torch.Tensor:
+    """``[10]``: the weighted L1 of each regression channel at the box-centre cells, per box
+    (their sum is :func:`regression_loss`)."""
     regression = maps.regression()
     batch, channels = regression.shape[:2]
     flat = regression.reshape(batch, channels, -1)
     predicted = flat.gather(2, targets.cells.unsqueeze(1).expand(-1, channels, -1)).transpose(1, 2)
     mask = targets.mask.unsqueeze(2).to(predicted.dtype)
     error = (predicted - targets.regression).abs() * mask * code_weights.to(predicted)
-    return error.sum() / mask.sum().clamp(min=1)
+    return error.sum((0, 1)) / mask.sum().clamp(min=1)
+
+
+def regression_loss(maps: DetectionMaps, targets: DetectionTargets,
+                    code_weights: torch.Tensor) -> torch.Tensor:
+    """Weighted L1 of the 10 regression channels at the box-centre cells, per box."""
+    return regression_channel_losses(maps, targets, code_weights).sum()
 
 
 def lovasz_softmax(probabilities: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -65,11 +78,15 @@ def segmentation_loss(point_logits: torch.Tensor, labels: torch.Tensor,
 def total_loss(maps: DetectionMaps, targets: DetectionTargets, point_logits: torch.Tensor,
                point_labels: torch.Tensor, config: LossConfig,
                class_weights: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
-    """``{'heatmap', 'regression', 'segmentation', 'total'}`` with the configured weights."""
+    """``{'heatmap', 'regression', 'segmentation', 'total'}`` with the configured weights, and
+    ``'regression_<part>'`` for each of :data:`REGRESSION_PARTS` (unweighted by ``box_weight``;
+    the parts sum to ``'regression'``)."""
     heatmap = focal_loss(maps.heatmap, targets.heatmap)
-    regression = regression_loss(maps, targets, torch.tensor(config.code_weights))
+    channels = regression_channel_losses(maps, targets, torch.tensor(config.code_weights))
+    regression = channels.sum()
     segmentation = segmentation_loss(point_logits, point_labels, class_weights)
     total = (config.heatmap_weight * heatmap + config.box_weight * regression
              + config.segmentation_weight * segmentation)
+    parts = {f"regression_{name}": channels[part].sum() for name, part in REGRESSION_PARTS}
     return {"heatmap": heatmap, "regression": regression, "segmentation": segmentation,
-            "total": total}
+            "total": total, **parts}

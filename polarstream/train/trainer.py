@@ -16,6 +16,7 @@ from polarstream.data.augment import GlobalAugmentation
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.eval.evaluate import headline_metrics
 from polarstream.models import ContextMode, ModelConfig, PolarStreamModel
+from polarstream.models.losses import REGRESSION_PARTS
 from polarstream.models.registry import network_config, preset_defaults
 from polarstream.train.batches import EpochAugmentedSectors, TrainingCollate, batch_to_device
 from polarstream.train.class_weights import inverse_sqrt_frequency_weights, segmentation_label_counts
@@ -33,8 +34,10 @@ from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
 
 LOSS_NAMES = ('total', 'heatmap', 'regression', 'segmentation')
-STEP_COLUMNS = ('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES + ('grad_norm', 'seconds',
-                                                                 'data_seconds')
+REGRESSION_PART_NAMES = tuple(f'regression_{name}' for name, _ in REGRESSION_PARTS)
+# New columns go last: a log begun by an earlier version keeps its header on resume (CsvLog).
+STEP_COLUMNS = (('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES
+                + ('grad_norm', 'seconds', 'data_seconds') + REGRESSION_PART_NAMES)
 EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
 
 
@@ -172,7 +175,7 @@ class Trainer:
         grad_norm = clip_gradients(self.model, self.options.grad_clip)
         self.optimizer.step()
         self.schedule.step()
-        return mean_over_processes({**{k: losses[k] for k in LOSS_NAMES},
+        return mean_over_processes({**{k: losses[k] for k in LOSS_NAMES + REGRESSION_PART_NAMES},
                                     'grad_norm': grad_norm}, self.info)
 
     def save(self, name: str) -> str:

@@ -122,3 +122,24 @@ def test_sector_targets_stack_sector_major_and_pad_the_boxes(rng):
     assert torch.equal(stacked.heatmap[:2], torch.ones(2, 10, 3, 4))
     assert torch.equal(stacked.mask, torch.tensor([[True, False, False]] * 2 + [[True] * 3] * 2))
     assert torch.all(stacked.regression[:2, 1:] == 0)
+
+
+def test_the_regression_parts_split_the_regression_loss_by_channel_group(rng):
+    regression = torch.from_numpy(rng.normal(size=(2, 10, 2, 3))).float()
+    targets = DetectionTargets(torch.zeros(2, 10, 2, 3),
+                               torch.from_numpy(rng.normal(size=(2, 2, 10))).float(),
+                               torch.from_numpy(rng.integers(0, 6, size=(2, 2))),
+                               torch.tensor([[True, True], [True, False]]))
+    logits, labels = _segmentation_case()
+    losses = total_loss(_maps(regression), targets, logits, labels, LossConfig())
+    flat = regression.view(2, 10, 6)
+    errors = torch.stack([CODE_WEIGHTS * (flat[b, :, targets.cells[b, j]]
+                                          - targets.regression[b, j]).abs()
+                          for b, j in ((0, 0), (0, 1), (1, 0))]).sum(0) / 3
+    groups = {'offset': [0, 1], 'height': [2], 'size': [3, 4, 5], 'velocity': [6, 7],
+              'rotation': [8, 9]}
+    for name, channels in groups.items():
+        assert losses[f'regression_{name}'].item() == pytest.approx(
+            float(errors[channels].sum()), rel=1e-5), name
+    assert sum(losses[f'regression_{name}'] for name in groups).item() == pytest.approx(
+        losses['regression'].item(), rel=1e-6)

@@ -69,6 +69,10 @@ def test_resume_reproduces_the_next_steps(tiny_dataroot, cache_dir, tmp_path, se
     assert _losses(tmp_path / "a") == uninterrupted[:2]
     assert _losses(tmp_path / "b") == uninterrupted[2:]
     assert (tmp_path / "c" / "epoch_001.pt").exists()
+    for row in read_csv(str(tmp_path / "c" / "train_log.csv")):
+        parts = [float(row[f"regression_{name}"])
+                 for name in ("offset", "height", "size", "velocity", "rotation")]
+        assert sum(parts) == pytest.approx(float(row["regression"]), rel=1e-5)
     # A training checkpoint is a model checkpoint too.
     model = load_model(str(tmp_path / "c" / "last.pt"), small_config())
     assert model.config == small_config(2, ContextMode.BIDIRECTIONAL)
