@@ -52,6 +52,11 @@ def _mistakes(root, tmp_path, bad):
         "eval: an empty dataroot": (["eval", "--dataroot", empty, "--results", empty], "--dataroot"),
         "eval: no results": (["eval", "--dataroot", root, "--results", str(tmp_path / "none")],
                              "--results"),
+        "eval: results without the task's predictions": (
+            ["eval", "--dataroot", root, "--results", empty, "--tasks", "detection"], "--results"),
+        # The tiny set holds one of mini_train's eight scenes.
+        "eval: a split not held whole": (["eval", "--dataroot", root, "--split", "mini_train",
+                                          "--results", empty], "--split"),
         "stream: an empty dataroot": (["stream", "--dataroot", empty, "--out", run, *cpu],
                                       "--dataroot"),
         "stream: not a checkpoint": (["stream", "--dataroot", root, "--checkpoint", bad, "--out", run,
@@ -61,6 +66,9 @@ def _mistakes(root, tmp_path, bad):
         "train: a previous run": (["train", "--dataroot", root, "--out", run, *cpu], "--overwrite"),
         "train: zero epochs": (["train", "--dataroot", root, "--out", empty, "--epochs", "0", *cpu],
                                "--epochs"),
+        "train: a validation split not held whole": (
+            ["train", "--dataroot", root, "--out", empty, "--val-split", "mini_train", "--preset",
+             "small", "--workers", "0", *cpu], "--val-split"),
         "train: resume not a checkpoint": (["train", "--dataroot", root, "--out", empty, "--resume", bad,
                                             *cpu], bad),
         "export: an empty dataroot": (["export", "--checkpoint", bad, "--dataroot", empty,
@@ -81,6 +89,7 @@ def _mistakes(root, tmp_path, bad):
 
 MISTAKES = [
     "synth: an existing dataset", "eval: an empty dataroot", "eval: no results",
+    "eval: results without the task's predictions", "eval: a split not held whole", "train: a validation split not held whole",
     "stream: an empty dataroot", "stream: not a checkpoint",
     "stream: compile without the static mode", "train: a previous run",
     "train: zero epochs", "train: resume not a checkpoint", "export: an empty dataroot",

@@ -25,17 +25,20 @@ def main(args: argparse.Namespace) -> int:
     from nuscenes import NuScenes
 
     from polarstream.data.index import require_tables
-    from polarstream.eval.evaluate import evaluate_all, format_summary
+    from polarstream.eval.evaluate import (check_results, check_split_scenes, evaluate_all,
+                                           format_summary)
     require_tables(args.dataroot, args.version)
     if not args.ground_truth and not os.path.isdir(args.results):
         raise FileNotFoundError(f'--results {args.results!r}: no such folder')
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+    check_split_scenes(nusc, args.split, args.tasks, '--split')
     if args.ground_truth:
         from polarstream.data.dataset import LidarKeyframeDataset
         from polarstream.eval.ground_truth_predictions import write_ground_truth_predictions
         dataset = LidarKeyframeDataset(args.dataroot, args.version, args.split, nsweeps=1, with_previous=False,
                                        cache_dir=args.cache_dir, nusc=nusc)
         write_ground_truth_predictions(dataset, args.results)
+    check_results(args.results, args.split, args.tasks, '--results')
     summary = evaluate_all(nusc, args.results, args.split, args.tasks)
     print(format_summary(summary))
     if args.json:

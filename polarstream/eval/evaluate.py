@@ -12,11 +12,54 @@ from nuscenes.eval.detection.constants import TP_METRICS
 from nuscenes.eval.detection.evaluate import DetectionEval
 from nuscenes.eval.lidarseg.evaluate import LidarSegEval
 from nuscenes.eval.panoptic.evaluate import NuScenesPanopticEval
+from nuscenes.utils.splits import create_splits_scenes
 
 from polarstream.eval.tasks import TASKS
 
 DETECTION_RESULTS_NAME = 'detection_results.json'
 PANOPTIC_MIN_POINTS = 15  # the devkit's default minimum instance size
+# The devkit's evaluators that walk every scene the split names (DetectionEval takes the
+# samples present instead).
+WHOLE_SPLIT_TASKS = ('lidarseg', 'panoptic')
+
+
+def check_split_scenes(nusc: NuScenes, split: str, tasks: Iterable[str] = TASKS,
+                       name: str = 'split') -> None:
+    """Raises ``ValueError`` (naming the option ``name``) when ``tasks`` include an evaluator
+    that needs every scene of the devkit split ``split`` (lidarseg, panoptic) and the dataroot
+    lacks some of them."""
+    needing = [task for task in tasks if task in WHOLE_SPLIT_TASKS]
+    splits = create_splits_scenes(verbose=False)
+    if not needing or split not in splits:
+        return
+    present = {scene['name'] for scene in nusc.scene}
+    missing = [scene for scene in splits[split] if scene not in present]
+    if missing:
+        raise ValueError(
+            f'{name} {split!r}: the devkit\'s {" and ".join(needing)} evaluators need every '
+            f'scene of the split, and {len(missing)} of its {len(splits[split])} scenes '
+            f'({", ".join(missing[:3])}{", ..." if len(missing) > 3 else ""}) are not in '
+            f'{nusc.dataroot}; choose a split the dataroot holds whole, or score detection alone')
+
+
+def task_results_paths(results_dir: str, split: str) -> Dict[str, str]:
+    """Where each task's predictions lie in a results folder (the devkit's layout)."""
+    return {'detection': os.path.join(results_dir, DETECTION_RESULTS_NAME),
+            'lidarseg': os.path.join(results_dir, 'lidarseg', split),
+            'panoptic': os.path.join(results_dir, 'panoptic', split)}
+
+
+def check_results(results_dir: str, split: str, tasks: Iterable[str] = TASKS,
+                  name: str = 'results folder') -> None:
+    """Raises ``FileNotFoundError`` (naming the option ``name``) when the predictions of a task
+    in ``tasks`` are missing from ``results_dir``."""
+    paths = task_results_paths(results_dir, split)
+    missing = [task for task in tasks if not os.path.exists(paths[task])]
+    if missing:
+        raise FileNotFoundError(
+            f'{name} {results_dir!r} has no {" and no ".join(missing)} predictions ('
+            + ', '.join(os.path.relpath(paths[task], results_dir) for task in missing)
+            + '); write them first (polarstream stream) or choose the tasks with --tasks')
 
 
 def evaluate_detection(nusc: NuScenes, result_path: str, split: str, out_dir: str) -> Dict:
@@ -62,6 +105,8 @@ def evaluate_all(nusc: NuScenes, results_dir: str, split: str, tasks: Iterable[s
     unknown = set(tasks) - set(TASKS)
     if unknown:
         raise ValueError(f'unknown tasks {sorted(unknown)}; choose from {TASKS}')
+    check_split_scenes(nusc, split, tasks)
+    check_results(results_dir, split, tasks)
     out_dir = out_dir or os.path.join(results_dir, 'eval')
     os.makedirs(out_dir, exist_ok=True)
     summary = {}
@@ -69,7 +114,7 @@ def evaluate_all(nusc: NuScenes, results_dir: str, split: str, tasks: Iterable[s
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext(), \
             contextlib.redirect_stderr(sink) if quiet else contextlib.nullcontext():
         if 'detection' in tasks:
-            summary['detection'] = evaluate_detection(nusc, os.path.join(results_dir, DETECTION_RESULTS_NAME),
+            summary['detection'] = evaluate_detection(nusc, task_results_paths(results_dir, split)['detection'],
                                                       split, os.path.join(out_dir, 'detection'))
         if 'lidarseg' in tasks:
             summary['lidarseg'] = evaluate_lidarseg(nusc, results_dir, split)

@@ -4,7 +4,7 @@ from typing import Dict, Optional
 import torch
 
 from polarstream.data.dataset import LidarKeyframeDataset
-from polarstream.eval.evaluate import evaluate_all
+from polarstream.eval.evaluate import check_split_scenes, evaluate_all
 from polarstream.models import PolarStreamModel
 from polarstream.streaming.dataset_stream import stream_samples
 from polarstream.streaming.runtime import StreamingRuntime
@@ -14,14 +14,17 @@ class SplitEvaluator:
     """Holds the devkit tables and the split's dataset; ``evaluate(model, out_dir)`` streams every
     key frame (after its previous sweep when ``with_previous``: bidirectional context, STROBE),
     writes the results folder and returns the devkit summary (detection, lidarseg, panoptic).
-    ``workers`` processes load the clouds ahead of the streaming."""
+    ``workers`` processes load the clouds ahead of the streaming; ``split_option`` names the
+    option that chose ``split`` in the error of a split the devkit cannot score."""
 
     def __init__(self, dataroot: str, version: str, split: str, nsweeps: int,
-                 with_previous: bool, cache_dir: Optional[str] = None, workers: int = 0):
+                 with_previous: bool, cache_dir: Optional[str] = None, workers: int = 0,
+                 split_option: str = 'split'):
         from nuscenes import NuScenes
         self.split = split
         self.workers = workers
         self.nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
+        check_split_scenes(self.nusc, split, name=split_option)
         self.dataset = LidarKeyframeDataset(dataroot, version, split, nsweeps=nsweeps,
                                             with_previous=with_previous,
                                             cache_dir=cache_dir, nusc=self.nusc)

@@ -185,16 +185,21 @@ class Trainer:
                                 self.class_weights, dataclasses.asdict(self.options))
         return path
 
+    def split_evaluator(self) -> SplitEvaluator:
+        """The validation split's evaluator, made on first use (main process only)."""
+        if self.evaluator is None:
+            self.evaluator = SplitEvaluator(self.options.dataroot, self.options.version,
+                                            self.options.val_split, self.options.nsweeps,
+                                            self.model.config.uses_previous_sweep,
+                                            self.options.cache_dir, self.options.workers,
+                                            split_option='--val-split')
+        return self.evaluator
+
     def evaluate(self, epoch: int) -> Optional[Dict[str, float]]:
         """Devkit scores of the current weights on the validation split (main process only)."""
         metrics = None
         if self.info.is_main:
-            if self.evaluator is None:
-                self.evaluator = SplitEvaluator(self.options.dataroot, self.options.version,
-                                                self.options.val_split, self.options.nsweeps,
-                                                self.model.config.uses_previous_sweep,
-                                                self.options.cache_dir, self.options.workers)
-            summary = self.evaluator.evaluate(self.model, os.path.join(
+            summary = self.split_evaluator().evaluate(self.model, os.path.join(
                 self.options.out, EVAL_DIR, f'epoch_{epoch + 1:03d}'), self.info.device)
             metrics = headline_metrics(summary)
             CsvLog(os.path.join(self.options.out, EVAL_LOG), EVAL_COLUMNS).write(
@@ -208,6 +213,8 @@ class Trainer:
         os.makedirs(options.out, exist_ok=True)
         log = CsvLog(os.path.join(options.out, TRAIN_LOG), STEP_COLUMNS) if info.is_main else None
         last_losses, metrics, last_epoch = None, None, None
+        if info.is_main and options.eval_every and options.eval_every <= options.epochs:
+            self.split_evaluator()  # a validation split the devkit cannot score fails now
         stop = options.max_steps is not None and self.progress['step'] >= options.max_steps
         while self.progress['epoch'] < options.epochs and not stop:
             epoch = self.progress['epoch']
