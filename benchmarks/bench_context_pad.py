@@ -6,6 +6,11 @@ convs, channels 128/128/256, first conv of each block at stride 2; DESIGN.md §2
   reference  F.pad(torch.cat([trailing, x, leading], dim=2), (1, 1)), as the released code does
   halo       fill_context_halo_(padded, trailing, leading): the edges only, what the inference
              backbone pays when the previous conv's ReLU wrote the interior (padded_relu)
+  relu_halo  fill_context_halo_(padded, trailing, leading, relu_input=y): the previous conv's
+             ReLU written into the interior and the edges, one call (what the inference
+             backbone runs)
+  relu_then_halo  torch.clamp_min(y, 0, out=interior) then the halo fill: the same result in
+             two calls
   copy       dst.copy_(src) of tensors of the padded size: the plain copy of the same bytes
 On CUDA each path is timed eagerly and replayed from a CUDA graph (device time without host
 launch overhead); the goal is padding within 1.2x of copy.
@@ -42,9 +47,20 @@ def paths(tensors):
     outs = [torch.empty_like(ops.context_pad(x, t, l)) for x, t, l in tensors]
     srcs = [torch.randn_like(o) for o in outs]
     padded = [ops.padded_buffer(x.shape, x) for x, _, _ in tensors]
+    interiors = [ops.padded_interior(p) for p in padded]
+    pre_relu = [torch.randn_like(x) for x, _, _ in tensors]
+
+    def relu_then_halo():
+        for p, inside, y, (_, t, l) in zip(padded, interiors, pre_relu, tensors):
+            torch.clamp_min(y, 0, out=inside)
+            ops.fill_context_halo_(p, t, l)
+
     return {
         "ours": lambda: [ops.context_pad(x, t, l) for x, t, l in tensors],
         "halo": lambda: [ops.fill_context_halo_(p, t, l) for p, (_, t, l) in zip(padded, tensors)],
+        "relu_halo": lambda: [ops.fill_context_halo_(p, t, l, relu_input=y)
+                              for p, y, (_, t, l) in zip(padded, pre_relu, tensors)],
+        "relu_then_halo": relu_then_halo,
         "reference": lambda: [F.pad(torch.cat([t, x, l], dim=2), (1, 1)) for x, t, l in tensors],
         "copy": lambda: [o.copy_(s) for o, s in zip(outs, srcs)],
     }
@@ -79,6 +95,9 @@ def main():
         tensors = sector_tensors(n, args.batch, dtype, device, args.channels_last)
         for (x, t, l), ref in zip(tensors, paths(tensors)["reference"]()):
             assert torch.equal(ops.context_pad(x, t, l), ref)
+            y = torch.randn_like(x)
+            fused = ops.fill_context_halo_(ops.padded_buffer(x.shape, x), t, l, relu_input=y)
+            assert torch.equal(fused, ops.context_pad(torch.relu(y), t, l))
         row = {"sectors": n, "MB_written": round(sum(
             ops.context_pad(x, t, l).numel() for x, t, l in tensors) * x.element_size() / 2**20, 2)}
         modes = [("eager", lambda f: f)] + ([("graph", graphed)] if device.type == "cuda" else [])
@@ -87,6 +106,10 @@ def main():
                 row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)
             row[f"ours/copy_{mode}"] = round(row[f"ours_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
             row[f"halo/copy_{mode}"] = round(row[f"halo_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
+            row[f"relu_halo/copy_{mode}"] = round(
+                row[f"relu_halo_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
+            row[f"relu_halo/relu_then_halo_{mode}"] = round(
+                row[f"relu_halo_{mode}_ms"] / row[f"relu_then_halo_{mode}_ms"], 3)
             row[f"ref/ours_{mode}"] = round(row[f"reference_{mode}_ms"] / row[f"ours_{mode}_ms"], 3)
         rows.append(row)
     print(f"device: {device_name(device)}  dtype: {args.dtype}  batch: {args.batch}  "
