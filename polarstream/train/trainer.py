@@ -38,7 +38,7 @@ REGRESSION_PART_NAMES = tuple(f'regression_{name}' for name, _ in REGRESSION_PAR
 # New columns go last: a log begun by an earlier version keeps its header on resume (CsvLog).
 STEP_COLUMNS = (('step', 'epoch', 'lr', 'momentum') + LOSS_NAMES
                 + ('grad_norm', 'seconds', 'data_seconds') + REGRESSION_PART_NAMES)
-EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ')
+EVAL_COLUMNS = ('epoch', 'step', 'mAP', 'NDS', 'mIoU', 'PQ', 'seconds')
 
 
 def with_preset_defaults(options: TrainOptions) -> TrainOptions:
@@ -199,11 +199,13 @@ class Trainer:
         """Devkit scores of the current weights on the validation split (main process only)."""
         metrics = None
         if self.info.is_main:
+            started = time.perf_counter()
             summary = self.split_evaluator().evaluate(self.model, os.path.join(
                 self.options.out, EVAL_DIR, f'epoch_{epoch + 1:03d}'), self.info.device)
             metrics = headline_metrics(summary)
             CsvLog(os.path.join(self.options.out, EVAL_LOG), EVAL_COLUMNS).write(
-                {'epoch': epoch + 1, 'step': self.progress['step'], **metrics})
+                {'epoch': epoch + 1, 'step': self.progress['step'], **metrics,
+                 'seconds': time.perf_counter() - started})
             tqdm.write(f'epoch {epoch + 1} ' + '  '.join(f'{k} {v:.4f}' for k, v in metrics.items()))
         barrier(self.info)
         return metrics

@@ -36,6 +36,7 @@ def test_multi_process_cpu_training_with_evaluation(tiny_dataroot, cache_dir, tm
     assert len(evaluation) == 1
     for metric in ("mAP", "NDS", "mIoU", "PQ"):
         assert 0.0 <= float(evaluation[0][metric]) <= 1.0
+    assert float(evaluation[0]["seconds"]) > 0
     assert (out / "eval" / f"epoch_{epochs:03d}" / "detection_results.json").exists()
     model = load_model(str(out / "last.pt"), small_config())
     assert model.config == small_config(2, ContextMode.TRAILING)
