@@ -59,6 +59,8 @@ def _mistakes(root, tmp_path, bad):
                                           "--results", empty], "--split"),
         "stream: an empty dataroot": (["stream", "--dataroot", empty, "--out", run, *cpu],
                                       "--dataroot"),
+        "stream: a split not held whole": (["stream", "--dataroot", root, "--split", "mini_train",
+                                            "--out", run, *cpu], "--split"),
         "stream: not a checkpoint": (["stream", "--dataroot", root, "--checkpoint", bad, "--out", run,
                                       *cpu], bad),
         "stream: compile without the static mode": (["stream", "--dataroot", root, "--out", run,
@@ -90,7 +92,7 @@ def _mistakes(root, tmp_path, bad):
 MISTAKES = [
     "synth: an existing dataset", "eval: an empty dataroot", "eval: no results",
     "eval: results without the task's predictions", "eval: a split not held whole", "train: a validation split not held whole",
-    "stream: an empty dataroot", "stream: not a checkpoint",
+    "stream: an empty dataroot", "stream: a split not held whole", "stream: not a checkpoint",
     "stream: compile without the static mode", "train: a previous run",
     "train: zero epochs", "train: resume not a checkpoint", "export: an empty dataroot",
     "export: not a checkpoint", "demo: not a checkpoint", "export aoti: not a checkpoint",

@@ -126,12 +126,13 @@ def stream_split(args: argparse.Namespace, model, nsweeps: int) -> None:
     from nuscenes import NuScenes
 
     from polarstream.data.index import require_tables
-    from polarstream.eval.evaluate import format_summary
+    from polarstream.eval.evaluate import check_split_scenes, format_summary
     from polarstream.streaming.dataset_stream import stream_and_score, streaming_dataset
     from polarstream.streaming.latency import format_latency
 
     require_tables(args.dataroot, args.version)
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
+    check_split_scenes(nusc, args.split, name="--split")  # before streaming, not after it
     dataset = streaming_dataset(args.dataroot, args.version, args.split, model.config, nsweeps,
                                 args.cache_dir, nusc)
     scores = stream_and_score(model, nusc, dataset, range(len(dataset)), args.out,
