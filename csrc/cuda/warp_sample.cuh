@@ -20,16 +20,17 @@ __device__ inline acc_t warped_sample(const scalar_t* __restrict__ plane, int64_
   const BilinearTaps<acc_t> tp = warp_taps<acc_t>(row, col, height, width, r0, dr, th0, dth, dx,
                                                   dy, cos_yaw, sin_yaw);
   if (!tp.finite) return acc_t(NAN);
+  // the taps in the CPU kernel's order (csrc/cpu/warped_rows_cpu.h), with its weights, so that
+  // equal taps give equal sums: (row0, col0), (row0, col1), (row1, col0), (row1, col1)
   acc_t acc = acc_t(0);
   const int64_t c1 = tp.col0 + 1;
-  if (tp.col0 >= 0 && tp.col0 < width) {
-    acc += (1 - tp.frow) * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row0 * mh + tp.col0 * mw]);
-    acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(plane[tp.row1 * mh + tp.col0 * mw]);
-  }
-  if (c1 >= 0 && c1 < width) {
-    acc += (1 - tp.frow) * tp.fcol * static_cast<acc_t>(plane[tp.row0 * mh + c1 * mw]);
-    acc += tp.frow * tp.fcol * static_cast<acc_t>(plane[tp.row1 * mh + c1 * mw]);
-  }
+  const bool in0 = tp.col0 >= 0 && tp.col0 < width, in1 = c1 >= 0 && c1 < width;
+  const scalar_t* p0 = plane + tp.row0 * mh;
+  const scalar_t* p1 = plane + tp.row1 * mh;
+  if (in0) acc += (1 - tp.frow) * (1 - tp.fcol) * static_cast<acc_t>(p0[tp.col0 * mw]);
+  if (in1) acc += (1 - tp.frow) * tp.fcol * static_cast<acc_t>(p0[c1 * mw]);
+  if (in0) acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(p1[tp.col0 * mw]);
+  if (in1) acc += tp.frow * tp.fcol * static_cast<acc_t>(p1[c1 * mw]);
   return acc;
 }
 

@@ -20,8 +20,10 @@ void check_dim(const at::Tensor& t, int64_t dim, const char* name) {
 }
 
 void check_floating(const at::Tensor& t, const char* name) {
-  TORCH_CHECK(at::isFloatingType(t.scalar_type()), name,
-              " must be a floating point tensor, got ", t.scalar_type());
+  // the kernels' floating types (isFloatingType also holds for the float8 types)
+  const at::ScalarType s = t.scalar_type();
+  TORCH_CHECK(s == at::kHalf || s == at::kBFloat16 || s == at::kFloat || s == at::kDouble, name,
+              " must be a floating point tensor (float16, bfloat16, float32 or float64), got ", s);
 }
 
 void check_dtype(const at::Tensor& t, at::ScalarType dtype, const char* name) {

@@ -3,6 +3,7 @@
 // relu_input [B, C, H, W] of the interior. Shape errors are ValueErrors in Python.
 #include "fill_context_halo.h"
 
+#include <ATen/MemoryOverlap.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -48,7 +49,15 @@ void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
                       padded.size(1), ", ", h, ", ", w, "] in ", padded.scalar_type(), ", got ",
                       x.sizes(), " ", x.scalar_type());
     check_same_device(padded, "padded", x, "relu_input");
+    // the interior is written: relu_input is it (in place) or apart from it, and the edges'
+    // sources lie outside padded (without relu_input they may be rows of the interior)
+    at::assert_no_partial_overlap(
+        padded.slice(2, pad_rows, pad_rows + h).slice(3, pad_cols, pad_cols + w), x);
+    for (int k = 0; k < 2; ++k) {
+      if (sources[k]->has_value()) at::assert_no_overlap(padded, sources[k]->value());
+    }
   }
+  at::assert_no_internal_overlap(padded);
   const c10::DeviceGuard guard(padded.device());
   const bool halo = pad_rows > 0 || (pad_cols > 0 && h > 0);
   if (padded.size(0) > 0 && padded.size(1) > 0 && (halo || (interior && h > 0 && w > 0))) {

@@ -2,6 +2,7 @@
 // (optional) full-sweep map. Shape errors are ValueErrors in Python.
 #include "store_sector_rows.h"
 
+#include <ATen/MemoryOverlap.h>
 #include <c10/core/DeviceGuard.h>
 #include <c10/util/Exception.h>
 
@@ -52,6 +53,14 @@ void store_sector_rows_(StoreSectorRowsKernel kernel, at::TensorList trailing,
       TORCH_CHECK_VALUE(l == 0 || n == num_sectors, "maps", i, " holds ", n,
                         " sectors of the input's height, maps[0] ", num_sectors);
       num_sectors = n;
+    }
+    // every element written by one thread, from a source that is not written (as copy_ checks)
+    at::assert_no_internal_overlap(t);
+    at::assert_no_overlap(t, x);
+    if (!maps.empty()) {
+      at::assert_no_internal_overlap(maps[l]);
+      at::assert_no_overlap(maps[l], x);
+      at::assert_no_overlap(maps[l], t);
     }
     any = any || x.numel() > 0;
   }

@@ -368,8 +368,32 @@ def test_halo_fill_rejects_a_bad_relu_input_and_its_gradient():
         ops.fill_context_halo_(padded, relu_input=torch.zeros(1, 2, 3, 4, dtype=torch.float64))
     with pytest.raises(RuntimeError, match="no gradient"):
         ops.fill_context_halo_(padded, relu_input=torch.zeros(1, 2, 3, 4, requires_grad=True))
+    with pytest.raises(RuntimeError, match=r"padded must be a floating point tensor \(float16"):
+        ops.fill_context_halo_(torch.zeros(1, 2, 5, 6, dtype=torch.float8_e4m3fn))
     torch.library.opcheck(torch.ops.polarstream.fill_context_halo_,
                           (padded, torch.randn(1, 2, 1, 4), None, 1, 1, torch.randn(1, 2, 3, 4)))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_halo_fill_refuses_overlaps_it_cannot_write_in_one_pass(device):
+    """As far as torch's overlap checks see it (dense tensors: one plane, no side columns)."""
+    padded = torch.zeros(1, 1, 5, 4, device=device)
+    interior = ops.padded_interior(padded, 1, 0)
+    overlap = "refers? to a single memory location|overlap"
+    with pytest.raises(RuntimeError, match=overlap):  # relu_input shifted against the interior
+        ops.fill_context_halo_(padded, None, None, 1, 0, relu_input=padded[:, :, :3])
+    with pytest.raises(RuntimeError, match=overlap):  # a source in the interior being written
+        ops.fill_context_halo_(padded, interior[:, :, -1:], None, 1, 0,
+                               relu_input=torch.randn(1, 1, 3, 4, device=device))
+    with pytest.raises(RuntimeError, match=overlap):
+        ops.fill_context_halo_(torch.zeros(1, 1, 1, 1, device=device).expand(1, 2, 5, 6))
+    # in place, and sources in the interior when the interior is not written, are fine
+    interior.copy_(torch.randn(1, 1, 3, 4, device=device))
+    want = ops.context_pad(torch.relu(interior), torch.relu(interior[:, :, -1:]),
+                           torch.relu(interior[:, :, :1]), 1, 0)
+    ops.fill_context_halo_(padded, None, None, 1, 0, relu_input=interior)
+    ops.fill_context_halo_(padded, interior[:, :, -1:], interior[:, :, :1], 1, 0)
+    assert torch.equal(padded, want)
 
 
 def test_halo_fill_has_no_gradient_and_counts_its_write():

@@ -194,6 +194,24 @@ def test_bad_arguments_raise_a_clear_error():
         store([t], [], [torch.randn(1, 2, 0, 4)], torch.tensor(0))
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_store_refuses_outputs_that_overlap(device):
+    """On both backends (the GPU kernel would race where the CPU's copy raises), as far as
+    torch's overlap checks see it (dense tensors)."""
+    x = torch.randn(1, 2, 3, 4, device=device)
+    sector = torch.tensor(0, device=device)
+    overlap = "refers? to a single memory location|overlap"
+    expanded = torch.zeros(1, 2, 1, 1, device=device).expand(1, 2, 1, 4)
+    with pytest.raises(RuntimeError, match=overlap):  # one element written by several threads
+        ops.store_sector_rows_([expanded], [], [x], sector)
+    maps = torch.zeros(1, 1, 6, 4, device=device)
+    with pytest.raises(RuntimeError, match=overlap):  # rows 0-2 written from rows 1-3
+        ops.store_sector_rows_([torch.zeros(1, 1, 1, 4, device=device)], [maps],
+                               [maps[:, :, 1:4]], sector)
+    with pytest.raises(RuntimeError, match=overlap):  # the trailing row is a row of the map
+        ops.store_sector_rows_([maps[:, :, 5:]], [maps], [torch.randn(1, 1, 3, 4)], sector)
+
+
 def test_empty_layers_write_nothing():
     grid = ops.PolarGrid(range_bounds=(0.3, 5.0), shape=(8, 6))
     got = ops.sector_context_rows([torch.randn(1, 0, 8, 6)], torch.tensor(1),
@@ -244,8 +262,9 @@ def test_cuda_reads_the_sector_on_the_device_and_replays_in_a_graph(rng):
             h = grid.shape[0] // 4
             want = ops.warped_rows(prev, [(int(s) + 1) * h, -1], ego, grid)
             torch.testing.assert_close(out, want, rtol=0, atol=0)
-            assert torch.equal(m[:, :, int(s) * h:(int(s) + 1) * h], x)
-            assert m.abs().sum() == x.abs().sum()
+            want_map = torch.zeros_like(m)
+            want_map[:, :, int(s) * h:(int(s) + 1) * h] = x
+            assert torch.equal(m, want_map)  # the sector's rows and nothing else
     for m in full:
         m.zero_()
     sector.fill_(4)
@@ -264,5 +283,8 @@ def test_cuda_matches_cpu(rng, dtype):
     cpu = ops.sector_context_rows(maps, sector, ego, grids, 4, seam=True)
     cuda = ops.sector_context_rows([m.cuda() for m in maps], sector.cuda(), ego.cuda(), grids,
                                    4, seam=True)
+    # the two backends' sin / cos / atan2 differ by an ulp or two, which moves a sample
+    # position by an ulp of a coordinate of up to a few hundred cells (as in test_warped_rows)
+    tolerance = 1e-4 if dtype == torch.float32 else 2e-2
     for a, b in zip(cpu, cuda):
-        torch.testing.assert_close(b.cpu(), a, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(b.cpu(), a, rtol=tolerance, atol=tolerance)
