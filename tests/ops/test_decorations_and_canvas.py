@@ -70,8 +70,11 @@ def test_empty_pillar_mean_is_zero(device):
     out = ops.pillar_decorations(points, index, grid)
     x, y, z = points[1].tolist()
     relative = out[1, 5:].tolist()
-    mean_channels = [relative[k] for k in (0, 1, 2, 5, 6)]
-    assert mean_channels == [x, y, z, math.hypot(x, y), math.atan2(y, x)]
+    assert [relative[k] for k in (0, 1, 2)] == [x, y, z]
+    # CUDA's double hypot and atan2 are within 2 ulp, not correctly rounded as the CPU's are
+    polar = [math.hypot(x, y), math.atan2(y, x)]
+    assert [relative[5], relative[6]] == (polar if device == "cpu"
+                                          else pytest.approx(polar, rel=1e-15, abs=0))
 
 
 @pytest.mark.parametrize("device", DEVICES)
