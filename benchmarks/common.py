@@ -3,7 +3,9 @@
 import json
 import os
 import platform
+import shlex
 import statistics
+import sys
 import time
 from datetime import date
 
@@ -79,7 +81,8 @@ def write_json(name, device, rows, extra=None):
     os.makedirs(RESULTS_DIR, exist_ok=True)
     path = os.path.join(RESULTS_DIR, f"{name}_{device.type}.json")
     payload = {"date": date.today().isoformat(), "device": device_name(device),
-               "torch": torch.__version__, "rows": rows, **(extra or {})}
+               "torch": torch.__version__, "cuda": torch.version.cuda,
+               "command": shlex.join(["python", *sys.argv]), "rows": rows, **(extra or {})}
     with open(path, "w") as f:
         json.dump(payload, f, indent=2)
     print(f"wrote {path}")
