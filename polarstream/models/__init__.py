@@ -7,8 +7,8 @@ import importlib
 
 _MODULE_OF = {
     **dict.fromkeys(("ContextMode", "MemoryMode", "ModelConfig", "NMSMode", "NormMode",
-                     "PanopticFusion", "cartesian_config", "han_config", "paper_config",
-                     "small_cartesian_config", "small_config", "strobe_config"),
+                     "PanopticFusion", "cartesian_config", "han_config", "narrow_config",
+                     "paper_config", "small_cartesian_config", "small_config", "strobe_config"),
                     "polarstream.models.config"),
     **dict.fromkeys(("PolarStreamModel", "SectorOutput"), "polarstream.models.polarstream_model"),
 }

@@ -17,6 +17,7 @@ class ContextMode(str, enum.Enum):
 PRESET_SUMMARIES = {
     "paper": "PolarStream (the paper's network)",
     "small": "a narrow PolarStream on a coarse grid",
+    "narrow": "a narrow PolarStream on the paper's grid (trains on a CPU)",
     "cartesian": "the paper's baseline on Cartesian pillars, sectors alone",
     "han": "Han et al.: Cartesian pillars, an LSTM across the sectors of a sweep",
     "strobe": "STROBE: Cartesian pillars, a memory of the previous sweep",

@@ -4,7 +4,8 @@
 count and context mode. The streaming baselines of the paper's §5.2 run on Cartesian pillars with
 the same backbone: ``cartesian_config(n)`` (sectors alone), ``han_config(n)`` (an LSTM carried
 from sector to sector, Han et al.) and ``strobe_config(n)`` (a multi-scale memory of the previous
-sweep, STROBE); ``small_config`` / ``small_cartesian_config`` are narrow versions for tests.
+sweep, STROBE); ``small_config`` / ``small_cartesian_config`` are narrow versions for tests, and
+``narrow_config`` the paper's grid with narrow layers (a network a CPU trains).
 Checkpoints store ``ModelConfig.to_dict()``; ``ModelConfig.from_dict`` rebuilds it.
 """
 
@@ -333,6 +334,19 @@ def small_config(num_sectors: int = 1, context: ContextMode = ContextMode.BIDIRE
         backbone=BackboneConfig(layers=(2, 2, 2), channels=(16, 16, 24), upsample_channels=8),
         detection=DetectionHeadConfig(shared_channels=16, head_channels=8, num_strata=2,
                                       stratified_groups=4))
+
+
+def narrow_config(num_sectors: int = 1,
+                  context: ContextMode = ContextMode.BIDIRECTIONAL) -> ModelConfig:
+    """The paper's polar grid (512 x 512 pillars) and structure with narrow layers: a network
+    that two CPU cores train in about half an hour on the synthetic ``train`` preset and stream
+    at about 50 ms a sector (the interim shipped model)."""
+    return replace(small_config(num_sectors, context, rows=512, cols=512),
+                   pillars=PillarConfig(channels=(16, 32)),
+                   backbone=BackboneConfig(layers=(2, 2, 2), channels=(32, 32, 64),
+                                           upsample_channels=16),
+                   detection=DetectionHeadConfig(shared_channels=32, head_channels=16,
+                                                 num_strata=8, stratified_groups=8))
 
 
 def small_cartesian_config(num_sectors: int = 1, memory: MemoryMode = MemoryMode.NONE,

@@ -21,8 +21,8 @@ from polarstream.models.backbone import (MemoryState, RPNBackbone, SectorLSTM, S
 from polarstream.models.choices import (DEFAULT_NSWEEPS, PRESET_SUMMARIES,
                                         SWEEP_MEMORY_NSWEEPS)
 from polarstream.models.config import (ContextMode, MemoryMode, ModelConfig, cartesian_config,
-                                       han_config, paper_config, small_cartesian_config,
-                                       small_config, strobe_config)
+                                       han_config, narrow_config, paper_config,
+                                       small_cartesian_config, small_config, strobe_config)
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import DetectionHead, SegmentationHead
 from polarstream.models.pillars import PillarFeatureNet
@@ -90,6 +90,7 @@ NETWORKS: Dict[str, Network] = {name: Network(build, context, small, PRESET_SUMM
                                  for name, (build, context, small) in {
     "paper": (paper_config, POLAR, "small"),
     "small": (small_config, POLAR, "small"),
+    "narrow": (narrow_config, POLAR, "small"),
     "cartesian": (lambda n, context: cartesian_config(n), NONE, "small-cartesian"),
     "han": (lambda n, context: han_config(n), NONE, "small-han"),
     "strobe": (lambda n, context: strobe_config(n), NONE, "small-strobe"),
