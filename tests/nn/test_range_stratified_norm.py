@@ -270,7 +270,9 @@ def test_cuda_matches_cpu(seed, dtype, channels_last, mode, shape, relu):
         y = ops.range_stratified_norm(xd, wd, bd, rm, rv, s, True, mode=mode, num_groups=groups, relu=relu)
         g = torch.ones_like(y) * torch.linspace(-1, 1, shape[3], device=device, dtype=y.dtype)
         grads = () if relu else torch.autograd.grad(y, (xd, wd, bd), g)
-        results.append([t.cpu().float() for t in (y, *grads)] + ([] if rm is None else [rm.cpu(), rv.cpu()]))
+        # compared in float64: a float64 result rounded to float32 can differ by an ulp there
+        results.append([t.cpu().double() for t in (y, *grads)]
+                       + ([] if rm is None else [rm.cpu().double(), rv.cpu().double()]))
         assert y.is_contiguous(memory_format=fmt)
     tol = {torch.float32: 1e-3, torch.float64: 1e-7}.get(dtype, 5e-2)
     for a, b_ in zip(*results):
@@ -288,8 +290,8 @@ def stratified_reference(x, weight, bias, s, mode, groups, eps, relu, mean=None,
     b, c, h, w = x.shape
     xb = x.double().reshape(b, c, h, s, w // s)
     if mean is not None:
-        mu = mean.double().t().reshape(1, c, 1, s, 1)
-        sigma2 = var.double().t().reshape(1, c, 1, s, 1)
+        mu = mean.double().cpu().t().reshape(1, c, 1, s, 1)
+        sigma2 = var.double().cpu().t().reshape(1, c, 1, s, 1)
     elif mode == "batch":
         mu = xb.mean(dim=(0, 2, 4), keepdim=True)
         sigma2 = ((xb - mu) ** 2).mean(dim=(0, 2, 4), keepdim=True)
@@ -301,9 +303,9 @@ def stratified_reference(x, weight, bias, s, mode, groups, eps, relu, mean=None,
     std = torch.sqrt(sigma2 + eps)
     y = (xb - mu) / std
     if weight is not None:
-        y = y * weight.double().t().reshape(1, c, 1, s, 1)
+        y = y * weight.double().cpu().t().reshape(1, c, 1, s, 1)
     if bias is not None:
-        y = y + bias.double().t().reshape(1, c, 1, s, 1)
+        y = y + bias.double().cpu().t().reshape(1, c, 1, s, 1)
     if relu:
         y = torch.relu(y)
     ratio = (mu.abs() / std).expand_as(xb).reshape(b, c, h, w)

@@ -209,7 +209,8 @@ def test_store_refuses_outputs_that_overlap(device):
         ops.store_sector_rows_([torch.zeros(1, 1, 1, 4, device=device)], [maps],
                                [maps[:, :, 1:4]], sector)
     with pytest.raises(RuntimeError, match=overlap):  # the trailing row is a row of the map
-        ops.store_sector_rows_([maps[:, :, 5:]], [maps], [torch.randn(1, 1, 3, 4)], sector)
+        ops.store_sector_rows_([maps[:, :, 5:]], [maps], [torch.randn(1, 1, 3, 4, device=device)],
+                               sector)
 
 
 def test_empty_layers_write_nothing():
