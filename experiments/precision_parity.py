@@ -8,7 +8,7 @@ the share of the reference's boxes that the candidate keeps (same class, centre 
 ``--out``. Usage::
 
     python experiments/precision_parity.py --dataroot data/synthetic-train \\
-        --checkpoint polarstream/weights/polarstream_small_n4_interim.pt --precision bf16 \\
+        --checkpoint polarstream/weights/polarstream_paper_n4.pt --precision bf16 \\
         --max-points 200000 --device cuda --out runs/parity
 """
 

@@ -17,16 +17,17 @@ python=${PYTHON:-python3}
 DATA=${DATA:-data/synthetic-train}
 SIZE=${SIZE:-train}
 SEED=${SEED:-0}
-RUN=${RUN:-runs/paper_n4}
 PRESET=${PRESET:-paper}
 SECTORS=${SECTORS:-4}
+RUN=${RUN:-runs/${PRESET}_n${SECTORS}}
 CONTEXT=${CONTEXT:-bidirectional}
 EPOCHS=${EPOCHS:-20}
 BATCH=${BATCH:-8}
 LR=${LR:-0.004}
 WORKERS=${WORKERS:-$(( $(nproc) > 2 ? $(nproc) - 2 : 0 ))}
 DEVICE=${DEVICE:-cuda}
-WEIGHTS=${WEIGHTS:-polarstream/weights/polarstream_paper_n4.pt}
+# another preset or sector count gets its own file: the shipped paper weights stay as they are
+WEIGHTS=${WEIGHTS:-polarstream/weights/polarstream_${PRESET}_n${SECTORS}.pt}
 
 if [ ! -f "$DATA/v1.0-mini/scene.json" ]; then
   "$python" -m polarstream synth --dataroot "$DATA" --size "$SIZE" --seed "$SEED" \

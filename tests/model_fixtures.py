@@ -2,6 +2,7 @@
 eval-mode models, stage recorders and a few training steps."""
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -109,6 +110,11 @@ def assert_sector_output_shapes(out, config):
         assert getattr(out.detection, name).shape == (1, channels, rows // 4, cols // 4)
     assert out.detection.regression().shape == (1, 10, rows // 4, cols // 4)
     assert out.segmentation.shape == (1, 16, rows, cols)
+
+
+# A trained small network (tests/fixtures/README.md): real detections at a CPU's cost.
+TRAINED_SMALL_WEIGHTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fixtures",
+                                     "small_n4_trained.pt")
 
 
 def train_steps(model, batch, steps, lr=0.01):

@@ -11,8 +11,8 @@ import os
 
 from polarstream.data.sector_counts import SECTOR_COUNTS
 from polarstream.demo.scoring import DEMO_SAMPLES, RANDOM_INIT_SECTORS
-from polarstream.models.choices import (DEFAULT_NSWEEPS, INTERIM_WEIGHTS, SHIPPED_WEIGHTS,
-                                        SWEEP_MEMORY_NSWEEPS, ContextMode)
+from polarstream.models.choices import (DEFAULT_NSWEEPS, SHIPPED_WEIGHTS, SWEEP_MEMORY_NSWEEPS,
+                                        ContextMode)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,9 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='nuScenes-format dataroot; the synthetic validation scenes are generated '
                              'here when it holds no dataset (default: %(default)s)')
     parser.add_argument('--checkpoint',
-                        help=f'weights file or training checkpoint (default: the shipped weights, '
-                             f'{SHIPPED_WEIGHTS}; while they do not exist, the interim model '
-                             f'{INTERIM_WEIGHTS})')
+                        help=f'weights file or training checkpoint (default: the shipped weights '
+                             f'of the paper network, {SHIPPED_WEIGHTS})')
     parser.add_argument('--random-init', action='store_true',
                         help='run an untrained paper network instead (smoke tests: meaningless scores)')
     parser.add_argument('--sectors', type=int, choices=SECTOR_COUNTS,

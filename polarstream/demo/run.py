@@ -16,7 +16,7 @@ from polarstream.demo.animation import (SweepRecorder, SweepTruth, grid_reach, w
 from polarstream.demo.data import generate_validation_scenes, has_dataset, mismatch, validation_settings
 from polarstream.demo.scoring import DEMO_SAMPLES, RANDOM_INIT_SECTORS, spread_samples
 from polarstream.models import ContextMode, PolarStreamModel, paper_config
-from polarstream.models.choices import INTERIM_WEIGHTS, SHIPPED_WEIGHTS
+from polarstream.models.choices import SHIPPED_WEIGHTS
 from polarstream.models.shipped_weights import model_from_contents, read_model_file, training_options
 from polarstream.streaming.dataset_stream import (check_device, sample_tokens, stream_and_score,
                                                   stream_nsweeps, streaming_dataset,
@@ -25,8 +25,6 @@ from polarstream.streaming.timing import STAGES
 
 VERSION, SPLIT = 'v1.0-mini', 'mini_val'
 GIF_NAME, PNG_NAME, SUMMARY_NAME, RESULTS_DIR = 'sweep_sectors.gif', 'sweep_final.png', 'demo.json', 'results'
-INTERIM_NOTE = ('note: the paper network is not trained yet; this is the INTERIM model, the small '
-                'network trained on a CPU ({record}), far below the paper network\'s bar')
 RANDOM_INIT_WARNING = '\n'.join(('*' * 78, '*  --random-init: an UNTRAINED network. Its scores, '
                                             'boxes and classes are meaningless.', '*' * 78))
 
@@ -62,26 +60,15 @@ def load_demo_model(args: argparse.Namespace) -> DemoModel:
         model = PolarStreamModel(paper_config(args.sectors or RANDOM_INIT_SECTORS,
                                               ContextMode(args.context or ContextMode.BIDIRECTIONAL)))
         return DemoModel(model, {}, {}, f'untrained paper network (seed {args.seed})')
-    path = args.checkpoint or default_weights()
+    path = args.checkpoint or SHIPPED_WEIGHTS
     if not os.path.isfile(path):
         raise FileNotFoundError(missing_weights_message(path))
     contents = read_model_file(path)
     model, metadata = model_from_contents(contents, path)
     sectors = args.sectors or model.config.num_sectors
     context = ContextMode(args.context or model.config.context)
-    source = path
-    if path == INTERIM_WEIGHTS:
-        source = f'interim small network {path}'
-        print(INTERIM_NOTE.format(record=os.path.splitext(path)[0] + '.json'))
     return DemoModel(with_streaming(model, sectors, context), metadata, training_options(contents),
-                     source)
-
-
-def default_weights() -> str:
-    """The shipped paper network's weights; while they do not exist, the interim model's."""
-    if not os.path.isfile(SHIPPED_WEIGHTS) and os.path.isfile(INTERIM_WEIGHTS):
-        return INTERIM_WEIGHTS
-    return SHIPPED_WEIGHTS
+                     path)
 
 
 def ensure_dataset(dataroot: str, recipe: Optional[Dict], workers: int) -> None:

@@ -33,8 +33,6 @@ DEFAULT_NSWEEPS, SWEEP_MEMORY_NSWEEPS = 10, 1
 # The inference form's precisions (``polarstream.models.inference.PRECISIONS`` maps them to dtypes).
 PRECISION_NAMES = ("fp64", "fp32", "bf16", "fp16")
 
-# Where the trained weights ship inside the package (installed with it): the paper network, and
-# until it is trained, an interim small network trained on a CPU (its record says how).
+# Where the trained weights ship inside the package (installed with it): the paper network.
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
 SHIPPED_WEIGHTS = os.path.join(WEIGHTS_DIR, "polarstream_paper_n4.pt")
-INTERIM_WEIGHTS = os.path.join(WEIGHTS_DIR, "polarstream_small_n4_interim.pt")

@@ -340,7 +340,7 @@ def narrow_config(num_sectors: int = 1,
                   context: ContextMode = ContextMode.BIDIRECTIONAL) -> ModelConfig:
     """The paper's polar grid (512 x 512 pillars) and structure with narrow layers: a network
     that two CPU cores train in about half an hour on the synthetic ``train`` preset and stream
-    at about 50 ms a sector (the interim shipped model)."""
+    at about 50 ms a sector."""
     return replace(small_config(num_sectors, context, rows=512, cols=512),
                    pillars=PillarConfig(channels=(16, 32)),
                    backbone=BackboneConfig(layers=(2, 2, 2), channels=(32, 32, 64),

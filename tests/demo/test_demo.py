@@ -326,7 +326,6 @@ def test_demo_generates_the_recorded_validation_scenes_when_absent(exported, tin
 def test_demo_names_the_missing_weights_and_the_training_command(tmp_path, monkeypatch, capsys):
     absent = str(tmp_path / "weights" / "absent.pt")
     monkeypatch.setattr(demo_run, "SHIPPED_WEIGHTS", absent)
-    monkeypatch.setattr(demo_run, "INTERIM_WEIGHTS", str(tmp_path / "weights" / "interim.pt"))
     code, _, err = _demo(["--dataroot", str(tmp_path / "data"), "--out", str(tmp_path / "o")], capsys)
     assert code == 2
     assert absent in err and "polarstream train" in err and "polarstream export" in err
@@ -335,16 +334,26 @@ def test_demo_names_the_missing_weights_and_the_training_command(tmp_path, monke
     assert code == 2 and "exclude each other" in err
 
 
-def test_without_the_paper_weights_the_demo_runs_the_interim_model_and_says_so(
-        tiny_dataroot, cache_dir, tmp_path, monkeypatch, capsys):
-    assert os.path.isfile(demo_run.INTERIM_WEIGHTS)  # shipped with the package
-    monkeypatch.setattr(demo_run, "SHIPPED_WEIGHTS", str(tmp_path / "absent.pt"))
+def test_by_default_the_demo_runs_the_shipped_paper_network(tiny_dataroot, cache_dir, tmp_path,
+                                                            capsys):
+    assert os.path.isfile(demo_run.SHIPPED_WEIGHTS)  # shipped with the package
     code, printed, _ = _demo(["--dataroot", tiny_dataroot, "--out", str(tmp_path / "demo"),
                               "--cache-dir", cache_dir], capsys)
     assert code == 0
-    assert "INTERIM model" in printed and "model: interim small network" in printed
+    assert f"model: {demo_run.SHIPPED_WEIGHTS}; 4 sectors, bidirectional context" in printed
     summary = json.load(open(tmp_path / "demo" / demo_run.SUMMARY_NAME))
-    assert summary["model"].startswith("interim small network") and summary["nsweeps"] == 3
+    assert summary["model"] == demo_run.SHIPPED_WEIGHTS and summary["nsweeps"] == 10
+
+
+def test_the_shipped_record_meets_the_bar_and_names_its_run():
+    """The bar of the shipped paper network (synthetic validation split, devkit, n = 4)."""
+    record = json.load(open(os.path.splitext(demo_run.SHIPPED_WEIGHTS)[0] + ".json"))
+    scores = record["evaluation"]["scores"]
+    assert record["evaluation"]["sectors"] == 4 and record["evaluation"]["samples"] == 80
+    assert scores["mAP"] >= 0.5 and scores["NDS"] >= 0.5
+    assert scores["mIoU"] >= 0.7 and scores["PQ"] >= 0.5
+    assert record["card"] and record["duration_s"] > 0 and "--preset paper" in record["command"]
+    assert [r["sectors"] for r in record["evaluation_by_sectors"]] == [1, 2, 4, 8, 16, 32]
 
 
 def test_demo_random_init_says_its_scores_are_meaningless(tiny_dataroot, cache_dir, tmp_path, capsys):

@@ -98,10 +98,10 @@ def test_precision_parity_of_the_static_mode(tiny_dataroot, cache_dir, tmp_path,
     import argparse
 
     import precision_parity
-    from polarstream.models.choices import INTERIM_WEIGHTS
+    from model_fixtures import TRAINED_SMALL_WEIGHTS
 
     args = argparse.Namespace(dataroot=tiny_dataroot, version="v1.0-mini", split="mini_val",
-                              checkpoint=INTERIM_WEIGHTS, precision="fp64", max_points=200_000,
+                              checkpoint=TRAINED_SMALL_WEIGHTS, precision="fp64", max_points=200_000,
                               device="cpu", max_samples=3, match_m=0.1, cache_dir=cache_dir,
                               out=str(tmp_path / "parity"))
     report = precision_parity.parity(args)

@@ -17,10 +17,10 @@ import torch
 
 from polarstream.cli import main as cli_main
 from polarstream.data.classes import DETECTION_CLASSES
-from polarstream.models.choices import INTERIM_WEIGHTS
 from polarstream.models.shipped_weights import load_any_model
 from polarstream.streaming.dataset_stream import stream_cloud, streaming_dataset
 from polarstream.streaming.runtime import StreamingRuntime
+from model_fixtures import TRAINED_SMALL_WEIGHTS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BUILD = os.environ.get("POLARSTREAM_CPP_BUILD", os.path.join(ROOT, "build", "cmake"))
@@ -42,9 +42,9 @@ def program():
 
 @pytest.fixture(scope="module")
 def package(tmp_path_factory):
-    """The interim network exported as a CPU float32 sector package."""
+    """The trained small network exported as a CPU float32 sector package."""
     path = str(tmp_path_factory.mktemp("package") / "sectors.pt2")
-    assert cli_main(["export", "--format", "aoti", "--checkpoint", INTERIM_WEIGHTS,
+    assert cli_main(["export", "--format", "aoti", "--checkpoint", TRAINED_SMALL_WEIGHTS,
                      "--out", path, "--device", "cpu"]) == 0
     return path
 
@@ -72,7 +72,7 @@ def matched(python_boxes, cpp_boxes):
 
 def test_cpp_stream_equals_the_python_runtime(program, package, tiny_dataroot, tiny_nusc,
                                               cache_dir, tmp_path):
-    model = load_any_model(INTERIM_WEIGHTS).model.eval()
+    model = load_any_model(TRAINED_SMALL_WEIGHTS).model.eval()
     dataset = streaming_dataset(tiny_dataroot, "v1.0-mini", "mini_val", model.config, 10,
                                 cache_dir, tiny_nusc)
     items = [dataset[i] for i in range(min(4, len(dataset)))]
@@ -123,7 +123,7 @@ def test_cpp_program_rejects_bad_input_with_a_message(program, package, tmp_path
 def test_package_metadata_describes_the_stream(package):
     with open(package + ".json") as f:
         metadata = json.load(f)
-    model = load_any_model(INTERIM_WEIGHTS).model
+    model = load_any_model(TRAINED_SMALL_WEIGHTS).model
     assert metadata["num_sectors"] == str(model.config.num_sectors)
     assert metadata["context"] == model.config.context.value
     assert metadata["classes"].split(",") == list(DETECTION_CLASSES)
@@ -136,7 +136,7 @@ def test_latency_benchmark_times_both_paths_over_the_same_clouds(program, packag
     sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
     import bench_cpp_stream
 
-    model = load_any_model(INTERIM_WEIGHTS).model.eval()
+    model = load_any_model(TRAINED_SMALL_WEIGHTS).model.eval()
     sweeps = bench_cpp_stream.clouds(3, 4000)
     cpp = bench_cpp_stream.cpp_sector_ms(program, package, sweeps, str(tmp_path))
     python = bench_cpp_stream.python_sector_ms(model, sweeps, torch.device("cpu"))
