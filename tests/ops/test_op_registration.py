@@ -1,6 +1,5 @@
 """Dispatcher-level checks: opcheck, torch.compile(fullgraph=True) and torch.export."""
 
-import numpy as np
 import pytest
 import torch
 
