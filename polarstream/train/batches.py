@@ -1,6 +1,6 @@
 """Training batches: epoch-seeded augmented sectors, and a collate function that also builds the
 detection targets (in the DataLoader workers, so the training step never loops over objects)."""
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -27,7 +27,9 @@ class EpochAugmentedSectors(Dataset):
 
     The augmentation of item i in epoch e is drawn from ``default_rng([seed, e, i])``, so every
     epoch sees new augmentations and a resumed run sees exactly the ones it would have seen.
-    Set ``epoch`` before building the epoch's DataLoader.
+    Index it with ``(e, i)`` (the keys of :class:`~polarstream.train.sampler.RunBatches`, so
+    that loader workers serving several epochs augment for the right one) or with ``i``, which
+    takes the epoch from the ``epoch`` attribute.
     """
 
     def __init__(self, base: Dataset, num_sectors: int,
@@ -41,10 +43,11 @@ class EpochAugmentedSectors(Dataset):
     def __len__(self) -> int:
         return len(self.base)
 
-    def __getitem__(self, i: int) -> Dict:
+    def __getitem__(self, key: Union[int, Tuple[int, int]]) -> Dict:
+        epoch, i = key if isinstance(key, tuple) else (self.epoch, key)
         item = self.base[i]
         if self.augmentation is not None:
-            item = self.augmentation(item, np.random.default_rng([self.seed, self.epoch, i]))
+            item = self.augmentation(item, np.random.default_rng([self.seed, epoch, i]))
         return slice_item(item, self.num_sectors)
 
 

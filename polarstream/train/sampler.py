@@ -1,6 +1,6 @@
 """Data order: a fresh order per epoch (a permutation, or a class-balanced draw), sharded over
 the processes and resumable mid-epoch."""
-from typing import Iterator, Optional, Sequence
+from typing import Callable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -47,6 +47,46 @@ class EpochShardSampler(Sampler):
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.indices)
+
+
+class RunBatches(Sampler):
+    """The batches of a run's remaining epochs, for one DataLoader that serves them all, so that
+    its workers prepare the next epoch's first batches while this epoch's last ones train.
+
+    Epoch ``e`` (from ``start_epoch`` to ``epochs - 1``) is this process's share of ``order(e)``
+    (:class:`EpochShardSampler`) cut into batches of ``batch_size`` (the last one may be
+    short); the first epoch starts at batch ``start_batch`` (resuming). A batch is a list of
+    ``(epoch, index)`` keys, so the workers' copies of the dataset augment for each sample's
+    epoch (:class:`~polarstream.train.batches.EpochAugmentedSectors`).
+    """
+
+    def __init__(self, order: Callable[[int], torch.Tensor], rank: int, world_size: int,
+                 batch_size: int, start_epoch: int, start_batch: int, epochs: int):
+        self.order, self.rank, self.world_size = order, rank, world_size
+        self.batch_size, self.start_epoch, self.start_batch = batch_size, start_epoch, start_batch
+        self.epochs = epochs
+
+    def epoch_batches(self, epoch: int) -> List[List[Tuple[int, int]]]:
+        """The batches of ``epoch`` that the run still trains."""
+        start = self.start_batch * self.batch_size if epoch == self.start_epoch else 0
+        keys = [(epoch, index) for index in EpochShardSampler(self.order(epoch), self.rank,
+                                                               self.world_size, start)]
+        return [keys[k:k + self.batch_size] for k in range(0, len(keys), self.batch_size)]
+
+    def plan(self) -> Iterator[Tuple[int, bool]]:
+        """Per batch of :meth:`__iter__`, in the same order: its epoch and whether it is the
+        epoch's last."""
+        for epoch in range(self.start_epoch, self.epochs):
+            count = len(self.epoch_batches(epoch))
+            yield from ((epoch, k == count - 1) for k in range(count))
+
+    def __iter__(self) -> Iterator[List[Tuple[int, int]]]:
+        for epoch in range(self.start_epoch, self.epochs):
+            yield from self.epoch_batches(epoch)
+
+    def __len__(self) -> int:
+        return sum(len(self.epoch_batches(epoch))
+                   for epoch in range(self.start_epoch, self.epochs))
 
 
 def shard_size(num_samples: int, world_size: int) -> int:

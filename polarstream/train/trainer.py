@@ -29,7 +29,7 @@ from polarstream.train.options import TrainOptions
 from polarstream.data.sampling import visible_box_classes
 from polarstream.train.run_folder import (EVAL_DIR, EVAL_LOG, LAST_CHECKPOINT, SUMMARY, TRAIN_LOG,
                                           clear_previous_run, epoch_checkpoint, previous_run)
-from polarstream.train.sampler import EpochShardSampler, epoch_order, shard_size
+from polarstream.train.sampler import RunBatches, epoch_order, shard_size
 from polarstream.train.state import load_training_state, save_training_state
 from polarstream.train.sweep_loss import SweepLoss
 
@@ -153,12 +153,11 @@ class Trainer:
         return epoch_order(len(self.dataset), self.options.seed, epoch, self.sample_classes,
                            self.model.config.detection.num_classes)
 
-    def _loader(self, epoch: int, start_batch: int) -> DataLoader:
-        self.train_set.epoch = epoch
-        sampler = EpochShardSampler(self._epoch_order(epoch), self.info.rank,
-                                    self.info.world_size, start_batch * self.options.batch_size)
-        return DataLoader(self.train_set, batch_size=self.options.batch_size, sampler=sampler,
-                          num_workers=self.options.workers,
+    def _loader(self, batches: RunBatches) -> DataLoader:
+        """One DataLoader for all of ``batches``: its workers start once per run and load across
+        the epochs' ends (with a loader per epoch, each epoch's first batch waited 5-11 s on a
+        GPU machine with 12 workers: one worker building it alone)."""
+        return DataLoader(self.train_set, batch_sampler=batches, num_workers=self.options.workers,
                           collate_fn=TrainingCollate(self.model.config),
                           pin_memory=self.info.device.type == 'cuda')
 
@@ -210,6 +209,22 @@ class Trainer:
         barrier(self.info)
         return metrics
 
+    def _end_epoch(self, epoch: int, metrics: Optional[Dict[str, float]]):
+        """After ``epoch``'s last step: its checkpoint, its evaluation when due, ``last.pt``;
+        returns the metrics (``metrics`` when none are due)."""
+        self.progress.update(epoch=epoch + 1, batch_in_epoch=0)
+        self.save(epoch_checkpoint(epoch + 1))
+        if self.options.eval_every and (epoch + 1) % self.options.eval_every == 0:
+            metrics = self.evaluate(epoch)
+        self.save(LAST_CHECKPOINT)
+        barrier(self.info)
+        return metrics
+
+    def _batches(self) -> RunBatches:
+        return RunBatches(self._epoch_order, self.info.rank, self.info.world_size,
+                          self.options.batch_size, self.progress['epoch'],
+                          self.progress['batch_in_epoch'], self.options.epochs)
+
     def run(self) -> Dict:
         options, info = self.options, self.info
         os.makedirs(options.out, exist_ok=True)
@@ -218,40 +233,47 @@ class Trainer:
         if info.is_main and options.eval_every and options.eval_every <= options.epochs:
             self.split_evaluator()  # a validation split the devkit cannot score fails now
         stop = options.max_steps is not None and self.progress['step'] >= options.max_steps
-        while self.progress['epoch'] < options.epochs and not stop:
-            epoch = self.progress['epoch']
-            bar = tqdm(total=self.steps_per_epoch, initial=self.progress['batch_in_epoch'],
-                       desc=f'epoch {epoch + 1}/{options.epochs}', disable=not info.is_main,
-                       dynamic_ncols=True)
+        if not stop and self.progress['epoch'] < options.epochs \
+                and not self._batches().epoch_batches(self.progress['epoch']):
+            # resumed after the last step of an epoch whose end was not reached (--max-steps)
+            metrics = self._end_epoch(self.progress['epoch'], metrics)
+        if stop or self.progress['epoch'] >= options.epochs:
+            return self._summary(last_epoch, last_losses, metrics)
+        batches, bar = self._batches(), None
+        waited = time.perf_counter()
+        for (epoch, last_of_epoch), batch in zip(batches.plan(), self._loader(batches)):
+            if bar is None:
+                bar = tqdm(total=self.steps_per_epoch, initial=self.progress['batch_in_epoch'],
+                           desc=f'epoch {epoch + 1}/{options.epochs}', disable=not info.is_main,
+                           dynamic_ncols=True)
+            started = time.perf_counter()
+            last_losses, last_epoch = self.step(batch), epoch + 1
+            self.progress['step'] += 1
+            self.progress['batch_in_epoch'] += 1
+            group = self.optimizer.param_groups[0]
+            if log is not None:
+                log.write({'step': self.progress['step'], 'epoch': epoch + 1, 'lr': group['lr'],
+                           'momentum': group['betas'][0], **last_losses,
+                           'seconds': time.perf_counter() - started,
+                           'data_seconds': started - waited})
+            bar.set_postfix({k: f'{last_losses[k]:.3f}' for k in LOSS_NAMES}, refresh=False)
+            bar.update()
+            if options.max_steps is not None and self.progress['step'] >= options.max_steps:
+                bar.close()
+                self.save(LAST_CHECKPOINT)
+                barrier(info)
+                break
+            if last_of_epoch:
+                bar.close()
+                bar = None
+                metrics = self._end_epoch(epoch, metrics)
             waited = time.perf_counter()
-            for batch in self._loader(epoch, self.progress['batch_in_epoch']):
-                started = time.perf_counter()
-                last_losses, last_epoch = self.step(batch), epoch + 1
-                self.progress['step'] += 1
-                self.progress['batch_in_epoch'] += 1
-                group = self.optimizer.param_groups[0]
-                if log is not None:
-                    log.write({'step': self.progress['step'], 'epoch': epoch + 1, 'lr': group['lr'],
-                               'momentum': group['betas'][0], **last_losses,
-                               'seconds': time.perf_counter() - started,
-                               'data_seconds': started - waited})
-                bar.set_postfix({k: f'{last_losses[k]:.3f}' for k in LOSS_NAMES}, refresh=False)
-                bar.update()
-                if options.max_steps is not None and self.progress['step'] >= options.max_steps:
-                    stop = True
-                    break
-                waited = time.perf_counter()
-            bar.close()
-            if not stop:
-                self.progress.update(epoch=epoch + 1, batch_in_epoch=0)
-                self.save(epoch_checkpoint(epoch + 1))
-                if options.eval_every and (epoch + 1) % options.eval_every == 0:
-                    metrics = self.evaluate(epoch)
-            self.save(LAST_CHECKPOINT)
-            barrier(info)
+        return self._summary(last_epoch, last_losses, metrics)
+
+    def _summary(self, last_epoch, last_losses, metrics) -> Dict:
         return {'epoch': last_epoch, 'epochs_completed': self.progress['epoch'],
                 'step': self.progress['step'], 'losses': last_losses, 'metrics': metrics,
-                'checkpoint': os.path.join(options.out, LAST_CHECKPOINT)}
+                'checkpoint': os.path.join(self.options.out, LAST_CHECKPOINT)}
 
 
 def train(options: TrainOptions, config: Optional[ModelConfig] = None) -> Dict:

@@ -78,6 +78,35 @@ def test_resume_reproduces_the_next_steps(tiny_dataroot, cache_dir, tmp_path, se
     assert model.config == small_config(2, ContextMode.BIDIRECTIONAL)
 
 
+def test_loader_workers_serving_every_epoch_augment_each_epoch_anew(tiny_dataroot, cache_dir,
+                                                                     tmp_path, seed):
+    # Two epochs with augmentation: the losses with two loader workers (one loader for the run)
+    # equal those of loading in the training process, item by item with its epoch's draw.
+    inline = _options(tiny_dataroot, cache_dir, tmp_path / "inline", seed=seed, augment=True)
+    Trainer(inline, CPU).run()
+    workers = dataclasses.replace(inline, out=str(tmp_path / "workers"), workers=2)
+    Trainer(workers, CPU).run()
+    assert _losses(tmp_path / "workers") == _losses(tmp_path / "inline")
+    assert [step for step, _, _ in _losses(tmp_path / "inline")] == list(range(1, 7))
+
+
+def test_a_run_resumed_after_an_epochs_last_step_ends_that_epoch(tiny_dataroot, cache_dir,
+                                                                  tmp_path, seed):
+    # --max-steps 3 stops on epoch 1's last step (3 samples, batch 1), before its end; the
+    # resumed run first ends epoch 1 (its checkpoint), then trains epoch 2.
+    first = _options(tiny_dataroot, cache_dir, tmp_path / "a", seed=seed, max_steps=3)
+    Trainer(first, CPU).run()
+    assert not (tmp_path / "a" / "epoch_001.pt").exists()
+    resumed = dataclasses.replace(first, out=str(tmp_path / "a"), max_steps=None,
+                                  resume=str(tmp_path / "a" / "last.pt"))
+    summary = Trainer(resumed, CPU).run()
+    assert (tmp_path / "a" / "epoch_001.pt").exists() and (tmp_path / "a" / "epoch_002.pt").exists()
+    assert (summary["epochs_completed"], summary["step"]) == (2, 6)
+    straight = dataclasses.replace(first, out=str(tmp_path / "b"), max_steps=None)
+    Trainer(straight, CPU).run()
+    assert _losses(tmp_path / "a") == _losses(tmp_path / "b")
+
+
 def test_resume_refuses_changed_settings_and_model_only_checkpoints(tiny_dataroot, cache_dir,
                                                                     tmp_path):
     options = _options(tiny_dataroot, cache_dir, tmp_path / "a", max_steps=1)
