@@ -1,6 +1,6 @@
 """Data order: a fresh order per epoch (a permutation, or a class-balanced draw), sharded over
 the processes and resumable mid-epoch."""
-from typing import Callable, Iterator, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -65,13 +65,17 @@ class RunBatches(Sampler):
         self.order, self.rank, self.world_size = order, rank, world_size
         self.batch_size, self.start_epoch, self.start_batch = batch_size, start_epoch, start_batch
         self.epochs = epochs
+        self._batches: Dict[int, List[List[Tuple[int, int]]]] = {}  # by epoch, drawn once
 
     def epoch_batches(self, epoch: int) -> List[List[Tuple[int, int]]]:
         """The batches of ``epoch`` that the run still trains."""
-        start = self.start_batch * self.batch_size if epoch == self.start_epoch else 0
-        keys = [(epoch, index) for index in EpochShardSampler(self.order(epoch), self.rank,
-                                                               self.world_size, start)]
-        return [keys[k:k + self.batch_size] for k in range(0, len(keys), self.batch_size)]
+        if epoch not in self._batches:
+            start = self.start_batch * self.batch_size if epoch == self.start_epoch else 0
+            keys = [(epoch, index) for index in EpochShardSampler(self.order(epoch), self.rank,
+                                                                   self.world_size, start)]
+            self._batches[epoch] = [keys[k:k + self.batch_size]
+                                    for k in range(0, len(keys), self.batch_size)]
+        return self._batches[epoch]
 
     def plan(self) -> Iterator[Tuple[int, bool]]:
         """Per batch of :meth:`__iter__`, in the same order: its epoch and whether it is the

@@ -160,3 +160,11 @@ def test_a_part_without_an_inference_form_is_not_folded(monkeypatch):
 
 def test_the_command_line_offers_exactly_the_registered_networks():
     assert list(PRESET_SUMMARIES) == list(NETWORKS)
+
+
+def test_the_narrow_preset_is_the_paper_grid_with_narrow_layers():
+    from polarstream.models import narrow_config, paper_config
+    config = narrow_config(4, "bidirectional")
+    assert config.grid == paper_config(4, "bidirectional").grid
+    assert config.backbone.channels == (32, 32, 64) and config.detection.num_strata == 8
+    assert sum(p.numel() for p in PolarStreamModel(config).parameters()) == 186738
