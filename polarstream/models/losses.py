@@ -44,45 +44,58 @@ def regression_loss(maps: DetectionMaps, targets: DetectionTargets,
     return regression_channel_losses(maps, targets, code_weights).sum()
 
 
-def lovasz_softmax(probabilities: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Lovasz-softmax of ``probabilities [N, K]`` for ``labels [N]`` in 0..K-1, over the classes
-    present."""
-    losses = []
-    for c in range(probabilities.shape[1]):
-        foreground = (labels == c).to(probabilities.dtype)
-        if foreground.sum() == 0:
-            continue
-        errors = (foreground - probabilities[:, c]).abs()
-        errors, order = errors.sort(descending=True)
-        sorted_fg = foreground[order]
-        intersection = sorted_fg.sum() - sorted_fg.cumsum(0)
-        union = sorted_fg.sum() + (1 - sorted_fg).cumsum(0)
-        jaccard = 1 - intersection / union
-        jaccard = torch.cat((jaccard[:1], jaccard[1:] - jaccard[:-1]))
-        losses.append((errors * jaccard).sum())
-    return torch.stack(losses).mean() if losses else probabilities.sum() * 0
+def lovasz_softmax(probabilities: torch.Tensor, labels: torch.Tensor,
+                   valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Lovasz-softmax of ``probabilities [N, K]`` for ``labels [N]`` in 0..K-1, averaged over the
+    classes present; ``valid [N]`` bool (None: all) leaves the other points out.
+
+    All classes in one segmented sort and no read-back: a point left out gets error 0 and no
+    foreground, so it sorts last and adds nothing; a class without foreground gets weight 0.
+    Tied errors may sort in any order: a tie's share of the sum telescopes to the same value.
+    """
+    foreground = F.one_hot(labels.clamp(min=0), probabilities.shape[1]).to(probabilities.dtype)
+    errors = (foreground - probabilities).abs()
+    if valid is not None:
+        keep = valid.unsqueeze(1).to(probabilities.dtype)
+        foreground, errors = foreground * keep, errors * keep
+    errors, order = errors.t().sort(dim=1, descending=True)  # [K, N], per class
+    sorted_fg = foreground.t().gather(1, order)
+    total_fg = sorted_fg.sum(1, keepdim=True)
+    intersection = total_fg - sorted_fg.cumsum(1)
+    union = total_fg + (1 - sorted_fg).cumsum(1)
+    jaccard = 1 - intersection / union  # union >= 1 from the first point on
+    jaccard = torch.cat((jaccard[:, :1], jaccard[:, 1:] - jaccard[:, :-1]), 1)
+    per_class = (errors * jaccard).sum(1)
+    present = (total_fg.squeeze(1) > 0).to(per_class.dtype)
+    return (per_class * present).sum() / present.sum().clamp(min=1)
 
 
 def segmentation_loss(point_logits: torch.Tensor, labels: torch.Tensor,
                       class_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """CE + Lovasz of ``point_logits [N, 16]`` for ``labels [N]`` (1..16; 0 / -1 ignored)."""
-    keep = labels > 0
-    logits, target = point_logits[keep].float(), labels[keep] - 1
-    if target.numel() == 0:
-        return point_logits.sum() * 0
-    weight = None if class_weights is None else class_weights.to(logits)
-    return (F.cross_entropy(logits, target, weight=weight)
-            + lovasz_softmax(torch.softmax(logits, 1), target))
+    """CE + Lovasz of ``point_logits [N, 16]`` for ``labels [N]`` (1..16; 0 / -1 ignored); 0
+    when no point counts. No read-back: the ignored points are masked, not removed."""
+    valid = labels > 0
+    logits, target = point_logits.float(), (labels - 1).clamp(min=0)
+    weight = (torch.ones_like(logits[0]) if class_weights is None
+              else class_weights.to(logits))[target] * valid.to(logits.dtype)
+    cross_entropy = F.cross_entropy(logits, target, reduction='none')
+    cross_entropy = (cross_entropy * weight).sum() / weight.sum().clamp(min=torch.finfo(
+        logits.dtype).tiny)
+    return cross_entropy + lovasz_softmax(torch.softmax(logits, 1), target, valid)
 
 
 def total_loss(maps: DetectionMaps, targets: DetectionTargets, point_logits: torch.Tensor,
                point_labels: torch.Tensor, config: LossConfig,
-               class_weights: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+               class_weights: Optional[torch.Tensor] = None,
+               code_weights: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
     """``{'heatmap', 'regression', 'segmentation', 'total'}`` with the configured weights, and
     ``'regression_<part>'`` for each of :data:`REGRESSION_PARTS` (unweighted by ``box_weight``;
-    the parts sum to ``'regression'``)."""
+    the parts sum to ``'regression'``). ``code_weights [10]``: ``config.code_weights`` as a
+    tensor, best on the maps' device (None: made here, and on a GPU copied over each call)."""
     heatmap = focal_loss(maps.heatmap, targets.heatmap)
-    channels = regression_channel_losses(maps, targets, torch.tensor(config.code_weights))
+    if code_weights is None:
+        code_weights = torch.tensor(config.code_weights)
+    channels = regression_channel_losses(maps, targets, code_weights)
     regression = channels.sum()
     segmentation = segmentation_loss(point_logits, point_labels, class_weights)
     total = (config.heatmap_weight * heatmap + config.box_weight * regression

@@ -11,6 +11,7 @@ from polarstream.data.collate import collate_sectors, slice_item
 from polarstream.models.config import ModelConfig
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.targets import DetectionTargets, detection_targets
+from polarstream.streaming.runtime import ego_motion
 
 # Columns of the sector features (r, theta, z, x, y, intensity, time_lag) the model reads:
 # x, y, z, intensity, time_lag.
@@ -68,9 +69,18 @@ def stack_sector_targets(targets: List[DetectionTargets]) -> DetectionTargets:
                             torch.cat([pad(t.mask) for t in targets]))
 
 
+def ego_from_prev_to_current(prev_to_current: torch.Tensor) -> torch.Tensor:
+    """``[B, 3]`` float64 (dx, dy, dyaw) current -> previous frame from ``[B, 4, 4]``
+    current_from_prev (on the host)."""
+    eye = np.eye(4)
+    return torch.cat([ego_motion(m, eye) for m in prev_to_current.double().numpy()])
+
+
 class TrainingCollate:
     """``collate_sectors`` plus ``targets``: the detection targets of every sector, stacked
-    sector-major (row ``s * B + b`` is sample b of sector s)."""
+    sector-major (row ``s * B + b`` is sample b of sector s), and with a previous sweep
+    ``prev_ego`` ``[B, 3]`` (:func:`ego_from_prev_to_current`), computed here on the host so that
+    the training step never reads a pose back from the device."""
 
     def __init__(self, config: ModelConfig):
         self.head_grid = grid_at_stride(config.sector_grid, config.head_stride)
@@ -84,6 +94,8 @@ class TrainingCollate:
             detection_targets(s['boxes'], s['velocities'], s['labels'], s['mask'], self.head_grid,
                               self.num_classes, self.rotation_invariant, self.loss)
             for s in batch['sectors']])
+        if 'prev_to_current' in batch:
+            batch['prev_ego'] = ego_from_prev_to_current(batch['prev_to_current'])
         return batch
 
 

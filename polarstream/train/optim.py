@@ -6,9 +6,13 @@ from polarstream.train.options import OptimConfig
 
 
 def build_optimizer(model: nn.Module, config: OptimConfig) -> torch.optim.AdamW:
-    """AdamW over every parameter, beta1 starting at ``max_momentum``."""
-    return torch.optim.AdamW(model.parameters(), lr=config.lr / config.div_factor,
-                             betas=(config.max_momentum, 0.99), weight_decay=config.weight_decay)
+    """AdamW over every parameter, beta1 starting at ``max_momentum``; on a GPU the fused
+    implementation (a few kernels for all parameters, instead of several per parameter)."""
+    parameters = list(model.parameters())
+    fused = bool(parameters) and all(p.is_cuda for p in parameters)
+    return torch.optim.AdamW(parameters, lr=config.lr / config.div_factor,
+                             betas=(config.max_momentum, 0.99), weight_decay=config.weight_decay,
+                             fused=fused or None)
 
 
 def build_schedule(optimizer: torch.optim.Optimizer, config: OptimConfig,

@@ -1,7 +1,6 @@
 """The training forward pass of one batch of sweeps: every sector in order, one loss per sweep."""
 from typing import Dict, Optional, Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -11,15 +10,8 @@ from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.losses import total_loss
 from polarstream.streaming.context import StreamContext
-from polarstream.streaming.runtime import ego_motion
 from polarstream.train.batches import model_points
 from polarstream.train.sweep_padding import SweepPadding
-
-
-def ego_from_prev_to_current(prev_to_current: torch.Tensor) -> torch.Tensor:
-    """``[B, 3]`` (dx, dy, dyaw) current -> previous frame from ``[B, 4, 4]`` current_from_prev."""
-    eye = np.eye(4)
-    return torch.cat([ego_motion(m, eye) for m in prev_to_current.double().cpu().numpy()])
 
 
 class SweepLoss(nn.Module):
@@ -39,6 +31,10 @@ class SweepLoss(nn.Module):
         super().__init__()
         self.model = model
         self.register_buffer('class_weights', class_weights, persistent=False)
+        # made once and moved with the module: a tensor made per step would be copied to the
+        # device each step, a copy that waits for the device
+        self.register_buffer('code_weights', torch.tensor(model.config.loss.code_weights),
+                             persistent=False)
         config = model.config
         self.layer_grids = ([config.grid.downsampled(s) for s in model.backbone.conv_strides]
                             if config.grid.polar else [])
@@ -76,7 +72,7 @@ class SweepLoss(nn.Module):
         if config.uses_previous_sweep and 'prev_sectors' in batch:
             previous, memory = self._previous_sweep(batch['prev_sectors'], batch_size)
             device = next(self.model.parameters()).device
-            ego = ego_from_prev_to_current(batch['prev_to_current']).to(device)
+            ego = batch['prev_ego'].to(device)
         if memory is None:
             memory = memory_state(config)
         padding = SweepPadding(config.context, self.layer_grids, previous,
@@ -96,4 +92,4 @@ class SweepLoss(nn.Module):
             maps.append(detection)
         stacked = DetectionMaps(*(torch.cat(field) for field in zip(*maps)))
         return total_loss(stacked, batch['targets'], torch.cat(logits), torch.cat(labels),
-                          config.loss, self.class_weights)
+                          config.loss, self.class_weights, self.code_weights)

@@ -35,17 +35,29 @@ class SweepPadding:
         self.ego = None if ego is None else ego.detach().float()
         self.trailing: List[Optional[torch.Tensor]] = [None] * len(self.layer_grids)
         self.sector = -1
+        self._rows: Optional[List[torch.Tensor]] = None  # the previous sweep's, this sector's
+        self._sector_ids: Optional[torch.Tensor] = None
 
     def begin_sector(self, sector: int) -> None:
         """Starts sector ``sector``; sectors must come in order 0, 1, 2, ..."""
         if sector != self.sector + 1:
             raise ValueError(f'sector {sector} after sector {self.sector}: train sectors in order')
         self.sector = sector
+        self._rows = None
 
-    def _warped(self, layer: int, row: int, like: torch.Tensor) -> torch.Tensor:
-        rows = torch.tensor([row], dtype=torch.long, device=like.device)
-        return ops.warped_rows(self.previous[layer], rows, self.ego,
-                               self.layer_grids[layer]).to(like.dtype)
+    def _previous_rows(self, layer: int, x: torch.Tensor) -> torch.Tensor:
+        """``[B, C, R, W]``: the previous sweep's rows that pad this sector at conv ``layer``
+        (row 0 the leading edge; row 1, in sector 0 only, the trailing edge at the seam), warped
+        by the ego motion; every conv's in one call at the sector's first conv, with the sector
+        index read on the device (no copy from the host, which would wait for the device)."""
+        if self._rows is None:
+            num_sectors = self.layer_grids[layer].shape[0] // x.shape[2]
+            if self._sector_ids is None or self._sector_ids.device != x.device:
+                self._sector_ids = torch.arange(num_sectors, device=x.device)
+            self._rows = ops.sector_context_rows(
+                self.previous, self._sector_ids[self.sector], self.ego, self.layer_grids,
+                num_sectors, seam=self.sector == 0)
+        return self._rows[layer].to(x.dtype)
 
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         if self.mode == ContextMode.NONE:
@@ -53,8 +65,9 @@ class SweepPadding:
         h = x.shape[2]
         trailing, leading = self.trailing[layer], None
         if self.previous is not None:
-            leading = self._warped(layer, (self.sector + 1) * h, x)
+            rows = self._previous_rows(layer, x)
+            leading = rows[:, :, :1]
             if self.sector == 0:
-                trailing = self._warped(layer, -1, x)
+                trailing = rows[:, :, 1:]
         self.trailing[layer] = x[:, :, h - 1:]
         return ops.context_pad(x, None if trailing is None else trailing.to(x.dtype), leading)

@@ -143,3 +143,57 @@ def test_the_regression_parts_split_the_regression_loss_by_channel_group(rng):
             float(errors[channels].sum()), rel=1e-5), name
     assert sum(losses[f'regression_{name}'] for name in groups).item() == pytest.approx(
         losses['regression'].item(), rel=1e-6)
+
+
+def _lovasz_per_class(probabilities, labels):
+    """The textbook Lovasz-softmax (Berman et al.): one sort per class present, then the mean."""
+    losses = []
+    for c in range(probabilities.shape[1]):
+        foreground = (labels == c).to(probabilities.dtype)
+        if foreground.sum() == 0:
+            continue
+        errors, order = (foreground - probabilities[:, c]).abs().sort(descending=True)
+        fg = foreground[order]
+        jaccard = 1 - (fg.sum() - fg.cumsum(0)) / (fg.sum() + (1 - fg).cumsum(0))
+        losses.append((errors * torch.cat((jaccard[:1], jaccard[1:] - jaccard[:-1]))).sum())
+    return torch.stack(losses).mean() if losses else probabilities.sum() * 0
+
+
+def _segmentation_reference(logits, labels, weights):
+    keep = labels > 0
+    kept, target = logits[keep].double(), labels[keep] - 1
+    if target.numel() == 0:
+        return logits.sum() * 0
+    return (torch.nn.functional.cross_entropy(kept, target, weight=weights.double())
+            + _lovasz_per_class(torch.softmax(kept, 1), target))
+
+
+@pytest.mark.parametrize("num_points", [0, 1, 7, 300])
+@pytest.mark.parametrize("ties", [False, True])
+def test_segmentation_loss_matches_the_per_class_reference(rng, num_points, ties):
+    # Few classes present and ignored points (0 and -1); with ``ties``, repeated rows: the loss
+    # is the same whatever order tied errors sort in, its (sub)gradient is not, so only the
+    # value is compared then.
+    logits = torch.from_numpy(rng.normal(0, 3, (num_points, 16)))
+    if ties and num_points > 2:
+        logits[num_points // 2:] = logits[0]
+    labels = torch.from_numpy(rng.choice([-1, 0, 1, 4, 5, 16], num_points))
+    weights = torch.from_numpy(rng.uniform(0.5, 2.0, 16))
+    got_input = logits.clone().requires_grad_()
+    want_input = logits.clone().requires_grad_()
+    got = segmentation_loss(got_input, labels, weights)
+    want = _segmentation_reference(want_input, labels, weights)
+    torch.testing.assert_close(got.double(), want.double(), rtol=1e-5, atol=1e-6)
+    if not ties:
+        got.backward()
+        want.backward()
+        torch.testing.assert_close(got_input.grad, want_input.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_lovasz_softmax_leaves_out_the_invalid_points(rng):
+    probabilities = torch.softmax(torch.from_numpy(rng.normal(size=(50, 6))), 1)
+    labels = torch.from_numpy(rng.integers(0, 6, 50))
+    valid = torch.from_numpy(rng.random(50) < 0.6)
+    torch.testing.assert_close(lovasz_softmax(probabilities, labels, valid),
+                               _lovasz_per_class(probabilities[valid], labels[valid]))
+    assert lovasz_softmax(probabilities, labels, torch.zeros(50, dtype=torch.bool)).item() == 0
