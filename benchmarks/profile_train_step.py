@@ -114,7 +114,8 @@ def main():
     parser.add_argument("--context", default=None, help="default: the preset's")
     parser.add_argument("--nsweeps", type=int, default=None, help="default: the preset's")
     parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--amp", action="store_true", help="bf16 autocast, as train --amp")
+    parser.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None,
+                        help="bf16 autocast (default, as for train: on for cuda, off for cpu)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps (and profiled steps)")
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--workers", type=int, default=4, help="loader workers (before timing)")
@@ -128,7 +129,8 @@ def main():
                                split=args.split, preset=args.preset, sectors=args.sectors,
                                context=args.context, nsweeps=args.nsweeps,
                                batch_size=args.batch_size, workers=0, device=args.device,
-                               eval_every=0, amp=args.amp)
+                               eval_every=0,
+                               amp=args.device == "cuda" if args.amp is None else args.amp)
         rows, summary = profile_train(options, args.steps, args.warmup, args.workers)
     device = torch.device(args.device)
     print_table(rows[:args.top], [name_column(device), "calls_per_step", "us_per_step", "share"])
