@@ -78,7 +78,9 @@ def ego_from_prev_to_current(prev_to_current: torch.Tensor) -> torch.Tensor:
 
 class TrainingCollate:
     """``collate_sectors`` plus ``targets``: the detection targets of every sector, stacked
-    sector-major (row ``s * B + b`` is sample b of sector s), and with a previous sweep
+    sector-major (row ``s * B + b`` is sample b of sector s); per sector ``seg_rows`` int64,
+    the rows of the points with a segmentation label (the key frame's labelled points, those the
+    loss scores: the others need no logits); and with a previous sweep
     ``prev_ego`` ``[B, 3]`` (:func:`ego_from_prev_to_current`), computed here on the host so that
     the training step never reads a pose back from the device."""
 
@@ -94,6 +96,8 @@ class TrainingCollate:
             detection_targets(s['boxes'], s['velocities'], s['labels'], s['mask'], self.head_grid,
                               self.num_classes, self.rotation_invariant, self.loss)
             for s in batch['sectors']])
+        for sector in batch['sectors']:
+            sector['seg_rows'] = torch.from_numpy(np.flatnonzero(sector['seg_labels'].numpy() > 0))
         if 'prev_to_current' in batch:
             batch['prev_ego'] = ego_from_prev_to_current(batch['prev_to_current'])
         return batch

@@ -86,9 +86,11 @@ class SweepLoss(nn.Module):
                 memory.begin_sector(index, ego)
             features = self.model.backbone(pillars.canvas, padding, memory)
             detection, segmentation = self.model.heads(features, pillars.canvas)
-            cells = point_cells(points, pillars.index, config.sector_grid)
-            logits.append(point_logits(segmentation, cells, sector['batch_index']))
-            labels.append(sector['seg_labels'])
+            rows = sector['seg_rows']  # only the labelled points are scored
+            cells = point_cells(points, pillars.index, config.sector_grid).index_select(0, rows)
+            batch_index = sector['batch_index'].index_select(0, rows)
+            logits.append(point_logits(segmentation, cells, batch_index))
+            labels.append(sector['seg_labels'].index_select(0, rows))
             maps.append(detection)
         stacked = DetectionMaps(*(torch.cat(field) for field in zip(*maps)))
         return total_loss(stacked, batch['targets'], torch.cat(logits), torch.cat(labels),
