@@ -142,14 +142,19 @@ def main():
     parser.add_argument("--modes", nargs="+", default=DEFAULT_MODES, choices=MODES)
     parser.add_argument("--sweeps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--cudnn-benchmark", action="store_true",
+                        help="torch.backends.cudnn.benchmark on: cuDNN times its algorithms for "
+                             "each conv shape in the warm-up (the graphs capture the fastest)")
     parser.add_argument("--json", action="store_true",
                         help="write benchmarks/results/sector_step_<device>.json")
     args = parser.parse_args()
+    torch.backends.cudnn.benchmark = args.cudnn_benchmark
     device = torch.device(args.device)
     cloud = lidar_like_cloud(args.points, num_extra=2).numpy()
     cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
     print(f"device: {device_name(device)}, {args.network} network with random weights, "
-          f"{args.points} points, bidirectional context, det + seg")
+          f"{args.points} points, bidirectional context, det + seg, cudnn benchmark "
+          f"{'on' if args.cudnn_benchmark else 'off'}")
     rows = []
     for n in args.sectors:
         rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup)
@@ -162,7 +167,8 @@ def main():
               f"plain-fp32 (goals on an H100: <= {SECTOR_GOALS_MS[1]} ms and >= {SPEEDUP_GOAL}x)")
     if args.json:
         write_json("sector_step", device, rows, {"network": args.network, "points": args.points,
-                                                 "sweeps": args.sweeps, "weights": "random"})
+                                                 "sweeps": args.sweeps, "weights": "random",
+                                                 "cudnn_benchmark": args.cudnn_benchmark})
     return rows
 
 

@@ -74,12 +74,16 @@ def main():
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--compile-step", action="store_true",
                         help="the step under torch.compile (compiled in the warm-up)")
+    parser.add_argument("--cudnn-benchmark", action="store_true",
+                        help="torch.backends.cudnn.benchmark on (cuDNN times its algorithms)")
     args = parser.parse_args()
+    torch.backends.cudnn.benchmark = args.cudnn_benchmark
     rows, summary = profile_sectors(torch.device(args.device), args.network, args.points,
                                     args.sectors, args.precision, args.sweeps, args.warmup,
                                     args.compile_step)
     print_table(rows[:args.top], [name_column(torch.device(args.device)), "calls_per_sector",
                                   "us_per_sector", "share"])
+    summary["cudnn_benchmark"] = args.cudnn_benchmark
     print(", ".join(f"{k}: {v}" for k, v in summary.items()))
     if args.json:
         write_json("sector_profile", torch.device(args.device), rows, summary)
