@@ -1,25 +1,116 @@
 #!/usr/bin/env bash
-# On a GPU machine with a CUDA torch already installed (no network needed): build the extension
-# with its CUDA kernels in place, run the whole test suite, then the benchmarks. Results go to
-# ${OUT:-benchmarks/results}. Extra site-packages (e.g. nuscenes-devkit unpacked offline) can be
-# put on PYTHONPATH beforehand. PYTEST_K selects tests (pytest -k), PYTEST_ARGS adds pytest options,
-# BENCHMARKS lists the benchmark scripts (default: the ones that time the device; the CPU
-# oversubscription and the multi-GPU scaling benchmarks take other arguments), BENCH_TIMEOUT caps
-# each (seconds).
+# The GPU record of the tree, run once on a GPU machine with a CUDA torch installed (no network
+# needed; extra site-packages such as an unpacked nuscenes-devkit can be put on PYTHONPATH first):
+#   1. build the extension with its CUDA kernels in place;
+#   2. the tests (TESTS=gpu, the default: the test files that touch the GPU, the rest being
+#      CPU-only; TESTS=all: the whole suite; TESTS=none) and, beside them on the same GPU (both
+#      check correctness only), compute-sanitizer over the CUDA op tests (SANITIZERS, default
+#      "memcheck racecheck initcheck"; empty: none);
+#   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
+#      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
+#      train_profile sector_host), each capped at BENCH_TIMEOUT seconds (default 240);
+#   4. benchmarks/results_markdown.py over the JSON results.
+# Everything goes to OUT (default benchmarks/results/gpu-record): phases.txt (one line per phase
+# with its time and exit status), gpu.txt, build.log, pytest.txt, <sanitizer>.txt, <bench>.txt,
+# json/<bench>_*.json and results.md. The training-step profile streams TRAIN_DATA (default: a
+# small synthetic set made in OUT/synthetic while the tests run). DRY_RUN=1 prints the commands
+# instead of running them. Usage:
+#   bash scripts/gpu_check.sh
+#   TESTS=all SANITIZERS= BENCHMARKS="scatter nms" bash scripts/gpu_check.sh
 set -uo pipefail
 cd "$(dirname "$0")/.."
-out=${OUT:-benchmarks/results}
-mkdir -p "$out"
+out=${OUT:-benchmarks/results/gpu-record}
 python=${PYTHON:-python3}
-export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"  # the in-place build
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
-POLARSTREAM_CUDA=1 MAX_JOBS=${MAX_JOBS:-16} "$python" setup.py -q build_ext --inplace 2>&1 | tail -20
-"$python" -m pytest tests -q -p no:cacheprovider ${PYTEST_K:+-k "$PYTEST_K"} ${PYTEST_ARGS:-} 2>&1 | tee "$out/pytest.txt" | tail -40
-device_benchmarks="benchmarks/bench_scatter.py benchmarks/bench_context_pad.py
-  benchmarks/bench_range_norm.py benchmarks/bench_nms.py benchmarks/bench_model.py
-  benchmarks/bench_canvas_memory.py"
-for bench in ${BENCHMARKS:-$device_benchmarks}; do
-  timeout "${BENCH_TIMEOUT:-600}" "$python" "$bench" --device cuda 2>&1 \
-    | tee "$out/$(basename "$bench" .py).txt" | tail -30
+tests=${TESTS:-gpu}
+sanitizers=${SANITIZERS-memcheck racecheck initcheck}
+benchmarks=${BENCHMARKS:-scatter context_pad range_norm nms canvas_memory model sector_step
+  profile sector_step_cudnn train_profile sector_host}
+limit=${BENCH_TIMEOUT:-240}
+train_data=${TRAIN_DATA:-$out/synthetic}
+mkdir -p "$out/json"
+out=$(cd "$out" && pwd)
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1  # the in-place build
+
+phase() { echo "=== $(date -u +%T) $*" | tee -a "$out/phases.txt"; }
+run() {  # run LOG COMMAND...: the command (or, with DRY_RUN, its line) with its output in LOG
+  local log=$1; shift
+  if [ -n "${DRY_RUN:-}" ]; then echo "$*"; return 0; fi
+  "$@" > "$log" 2>&1
+}
+keep() {  # the JSON files the benchmark NAME wrote, moved to OUT/json/NAME_*
+  [ -n "${DRY_RUN:-}" ] && return 0
+  for f in benchmarks/results/*.json; do [ -f "$f" ] && mv "$f" "$out/json/$1_$(basename "$f")"; done
+}
+bench() {  # bench NAME SCRIPT ARGS...: one benchmark, capped, in benchmarks/ (its imports)
+  local name=$1 script=$2; shift 2
+  (cd benchmarks && run "$out/$name.txt" timeout "$limit" "$python" "$script" "$@")
+  phase "$name rc=$?"
+  keep "$name"
+}
+
+: > "$out/phases.txt"
+phase start
+if [ -z "${DRY_RUN:-}" ]; then
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt"
+  "$python" -c "import sys, torch; print(sys.version.split()[0], torch.__version__, torch.version.cuda)" >> "$out/gpu.txt"
+  git log -1 --format=%h >> "$out/gpu.txt" 2>/dev/null
+fi
+phase build
+run "$out/build.log" env POLARSTREAM_CUDA=1 MAX_JOBS="${MAX_JOBS:-16}" \
+  TORCH_CUDA_ARCH_LIST="${TORCH_CUDA_ARCH_LIST:-9.0}" "$python" setup.py -q build_ext --inplace
+phase "build rc=$?"
+
+phase tests
+case $tests in
+  gpu) files=$(grep -rlE "DEVICES|requires_cuda|\.cuda|\"cuda\"|'cuda'" tests --include='test_*.py' | sort) ;;
+  all) files=tests ;;
+  none) files= ;;
+  *) echo "TESTS must be gpu, all or none, got '$tests'" >&2; exit 2 ;;
+esac
+if [ -n "$files" ]; then
+  (run "$out/pytest.txt" timeout "${TEST_TIMEOUT:-600}" "$python" -m pytest $files -q \
+     -p no:cacheprovider -n "${TEST_WORKERS:-12}" -rfE --durations=15
+   phase "pytest rc=$? $(tail -1 "$out/pytest.txt" 2>/dev/null)") &
+fi
+sanitizer=$(command -v compute-sanitizer || ls /usr/local/cuda*/bin/compute-sanitizer 2>/dev/null | head -1)
+if [ -n "$sanitizers" ] && [ -z "$sanitizer" ]; then
+  phase "no compute-sanitizer found: $sanitizers skipped"
+  sanitizers=
+fi
+for tool in $sanitizers; do
+  (run "$out/$tool.txt" env PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout "${TEST_TIMEOUT:-600}" \
+     "$sanitizer" --tool "$tool" --error-exitcode 99 "$python" -m pytest -v -p no:cacheprovider \
+     tests/ops -k cuda
+   phase "$tool rc=$? $(grep -E 'ERROR SUMMARY' "$out/$tool.txt" 2>/dev/null | tail -1)") &
 done
-cp benchmarks/results/*.json "$out/" 2>/dev/null || true
+if [[ " $benchmarks " == *" train_profile "* && -z "${TRAIN_DATA:-}" && ! -d "$train_data" ]]; then
+  run "$out/synth.log" "$python" -m polarstream synth --dataroot "$train_data" --size small \
+    --train-scenes 4 --val-scenes 0 --keyframes 16 --seed 0 --workers 4 &
+fi
+wait
+phase tests-done
+
+for name in $benchmarks; do
+  case $name in
+    scatter|context_pad|range_norm|nms|canvas_memory) bench "$name" "bench_$name.py" --device cuda ;;
+    model) bench model bench_model.py --device cuda --json "$out/json/model.json" ;;
+    sector_step)
+      for n in 32 4 1; do
+        bench "sector_step_n$n" bench_sector_step.py --device cuda --sectors "$n" --json
+      done ;;
+    sector_step_cudnn)
+      bench sector_step_cudnn bench_sector_step.py --device cuda --sectors 4 32 \
+        --modes static-bf16 static-fp32 --cudnn-benchmark --json ;;
+    profile)
+      for n in 4 32; do
+        bench "profile_n$n" profile_sector_step.py --device cuda --sectors "$n" --precision bf16 --json
+      done ;;
+    train_profile)
+      bench train_profile profile_train_step.py --dataroot "$train_data" --device cuda \
+        --preset paper --sectors 4 --batch-size 8 --steps 10 --warmup 3 --workers 8 --json ;;
+    sector_host) bench sector_host bench_sector_host.py --device cuda --json ;;
+    *) echo "unknown benchmark '$name'" >&2; exit 2 ;;
+  esac
+done
+(cd benchmarks && run "$out/results.md" "$python" results_markdown.py "$out"/json/*.json)
+phase done

@@ -1,0 +1,46 @@
+"""scripts/gpu_check.sh, the GPU record of the tree: its dry run names existing tests and
+benchmark scripts, and it refuses unknown choices."""
+
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCRIPT = os.path.join(ROOT, "scripts", "gpu_check.sh")
+
+
+def dry_run(tmp_path, **env):
+    environment = dict(os.environ, DRY_RUN="1", OUT=str(tmp_path / "out"), PYTHON=sys.executable,
+                       TRAIN_DATA=str(tmp_path / "data"), **env)
+    return subprocess.run(["bash", SCRIPT], env=environment, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
+    result = dry_run(tmp_path)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    scripts = re.findall(r" (\w+\.py) ", result.stdout)
+    assert "setup.py" in scripts  # the build, in the repository root
+    scripts.remove("setup.py")
+    for script in scripts:
+        assert os.path.isfile(os.path.join(ROOT, "benchmarks", script)), script
+    for name in ("bench_scatter.py", "bench_context_pad.py", "bench_range_norm.py",
+                 "bench_nms.py", "bench_canvas_memory.py", "bench_model.py",
+                 "bench_sector_step.py", "profile_sector_step.py", "profile_train_step.py",
+                 "bench_sector_host.py", "results_markdown.py"):
+        assert name in scripts
+    pytest_line = next(line for line in lines if " -m pytest " in line and "--tool" not in line)
+    files = [w for w in pytest_line.split() if w.startswith("tests/")]
+    assert "tests/ops/test_cuda_parity.py" in files and all(
+        os.path.isfile(os.path.join(ROOT, f)) for f in files)
+    phases = (tmp_path / "out" / "phases.txt").read_text().splitlines()
+    assert phases[0].endswith("start") and phases[-1].endswith("done")
+
+
+def test_unknown_choices_are_refused(tmp_path):
+    result = dry_run(tmp_path, TESTS="some")
+    assert result.returncode == 2 and "TESTS must be gpu, all or none" in result.stderr
+    result = dry_run(tmp_path, TESTS="none", SANITIZERS="", BENCHMARKS="scatter speed")
+    assert result.returncode == 2 and "unknown benchmark 'speed'" in result.stderr
