@@ -120,10 +120,14 @@ def main():
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--workers", type=int, default=4, help="loader workers (before timing)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--cudnn-benchmark", action="store_true",
+                        help="torch.backends.cudnn.benchmark on (cuDNN times its algorithms for "
+                             "each conv shape; the canvases' shapes are fixed per sector count)")
     parser.add_argument("--top", type=int, default=25, help="rows of the table (all in the JSON)")
     parser.add_argument("--json", action="store_true",
                         help="write benchmarks/results/train_step_profile_<device>.json")
     args = parser.parse_args()
+    torch.backends.cudnn.benchmark = args.cudnn_benchmark
     with tempfile.TemporaryDirectory() as out:
         options = TrainOptions(dataroot=args.dataroot, out=out, version=args.version,
                                split=args.split, preset=args.preset, sectors=args.sectors,
@@ -132,6 +136,7 @@ def main():
                                eval_every=0,
                                amp=args.device == "cuda" if args.amp is None else args.amp)
         rows, summary = profile_train(options, args.steps, args.warmup, args.workers)
+    summary["cudnn_benchmark"] = args.cudnn_benchmark
     device = torch.device(args.device)
     print_table(rows[:args.top], [name_column(device), "calls_per_step", "us_per_step", "share"])
     print(", ".join(f"{k}: {v}" for k, v in summary.items()))

@@ -8,7 +8,9 @@
 #      "memcheck racecheck initcheck"; empty: none);
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
-#      train_profile sector_host), each capped at BENCH_TIMEOUT seconds (default 240);
+#      train_profile sector_host; sector_step at n = 32, 4 and 1, profile at n = 4 and 32,
+#      train_profile without and with cuDNN's benchmark mode), each capped at BENCH_TIMEOUT
+#      seconds (default 240);
 #   4. benchmarks/results_markdown.py over the JSON results.
 # Everything goes to OUT (default benchmarks/results/gpu-record): phases.txt (one line per phase
 # with its time and exit status), gpu.txt, build.log, pytest.txt, <sanitizer>.txt, <bench>.txt,
@@ -106,8 +108,11 @@ for name in $benchmarks; do
         bench "profile_n$n" profile_sector_step.py --device cuda --sectors "$n" --precision bf16 --json
       done ;;
     train_profile)
-      bench train_profile profile_train_step.py --dataroot "$train_data" --device cuda \
-        --preset paper --sectors 4 --batch-size 8 --steps 10 --warmup 3 --workers 8 --json ;;
+      for flag in "" --cudnn-benchmark; do
+        bench "train_profile${flag:+_cudnn}" profile_train_step.py --dataroot "$train_data" \
+          --device cuda --preset paper --sectors 4 --batch-size 8 --steps 10 --warmup 3 \
+          --workers 8 --json $flag
+      done ;;
     sector_host) bench sector_host bench_sector_host.py --device cuda --json ;;
     *) echo "unknown benchmark '$name'" >&2; exit 2 ;;
   esac
