@@ -53,7 +53,9 @@ def lovasz_softmax(probabilities: torch.Tensor, labels: torch.Tensor,
     foreground, so it sorts last and adds nothing; a class without foreground gets weight 0.
     Tied errors may sort in any order: a tie's share of the sum telescopes to the same value.
     """
-    foreground = F.one_hot(labels.clamp(min=0), probabilities.shape[1]).to(probabilities.dtype)
+    # a comparison, not F.one_hot, which reads the labels' range back to check it
+    classes = torch.arange(probabilities.shape[1], device=labels.device)
+    foreground = (labels.unsqueeze(1) == classes).to(probabilities.dtype)
     errors = (foreground - probabilities).abs()
     if valid is not None:
         keep = valid.unsqueeze(1).to(probabilities.dtype)
