@@ -8,14 +8,17 @@
 #      "memcheck racecheck initcheck"; empty: none);
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
-#      train_profile sector_host; sector_step at n = 32, 4 and 1, profile at n = 4 and 32,
-#      train_profile without and with cuDNN's benchmark mode), each capped at BENCH_TIMEOUT
-#      seconds (default 240);
+#      train_profile sector_host parity; sector_step at n = 32, 4 and 1, profile at n = 4 and
+#      32, train_profile without and with cuDNN's benchmark mode, parity the bf16 static mode
+#      of the shipped weights against float32 on the synthetic validation split), each capped
+#      at BENCH_TIMEOUT seconds (default 240);
 #   4. benchmarks/results_markdown.py over the JSON results.
 # Everything goes to OUT (default benchmarks/results/gpu-record): phases.txt (one line per phase
 # with its time and exit status), gpu.txt, build.log, pytest.txt, <sanitizer>.txt, <bench>.txt,
-# json/<bench>_*.json and results.md. The training-step profile streams TRAIN_DATA (default: a
-# small synthetic set made in OUT/synthetic while the tests run). DRY_RUN=1 prints the commands
+# json/<bench>_*.json, parity/parity.json and results.md. The training-step profile reads
+# TRAIN_DATA (default: a small synthetic set made in OUT/synthetic while the tests run), the
+# parity PARITY_DATA (default: the synthetic train preset made in OUT/synthetic-train, as the
+# shipped model's record used). DRY_RUN=1 prints the commands
 # instead of running them. Usage:
 #   bash scripts/gpu_check.sh
 #   TESTS=all SANITIZERS= BENCHMARKS="scatter nms" bash scripts/gpu_check.sh
@@ -26,9 +29,10 @@ python=${PYTHON:-python3}
 tests=${TESTS:-gpu}
 sanitizers=${SANITIZERS-memcheck racecheck initcheck}
 benchmarks=${BENCHMARKS:-scatter context_pad range_norm nms canvas_memory model sector_step
-  profile sector_step_cudnn train_profile sector_host}
+  profile sector_step_cudnn train_profile sector_host parity}
 limit=${BENCH_TIMEOUT:-240}
 train_data=${TRAIN_DATA:-$out/synthetic}
+parity_data=${PARITY_DATA:-$out/synthetic-train}
 mkdir -p "$out/json"
 out=$(cd "$out" && pwd)
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1  # the in-place build
@@ -89,6 +93,10 @@ if [[ " $benchmarks " == *" train_profile "* && -z "${TRAIN_DATA:-}" && ! -d "$t
   run "$out/synth.log" "$python" -m polarstream synth --dataroot "$train_data" --size small \
     --train-scenes 4 --val-scenes 0 --keyframes 16 --seed 0 --workers 4 &
 fi
+if [[ " $benchmarks " == *" parity "* && -z "${PARITY_DATA:-}" && ! -d "$parity_data" ]]; then
+  run "$out/synth_parity.log" "$python" -m polarstream synth --dataroot "$parity_data" \
+    --size train --seed 0 --workers 4 &
+fi
 wait
 phase tests-done
 
@@ -114,6 +122,10 @@ for name in $benchmarks; do
           --workers 8 --json $flag
       done ;;
     sector_host) bench sector_host bench_sector_host.py --device cuda --json ;;
+    parity)
+      bench parity ../experiments/precision_parity.py --dataroot "$parity_data" \
+        --checkpoint ../polarstream/weights/polarstream_paper_n4.pt --precision bf16 \
+        --max-points 200000 --device cuda --out "$out/parity" ;;
     *) echo "unknown benchmark '$name'" >&2; exit 2 ;;
   esac
 done

@@ -21,15 +21,16 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
     result = dry_run(tmp_path)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
-    scripts = re.findall(r" (\w+\.py) ", result.stdout)
+    scripts = re.findall(r" ((?:\.\./\w+/)?\w+\.py) ", result.stdout)
     assert "setup.py" in scripts  # the build, in the repository root
     scripts.remove("setup.py")
-    for script in scripts:
+    for script in scripts:  # run in benchmarks/
         assert os.path.isfile(os.path.join(ROOT, "benchmarks", script)), script
     for name in ("bench_scatter.py", "bench_context_pad.py", "bench_range_norm.py",
                  "bench_nms.py", "bench_canvas_memory.py", "bench_model.py",
                  "bench_sector_step.py", "profile_sector_step.py", "profile_train_step.py",
-                 "bench_sector_host.py", "results_markdown.py"):
+                 "bench_sector_host.py", "results_markdown.py",
+                 "../experiments/precision_parity.py"):
         assert name in scripts
     pytest_line = next(line for line in lines if " -m pytest " in line and "--tool" not in line)
     files = [w for w in pytest_line.split() if w.startswith("tests/")]
