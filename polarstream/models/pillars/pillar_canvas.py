@@ -28,8 +28,9 @@ class Pillars(NamedTuple):
 def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
     """``points [N, F]`` with every row that holds a non-finite value set to NaN, which the pillar
     index drops: a NaN or inf intensity or time lag never reaches a pillar's features."""
-    finite = torch.isfinite(points).all(1, keepdim=True)
-    return points.where(finite, points.new_full((), float("nan")))
+    # x * 0 is 0 exactly when x is finite (NaN for inf and NaN): two ops, where isfinite is four
+    finite = (points * 0).eq(0).all(1, keepdim=True)
+    return points.where(finite, float("nan"))
 
 
 def _checked_points(points: torch.Tensor, point_dtype: Optional[torch.dtype]) -> torch.Tensor:
