@@ -14,7 +14,7 @@ from polarstream import ops
 from polarstream.data.sectors import slice_points
 from polarstream.models import small_config
 from polarstream.models.inference import inference_model
-from polarstream.models.pillars.pillar_canvas import pillar_capacity
+from polarstream.models.pillars.pillar_canvas import drop_non_finite_points, pillar_capacity
 from polarstream.streaming import StreamingRuntime
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -166,3 +166,20 @@ def test_inference_pillar_net_cpu_cuda_parity(rng):
     for name, a, b in zip(cpu.index._fields, cpu.index, gpu.index):
         assert torch.equal(a, b.cpu()), name
     torch.testing.assert_close(gpu.canvas.cpu(), cpu.canvas, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32, torch.float64])
+def test_points_with_a_non_finite_value_become_nan_rows(rng, device, dtype):
+    values = rng.normal(0, 1e3, (400, 5))
+    info = torch.finfo(dtype)
+    specials = [np.nan, np.inf, -np.inf, info.max, -info.max, info.tiny, -0.0, 0.0]
+    cells = rng.integers(0, values.size, 60)
+    values.flat[cells] = rng.choice(specials, len(cells))
+    points = torch.from_numpy(values).to(device=device, dtype=dtype)
+    finite = torch.isfinite(points).all(1, keepdim=True)
+    want = torch.where(finite, points, torch.full_like(points, float("nan")))
+    got = drop_non_finite_points(points)
+    assert got.dtype == dtype and torch.equal(got.isnan(), want.isnan())
+    assert torch.equal(got.nan_to_num(), want.nan_to_num())
+    assert got[~finite.squeeze(1)].isnan().all() and not got[finite.squeeze(1)].isnan().any()
