@@ -87,7 +87,7 @@ class SweepLoss(nn.Module):
             features = self.model.backbone(pillars.canvas, padding, memory)
             detection, segmentation = self.model.heads(features, pillars.canvas)
             rows = sector['seg_rows']  # only the labelled points are scored
-            cells = point_cells(points, pillars.index, config.sector_grid).index_select(0, rows)
+            cells = point_cells(points, pillars.index, config.sector_grid, rows)
             batch_index = sector['batch_index'].index_select(0, rows)
             logits.append(point_logits(segmentation, cells, batch_index))
             labels.append(sector['seg_labels'].index_select(0, rows))

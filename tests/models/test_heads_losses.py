@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -83,6 +84,10 @@ def test_gradient_reaches_every_parameter(rng):
                                 torch.ones(2, 4, dtype=torch.bool), head_grid, 10, True,
                                 config.loss)
     cells = point_cells(points, out.pillars.index, config.sector_grid)
+    # the cells of a subset (the training loss's labelled points) are those rows of the whole
+    subset = torch.from_numpy(np.flatnonzero(rng.random(points.shape[0]) < 0.3))
+    assert torch.equal(point_cells(points, out.pillars.index, config.sector_grid, subset),
+                       cells[subset])
     logits = point_logits(out.segmentation, cells, batch)
     labels = torch.randint(0, 17, (points.shape[0],))
     losses = total_loss(out.detection, targets, logits, labels, config.loss)

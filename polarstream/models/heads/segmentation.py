@@ -1,5 +1,7 @@
 """Segmentation head (DESIGN.md §2.10): one 1x1 conv over [upsampled backbone, canvas]."""
 
+from typing import Optional
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -40,11 +42,16 @@ class SegmentationHead(nn.Module):
         return InferenceSegmentationHead(self, output_dtype, memory_format)
 
 
-def point_cells(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.Tensor:
+def point_cells(points: torch.Tensor, index: PillarIndex, grid: Grid,
+                subset: Optional[torch.Tensor] = None) -> torch.Tensor:
     """``[N, 2]`` int64 (row, col) of each point's pillar; points outside take the clamped cell.
+    ``subset [M]`` int64 (rows of ``points``): the cells of those points only, ``[M, 2]``.
 
     Non-finite coordinates are read as 0 (the cell nearest the sensor origin's position).
     """
+    inverse = index.inverse
+    if subset is not None:
+        points, inverse = points.index_select(0, subset), inverse.index_select(0, subset)
     rows, cols = grid.shape
     xy = torch.nan_to_num(points[:, :2].double(), nan=0.0, posinf=0.0, neginf=0.0)
     if grid.polar:
@@ -58,8 +65,8 @@ def point_cells(points: torch.Tensor, index: PillarIndex, grid: Grid) -> torch.T
     cells = torch.stack((u.floor().clamp(0, rows - 1), v.floor().clamp(0, cols - 1)), 1).long()
     if index.coords.shape[0] == 0:  # no point inside the grid: every point takes its clamped cell
         return cells
-    pillar_cells = index.coords.index_select(0, index.inverse.clamp(min=0))[:, 1:].long()
-    return torch.where((index.inverse >= 0).unsqueeze(1), pillar_cells, cells)
+    pillar_cells = index.coords.index_select(0, inverse.clamp(min=0))[:, 1:].long()
+    return torch.where((inverse >= 0).unsqueeze(1), pillar_cells, cells)
 
 
 def point_logits(seg_logits: torch.Tensor, cells: torch.Tensor,
