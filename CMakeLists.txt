@@ -22,6 +22,12 @@ list(REMOVE_ITEM POLARSTREAM_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/csrc/python_mod
 if(POLARSTREAM_WITH_CUDA)
   file(GLOB POLARSTREAM_CUDA_SOURCES CONFIGURE_DEPENDS csrc/cuda/*.cu)
   list(APPEND POLARSTREAM_SOURCES ${POLARSTREAM_CUDA_SOURCES})
+  # Each kernel file on its own (a unity build batches the C++ sources only), with the nvcc flags
+  # torch's extension build (setup.py) uses: c10::Half / BFloat16 arithmetic, not CUDA's overloads.
+  set_source_files_properties(${POLARSTREAM_CUDA_SOURCES} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+  set(CMAKE_CUDA_STANDARD 17)
+  set(POLARSTREAM_NVCC_FLAGS --expt-relaxed-constexpr -D__CUDA_NO_HALF_OPERATORS__
+      -D__CUDA_NO_HALF_CONVERSIONS__ -D__CUDA_NO_BFLOAT16_CONVERSIONS__ -D__CUDA_NO_HALF2_OPERATORS__)
 endif()
 
 add_library(polarstream SHARED ${POLARSTREAM_SOURCES})
@@ -31,7 +37,8 @@ target_compile_options(polarstream PRIVATE $<$<COMPILE_LANGUAGE:CXX>:${TORCH_CXX
 # No floating-point contraction (fused multiply-add) on either backend, as in setup.py: the box
 # geometry and grid math shared by the CPU and CUDA kernels then round alike.
 target_compile_options(polarstream PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off>
-                                           $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false>)
+                                           $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false>
+                                           $<$<COMPILE_LANGUAGE:CUDA>:${POLARSTREAM_NVCC_FLAGS}>)
 target_link_libraries(polarstream PUBLIC ${TORCH_LIBRARIES} PRIVATE OpenMP::OpenMP_CXX)
 # The library has no symbols a caller references: keep it linked so its ops get registered.
 target_link_options(polarstream INTERFACE "LINKER:--no-as-needed")

@@ -8,18 +8,20 @@
 #      "memcheck racecheck initcheck"; empty: none);
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
-#      train_profile sector_host parity; sector_step at n = 32, 4 and 1, profile at n = 4 and
-#      32, train_profile without and with cuDNN's benchmark mode, parity the bf16 static mode
-#      of the shipped weights against float32 on the synthetic validation split), each capped
-#      at BENCH_TIMEOUT seconds (default 240);
+#      train_profile sector_host parity cpp_stream; sector_step at n = 32, 4 and 1, profile at
+#      n = 4 and 32, train_profile without and with cuDNN's benchmark mode, parity the bf16
+#      static mode of the shipped weights against float32 on the synthetic validation split,
+#      cpp_stream the C++ program of docs/deployment.md against the Python runtime at n = 4 in
+#      fp32 and bf16, its CMake build with the CUDA kernels made in build/cmake-cuda while the
+#      tests run), each capped at BENCH_TIMEOUT seconds (default 240);
 #   4. benchmarks/results_markdown.py over the JSON results.
 # Everything goes to OUT (default benchmarks/results/gpu-record): phases.txt (one line per phase
-# with its time and exit status), gpu.txt, build.log, pytest.txt, <sanitizer>.txt, <bench>.txt,
-# json/<bench>_*.json, parity/parity.json and results.md. The training-step profile reads
-# TRAIN_DATA (default: a small synthetic set made in OUT/synthetic while the tests run), the
-# parity PARITY_DATA (default: the synthetic train preset made in OUT/synthetic-train, as the
-# shipped model's record used). DRY_RUN=1 prints the commands
-# instead of running them. Usage:
+# with its time and exit status), gpu.txt, build.log, cmake.log, cmake_build.log, pytest.txt,
+# <sanitizer>.txt, <bench>.txt, json/<bench>_*.json, parity/parity.json and results.md. The
+# training-step profile reads TRAIN_DATA (default: a small synthetic set made in OUT/synthetic
+# while the tests run), the parity PARITY_DATA (default: the synthetic train preset made in
+# OUT/synthetic-train, as the shipped model's record used). DRY_RUN=1 prints the commands instead
+# of running them. Usage:
 #   bash scripts/gpu_check.sh
 #   TESTS=all SANITIZERS= BENCHMARKS="scatter nms" bash scripts/gpu_check.sh
 set -uo pipefail
@@ -29,7 +31,8 @@ python=${PYTHON:-python3}
 tests=${TESTS:-gpu}
 sanitizers=${SANITIZERS-memcheck racecheck initcheck}
 benchmarks=${BENCHMARKS:-scatter context_pad range_norm nms canvas_memory model sector_step
-  profile sector_step_cudnn train_profile sector_host parity}
+  profile sector_step_cudnn train_profile sector_host parity cpp_stream}
+cuda_arch=${TORCH_CUDA_ARCH_LIST:-9.0}
 limit=${BENCH_TIMEOUT:-240}
 train_data=${TRAIN_DATA:-$out/synthetic}
 parity_data=${PARITY_DATA:-$out/synthetic-train}
@@ -42,6 +45,15 @@ run() {  # run LOG COMMAND...: the command (or, with DRY_RUN, its line) with its
   local log=$1; shift
   if [ -n "${DRY_RUN:-}" ]; then echo "$*"; return 0; fi
   "$@" > "$log" 2>&1
+}
+cpp_build() {  # the C++ program and the ops library with their CUDA kernels, in build/cmake-cuda
+  run "$out/cmake.log" cmake -S . -B build/cmake-cuda -DPOLARSTREAM_WITH_CUDA=ON \
+    -DCMAKE_BUILD_TYPE=Release -DCMAKE_UNITY_BUILD=ON -DCMAKE_CUDA_ARCHITECTURES="${cuda_arch//./}" \
+    -DCMAKE_CUDA_COMPILER="$(command -v nvcc || echo "${CUDA_HOME:-/usr/local/cuda}/bin/nvcc")" \
+    -DCMAKE_PREFIX_PATH="$("$python" -c 'import torch; print(torch.utils.cmake_prefix_path)')" &&
+  run "$out/cmake_build.log" cmake --build build/cmake-cuda -j "${MAX_JOBS:-16}" \
+    --target polarstream_stream_sectors
+  phase "cpp build rc=$?"
 }
 keep() {  # the JSON files the benchmark NAME wrote, moved to OUT/json/NAME_*
   [ -n "${DRY_RUN:-}" ] && return 0
@@ -63,7 +75,7 @@ if [ -z "${DRY_RUN:-}" ]; then
 fi
 phase build
 run "$out/build.log" env POLARSTREAM_CUDA=1 MAX_JOBS="${MAX_JOBS:-16}" \
-  TORCH_CUDA_ARCH_LIST="${TORCH_CUDA_ARCH_LIST:-9.0}" "$python" setup.py -q build_ext --inplace
+  TORCH_CUDA_ARCH_LIST="$cuda_arch" "$python" setup.py -q build_ext --inplace
 phase "build rc=$?"
 
 phase tests
@@ -97,6 +109,9 @@ if [[ " $benchmarks " == *" parity "* && -z "${PARITY_DATA:-}" && ! -d "$parity_
   run "$out/synth_parity.log" "$python" -m polarstream synth --dataroot "$parity_data" \
     --size train --seed 0 --workers 4 &
 fi
+if [[ " $benchmarks " == *" cpp_stream "* ]]; then
+  cpp_build &
+fi
 wait
 phase tests-done
 
@@ -126,6 +141,11 @@ for name in $benchmarks; do
       bench parity ../experiments/precision_parity.py --dataroot "$parity_data" \
         --checkpoint ../polarstream/weights/polarstream_paper_n4.pt --precision bf16 \
         --max-points 200000 --device cuda --out "$out/parity" ;;
+    cpp_stream)
+      for precision in fp32 bf16; do
+        bench "cpp_stream_$precision" bench_cpp_stream.py --device cuda --sectors 4 \
+          --precision "$precision" --program ../build/cmake-cuda/polarstream_stream_sectors --json
+      done ;;
     *) echo "unknown benchmark '$name'" >&2; exit 2 ;;
   esac
 done

@@ -29,9 +29,13 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
     for name in ("bench_scatter.py", "bench_context_pad.py", "bench_range_norm.py",
                  "bench_nms.py", "bench_canvas_memory.py", "bench_model.py",
                  "bench_sector_step.py", "profile_sector_step.py", "profile_train_step.py",
-                 "bench_sector_host.py", "results_markdown.py",
+                 "bench_sector_host.py", "bench_cpp_stream.py", "results_markdown.py",
                  "../experiments/precision_parity.py"):
         assert name in scripts
+    configure = next(line for line in lines if line.startswith("cmake -S . -B build/cmake-cuda"))
+    assert "-DPOLARSTREAM_WITH_CUDA=ON" in configure and "-DCMAKE_CUDA_ARCHITECTURES=90" in configure
+    program = "../build/cmake-cuda/polarstream_stream_sectors"
+    assert all(program in line for line in lines if "bench_cpp_stream.py" in line)
     pytest_line = next(line for line in lines if " -m pytest " in line and "--tool" not in line)
     files = [w for w in pytest_line.split() if w.startswith("tests/")]
     assert "tests/ops/test_cuda_parity.py" in files and all(
