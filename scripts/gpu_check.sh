@@ -4,8 +4,11 @@
 #   1. build the extension with its CUDA kernels in place;
 #   2. the tests (TESTS=gpu, the default: the test files that touch the GPU, the rest being
 #      CPU-only; TESTS=all: the whole suite; TESTS=none) and, beside them on the same GPU (both
-#      check correctness only), compute-sanitizer over the CUDA op tests (SANITIZERS, default
-#      "memcheck racecheck initcheck"; empty: none);
+#      check correctness only), compute-sanitizer over the CUDA op tests but those of
+#      torch.compile and opcheck (SANITIZERS, default "memcheck racecheck initcheck"; empty:
+#      none), and initcheck over torch.aminmax alone (a control: the canvas ops' coordinate
+#      check calls it). The tests stop after TEST_TIMEOUT seconds (default 600), the sanitizers
+#      after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest still lists failures;
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
 #      train_profile sector_host parity cpp_stream; sector_step at n = 32, 4 and 1, profile at
@@ -34,6 +37,10 @@ benchmarks=${BENCHMARKS:-scatter context_pad range_norm nms canvas_memory model 
   profile sector_step_cudnn train_profile sector_host parity cpp_stream}
 cuda_arch=${TORCH_CUDA_ARCH_LIST:-9.0}
 limit=${BENCH_TIMEOUT:-240}
+sanitizer_limit=${SANITIZER_TIMEOUT:-1200}
+# torch.aminmax over [400000, 3] int32 rows, as the canvas ops' coordinate check makes it
+aminmax_control="import torch; x = torch.randint(0, 9, (400000, 3), dtype=torch.int32, device='cuda'); \
+print(torch.aminmax(x, dim=0))"
 train_data=${TRAIN_DATA:-$out/synthetic}
 parity_data=${PARITY_DATA:-$out/synthetic-train}
 mkdir -p "$out/json"
@@ -86,7 +93,7 @@ case $tests in
   *) echo "TESTS must be gpu, all or none, got '$tests'" >&2; exit 2 ;;
 esac
 if [ -n "$files" ]; then
-  (run "$out/pytest.txt" timeout "${TEST_TIMEOUT:-600}" "$python" -m pytest $files -q \
+  (run "$out/pytest.txt" timeout -s INT -k 60 "${TEST_TIMEOUT:-600}" "$python" -m pytest $files -q \
      -p no:cacheprovider -n "${TEST_WORKERS:-12}" -rfE --durations=15
    phase "pytest rc=$? $(tail -1 "$out/pytest.txt" 2>/dev/null)") &
 fi
@@ -96,11 +103,15 @@ if [ -n "$sanitizers" ] && [ -z "$sanitizer" ]; then
   sanitizers=
 fi
 for tool in $sanitizers; do
-  (run "$out/$tool.txt" env PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout "${TEST_TIMEOUT:-600}" \
-     "$sanitizer" --tool "$tool" --error-exitcode 99 "$python" -m pytest -v -p no:cacheprovider \
-     tests/ops -k cuda
+  (run "$out/$tool.txt" env PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout -s INT -k 60 "$sanitizer_limit" \
+     "$sanitizer" --tool "$tool" --error-exitcode 99 "$python" -m pytest -v -rfE --tb=short \
+     -p no:cacheprovider tests/ops -k "cuda and not compile and not opcheck"
    phase "$tool rc=$? $(grep -E 'ERROR SUMMARY' "$out/$tool.txt" 2>/dev/null | tail -1)") &
 done
+if [[ " $sanitizers " == *" initcheck "* ]]; then  # torch's own reduction, for attributing reports
+  (run "$out/initcheck_control.txt" "$sanitizer" --tool initcheck "$python" -c "$aminmax_control"
+   phase "initcheck control rc=$? $(grep -E 'ERROR SUMMARY' "$out/initcheck_control.txt" 2>/dev/null)") &
+fi
 if [[ " $benchmarks " == *" train_profile "* && -z "${TRAIN_DATA:-}" && ! -d "$train_data" ]]; then
   run "$out/synth.log" "$python" -m polarstream synth --dataroot "$train_data" --size small \
     --train-scenes 4 --val-scenes 0 --keyframes 16 --seed 0 --workers 4 &

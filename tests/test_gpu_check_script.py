@@ -49,3 +49,22 @@ def test_unknown_choices_are_refused(tmp_path):
     assert result.returncode == 2 and "TESTS must be gpu, all or none" in result.stderr
     result = dry_run(tmp_path, TESTS="none", SANITIZERS="", BENCHMARKS="scatter speed")
     assert result.returncode == 2 and "unknown benchmark 'speed'" in result.stderr
+
+
+def test_the_sanitizers_run_over_the_cuda_op_tests_with_a_control(tmp_path):
+    tools = tmp_path / "bin"
+    tools.mkdir()
+    (tools / "compute-sanitizer").write_text("#!/bin/sh\n")
+    (tools / "compute-sanitizer").chmod(0o755)
+    result = dry_run(tmp_path, TESTS="none", BENCHMARKS="scatter", SANITIZER_TIMEOUT="77",
+                     PATH=f"{tools}{os.pathsep}{os.environ['PATH']}")
+    assert result.returncode == 0, result.stderr
+    runs = [line for line in result.stdout.splitlines() if "--tool" in line]
+    assert sorted(line.split("--tool ")[1].split()[0] for line in runs) == [
+        "initcheck", "initcheck", "memcheck", "racecheck"]
+    for line in runs:
+        if " -m pytest " in line:
+            assert "timeout -s INT -k 60 77 " in line
+            assert line.endswith("tests/ops -k cuda and not compile and not opcheck")
+        else:
+            assert "torch.aminmax" in line

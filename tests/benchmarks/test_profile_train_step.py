@@ -45,9 +45,9 @@ def test_a_training_step_reads_back_only_what_the_docs_list(tiny_dataroot, cache
                            workers=0, device="cuda", eval_every=0, amp=True,
                            cache_dir=cache_dir)
     trainer = Trainer(options, setup_processes("cuda"))
-    # pinned, as in training; the scene's first key frame has no previous sweep
-    batches = [batch for batch in profile_train_step.loaded_batches(trainer, 3, workers=0)
-               if "prev_sectors" in batch]
+    # pinned, as in training; two with a previous sweep (a scene's first key frame has none)
+    batches = [batch for batch in profile_train_step.loaded_batches(trainer, 6, workers=0)
+               if "prev_sectors" in batch][:2]
     assert len(batches) == 2
     trainer.step(batches[0])  # warm-up: allocations, cuDNN's choices
     # two sweeps of `sectors` sectors, one pillar index each
