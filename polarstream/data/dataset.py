@@ -7,7 +7,7 @@ from torch.utils.data import Dataset
 
 from polarstream.data.frames import rigid_inverse
 from polarstream.data.index import load_index
-from polarstream.data.sweeps import accumulate
+from polarstream.data.sweeps import SweepFileCache, accumulate
 
 
 class LidarKeyframeDataset(Dataset):
@@ -49,7 +49,9 @@ class LidarKeyframeDataset(Dataset):
     def __getitem__(self, i: int) -> Dict:
         entry = self.samples[i]
         sweeps = entry['sweeps']
-        points, sizes = accumulate(self.dataroot, sweeps[:self.nsweeps], np.eye(4), 0.0, self.min_distance)
+        files = SweepFileCache()
+        points, sizes = accumulate(self.dataroot, sweeps[:self.nsweeps], np.eye(4), 0.0,
+                                   self.min_distance, loader=files)
         num_key = int(sizes[0])
         item = {'points': points, 'num_keyframe_points': num_key, 'boxes': entry['boxes'],
                 'velocities': entry['velocities'], 'labels': entry['labels'],
@@ -63,7 +65,7 @@ class LidarKeyframeDataset(Dataset):
             current_from_prev = sweeps[1]['lidar_from_sweep']
             item['prev_points'], _ = accumulate(self.dataroot, sweeps[1:self.nsweeps + 1],
                                                 rigid_inverse(current_from_prev), sweeps[1]['time_lag'],
-                                                self.min_distance, keep_first=False)
+                                                self.min_distance, keep_first=False, loader=files)
             item['prev_to_current'] = current_from_prev
         return item
 

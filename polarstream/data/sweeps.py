@@ -41,3 +41,19 @@ def accumulate(dataroot: str, sweeps: List[Dict], reference: np.ndarray, referen
         lag = np.full((len(points), 1), sweep['time_lag'] - reference_lag)
         parts.append(np.concatenate([xyz, points[:, 3:4], lag], axis=1).astype(np.float32))
     return np.concatenate(parts, axis=0), np.array([len(p) for p in parts], dtype=np.int64)
+
+
+class SweepFileCache:
+    """A loader for :func:`accumulate` that reads each file once (the current and the previous
+    cloud of a key frame share all but one of their sweeps); the arrays it returns are read-only."""
+
+    def __init__(self, loader: Callable[[str], np.ndarray] = load_lidar_file):
+        self.loader = loader
+        self.files: Dict[str, np.ndarray] = {}
+
+    def __call__(self, path: str) -> np.ndarray:
+        if path not in self.files:
+            points = self.loader(path)
+            points.flags.writeable = False
+            self.files[path] = points
+        return self.files[path]

@@ -10,11 +10,12 @@ from nuscenes.utils.data_classes import LidarPointCloud
 from nuscenes.utils.data_io import load_bin_file
 from scipy.spatial import cKDTree
 
+import polarstream.data.dataset as dataset_module
 import polarstream.data.index as index_module
 from polarstream.data.classes import DETECTION_CLASSES
 from polarstream.data.dataset import LidarKeyframeDataset
 from polarstream.data.frames import rigid_inverse
-from polarstream.data.sweeps import load_lidar_file
+from polarstream.data.sweeps import SweepFileCache, accumulate, load_lidar_file
 
 
 def test_accumulation_matches_devkit_multisweep(tiny_dataroot, tiny_nusc, cache_dir):
@@ -108,6 +109,34 @@ def test_previous_cloud_ends_one_sweep_earlier(dataset):
     np.testing.assert_allclose(moved, item['points'][n_key:n_key + n_first, :3], atol=1e-3)
     np.testing.assert_allclose(item['points'][n_key:n_key + n_first + 1, 4], [0.05] * n_first + [0.1], atol=1e-4)
     assert prev[:, 4].max() == pytest.approx(0.45, abs=1e-4)
+
+
+def test_each_sweep_file_is_read_once_per_item(tiny_dataroot, dataset, monkeypatch):
+    """The current and the previous cloud share their sweep files' reads; both clouds equal an
+    accumulation that reads every file itself."""
+    reads = []
+
+    def counting_load(path):
+        reads.append(path)
+        return load_lidar_file(path)
+
+    monkeypatch.setattr(dataset_module, 'SweepFileCache', lambda: SweepFileCache(counting_load))
+    item, sweeps = dataset[1], dataset.samples[1]['sweeps']
+    assert len(reads) == len(set(reads)) == min(len(sweeps), dataset.nsweeps + 1)
+    points, _ = accumulate(tiny_dataroot, sweeps[:dataset.nsweeps], np.eye(4), 0.0, dataset.min_distance)
+    prev, _ = accumulate(tiny_dataroot, sweeps[1:dataset.nsweeps + 1],
+                         rigid_inverse(sweeps[1]['lidar_from_sweep']), sweeps[1]['time_lag'],
+                         dataset.min_distance, keep_first=False)
+    np.testing.assert_array_equal(item['points'], points)
+    np.testing.assert_array_equal(item['prev_points'], prev)
+
+
+def test_cached_sweep_files_are_read_only(tiny_dataroot, dataset):
+    files = SweepFileCache()
+    path = os.path.join(tiny_dataroot, dataset.samples[0]['sweeps'][0]['path'])
+    assert files(path) is files(path)
+    with pytest.raises(ValueError, match='read-only'):
+        files(path)[0, 0] = 1.0
 
 
 def test_index_is_cached(tiny_dataroot, cache_dir, monkeypatch, dataset):

@@ -50,6 +50,12 @@ def test_sectors_partition_the_cloud_and_round_trip(rng, n):
     np.testing.assert_array_equal(restored, points[:, 3])
 
 
+def test_slicing_an_empty_cloud():
+    sectors = slice_points(np.zeros((0, 5), np.float32), 4)
+    assert [s.sector for s in sectors] == [0, 1, 2, 3]
+    assert all(s.features.shape == (0, 7) and len(s.indices) == 0 for s in sectors)
+
+
 def test_sector_rule_at_the_edges():
     n = 8
     width = sector_width(n)
