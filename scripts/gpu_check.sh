@@ -124,6 +124,11 @@ if [[ " $benchmarks " == *" cpp_stream "* ]]; then
   cpp_build &
 fi
 wait
+# A test process a timeout left behind (under compute-sanitizer) would share the GPU with the
+# benchmarks: those of this session with this script's pytest arguments.
+if [ -z "${DRY_RUN:-}" ] && pkill -9 -s 0 -f -- "-m pytest .*-p no:cacheprovider"; then
+  phase "killed the test processes the timeouts left"
+fi
 phase tests-done
 
 for name in $benchmarks; do
