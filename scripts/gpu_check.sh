@@ -16,7 +16,7 @@
 #      static mode of the shipped weights against float32 on the synthetic validation split,
 #      cpp_stream the C++ program of docs/deployment.md against the Python runtime at n = 4 in
 #      fp32 and bf16, its CMake build with the CUDA kernels made in build/cmake-cuda while the
-#      tests run), each capped at BENCH_TIMEOUT seconds (default 240);
+#      tests run), each capped at BENCH_TIMEOUT seconds (default 240; cpp_stream twice that);
 #   4. benchmarks/results_markdown.py over the JSON results.
 # Everything goes to OUT (default benchmarks/results/gpu-record): phases.txt (one line per phase
 # with its time and exit status), gpu.txt, build.log, cmake.log, cmake_build.log, pytest.txt,
@@ -158,9 +158,10 @@ for name in $benchmarks; do
         --checkpoint ../polarstream/weights/polarstream_paper_n4.pt --precision bf16 \
         --max-points 200000 --device cuda --out "$out/parity" ;;
     cpp_stream)
-      for precision in fp32 bf16; do
-        bench "cpp_stream_$precision" bench_cpp_stream.py --device cuda --sectors 4 \
-          --precision "$precision" --program ../build/cmake-cuda/polarstream_stream_sectors --json
+      for precision in fp32 bf16; do  # twice the cap: each run compiles its package first
+        limit=$((limit * 2)) bench "cpp_stream_$precision" bench_cpp_stream.py --device cuda \
+          --sectors 4 --precision "$precision" \
+          --program ../build/cmake-cuda/polarstream_stream_sectors --json
       done ;;
     *) echo "unknown benchmark '$name'" >&2; exit 2 ;;
   esac
