@@ -1,8 +1,9 @@
 """Per-sector latency of the runtime's modes against plain PyTorch (det + seg, bidirectional).
 
 For each sector count n, one nuScenes-like cloud (``--points``, default 250k) is streamed sweep
-after sweep by each mode, with the same random weights of the registry's network (``--network``; no
-trained weights are used, so the boxes are those of a random network):
+after sweep by each mode, with the same random weights of the registry's network (``--network``)
+or the trained network of ``--checkpoint`` (with random weights every candidate passes the score
+threshold, which overstates the NMS):
 
 - ``static-bf16`` / ``static-fp32``: ``StreamingRuntime(inference form, max_points=P)``, the
   static mode (one SectorStep over fixed buffers, replayed from CUDA graphs on a GPU);
@@ -31,12 +32,13 @@ import time
 import numpy as np
 import torch
 
-from common import device_name, lidar_like_cloud, print_table, synchronize, write_json
+from common import (add_checkpoint_argument, benchmark_network, device_name, lidar_like_cloud,
+                    print_table, synchronize, write_json)
 from plain_pytorch import PlainPolarStream
 from polarstream.data.sectors import slice_points
-from polarstream.models import ContextMode, PolarStreamModel
+from polarstream.models import PolarStreamModel
 from polarstream.models.inference import inference_model
-from polarstream.models.registry import NETWORKS, network_config
+from polarstream.models.registry import NETWORKS
 from polarstream.streaming import StreamingRuntime
 from polarstream.streaming.timing import SWEEP_PERIOD_MS
 
@@ -108,11 +110,9 @@ def summary(times, walls, num_sectors, peak):
             "peak_mib": None if peak is None else round(peak / 2**20, 1)}
 
 
-def bench(network, num_sectors, cloud, device, modes, sweeps, warmup):
+def bench(network, num_sectors, cloud, device, modes, sweeps, warmup, checkpoint=None):
     """Rows of every mode for one sector count, with speed-ups over plain-fp32."""
-    torch.manual_seed(0)
-    config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
-    model = PolarStreamModel(config).to(device).eval()
+    model = benchmark_network(network, num_sectors, checkpoint)[0].to(device)
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
     rows = []
@@ -145,6 +145,7 @@ def main():
     parser.add_argument("--cudnn-benchmark", action="store_true",
                         help="torch.backends.cudnn.benchmark on: cuDNN times its algorithms for "
                              "each conv shape in the warm-up (the graphs capture the fastest)")
+    add_checkpoint_argument(parser)
     parser.add_argument("--json", action="store_true",
                         help="write benchmarks/results/sector_step_<device>.json")
     args = parser.parse_args()
@@ -152,12 +153,16 @@ def main():
     device = torch.device(args.device)
     cloud = lidar_like_cloud(args.points, num_extra=2).numpy()
     cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
-    print(f"device: {device_name(device)}, {args.network} network with random weights, "
+    weights = ("random weights" if args.checkpoint is None
+               else f"the weights of {args.checkpoint}")
+    network = args.network if args.checkpoint is None else "the checkpoint's"
+    print(f"device: {device_name(device)}, {network} network with {weights}, "
           f"{args.points} points, bidirectional context, det + seg, cudnn benchmark "
           f"{'on' if args.cudnn_benchmark else 'off'}")
     rows = []
     for n in args.sectors:
-        rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup)
+        rows += bench(args.network, n, cloud, device, args.modes, args.sweeps, args.warmup,
+                      args.checkpoint)
     print_table(rows, ["sectors", "mode", "sector_median_ms", "sector_p99_ms", "sector_wall_ms",
                        "sweep_ms", "end_to_end_ms", "peak_mib", "speedup_vs_plain",
                        "goal_sector_ms", "meets_goal"])
@@ -167,7 +172,8 @@ def main():
               f"plain-fp32 (goals on an H100: <= {SECTOR_GOALS_MS[1]} ms and >= {SPEEDUP_GOAL}x)")
     if args.json:
         write_json("sector_step", device, rows, {"network": args.network, "points": args.points,
-                                                 "sweeps": args.sweeps, "weights": "random",
+                                                 "sweeps": args.sweeps,
+                                                 "weights": args.checkpoint or "random",
                                                  "cudnn_benchmark": args.cudnn_benchmark})
     return rows
 

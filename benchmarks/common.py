@@ -27,6 +27,32 @@ def lidar_like_cloud(num_points, seed=0, num_extra=2):
                             .astype(np.float32))
 
 
+def benchmark_network(network, num_sectors, checkpoint=None):
+    """``(model, weights)``: a ``PolarStreamModel`` in eval mode with ``num_sectors`` sectors and
+    bidirectional context, det + seg, on the CPU: the registry's ``network`` with random weights
+    (seed 0), or with ``checkpoint`` (a weights file or checkpoint path) that file's network and
+    weights (``network`` unused). ``weights`` is "random" or the path."""
+    from polarstream.models import ContextMode, PolarStreamModel
+    from polarstream.models.registry import network_config
+    from polarstream.models.shipped_weights import load_any_model
+    from polarstream.streaming.dataset_stream import with_streaming
+
+    if checkpoint is None:
+        torch.manual_seed(0)
+        config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
+        return PolarStreamModel(config).eval(), "random"
+    model = load_any_model(checkpoint).model
+    return with_streaming(model, num_sectors, ContextMode.BIDIRECTIONAL).eval(), checkpoint
+
+
+def add_checkpoint_argument(parser):
+    """``--checkpoint``: trained weights instead of the random ones of ``--network``."""
+    parser.add_argument("--checkpoint", metavar="PATH",
+                        help="a weights file or checkpoint (e.g. the shipped "
+                             "polarstream/weights/polarstream_paper_n4.pt): its network and "
+                             "trained weights instead of --network's random ones")
+
+
 def measure(fn, device, warmup=10, repeats=50):
     """Median and 90th percentile wall time of fn() in milliseconds (CUDA events on GPU)."""
     for _ in range(warmup):

@@ -1,5 +1,7 @@
 """Kernel profile of one sector of the static mode: which kernels a sector runs, their times, and
-what dominates (det + seg, bidirectional context, random weights of the registry's network).
+what dominates (det + seg, bidirectional context, random weights of the registry's network, or
+``--checkpoint``'s trained network: with random weights every candidate passes the score
+threshold, which overstates the NMS).
 
 One nuScenes-like cloud (``--points``, default 250k) is cut into ``--sectors`` sectors (default
 32) and streamed by ``StreamingRuntime(inference form, max_points=P)`` in ``--precision``. After
@@ -12,6 +14,8 @@ graph-mode sector is kernel time. ``--compile-step`` profiles the step compiled 
 rows are the CPU operators (self time). Usage::
 
     python benchmarks/profile_sector_step.py --device cuda --sectors 32 --precision bf16 --json
+    python benchmarks/profile_sector_step.py --device cuda --sectors 4 \
+        --checkpoint polarstream/weights/polarstream_paper_n4.pt
 """
 
 import argparse
@@ -21,11 +25,11 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from common import device_name, lidar_like_cloud, print_table, synchronize, write_json
+from common import (add_checkpoint_argument, benchmark_network, device_name, lidar_like_cloud,
+                    print_table, synchronize, write_json)
 from polarstream.data.sectors import slice_points
-from polarstream.models import ContextMode, PolarStreamModel
 from polarstream.models.inference import PRECISIONS, inference_model
-from polarstream.models.registry import NETWORKS, network_config
+from polarstream.models.registry import NETWORKS
 from polarstream.streaming import StreamingRuntime
 
 NAME_WIDTH = 80
@@ -76,11 +80,12 @@ def main():
                         help="the step under torch.compile (compiled in the warm-up)")
     parser.add_argument("--cudnn-benchmark", action="store_true",
                         help="torch.backends.cudnn.benchmark on (cuDNN times its algorithms)")
+    add_checkpoint_argument(parser)
     args = parser.parse_args()
     torch.backends.cudnn.benchmark = args.cudnn_benchmark
     rows, summary = profile_sectors(torch.device(args.device), args.network, args.points,
                                     args.sectors, args.precision, args.sweeps, args.warmup,
-                                    args.compile_step)
+                                    args.compile_step, args.checkpoint)
     print_table(rows[:args.top], [name_column(torch.device(args.device)), "calls_per_sector",
                                   "us_per_sector", "share"])
     summary["cudnn_benchmark"] = args.cudnn_benchmark
@@ -103,26 +108,26 @@ def add_setup_arguments(parser, precision: str, result: str) -> None:
                         help=f"write benchmarks/results/{result}_<device>.json")
 
 
-def static_setup(device, network, num_points, num_sectors, precision):
+def static_setup(device, network, num_points, num_sectors, precision, checkpoint=None):
     """``(model, sectors, max_points)``: the inference form of the registry's ``network`` with
-    random weights (bidirectional context, det + seg) in ``precision``, one lidar-like cloud of
-    ``num_points`` cut into ``num_sectors`` ``(index, points)`` on ``device``, and the most
-    points of one sector."""
-    torch.manual_seed(0)
+    random weights (or of ``checkpoint``'s trained network: :func:`common.benchmark_network`;
+    bidirectional context, det + seg) in ``precision``, one lidar-like cloud of ``num_points``
+    cut into ``num_sectors`` ``(index, points)`` on ``device``, and the most points of one
+    sector."""
     cloud = lidar_like_cloud(num_points, num_extra=2).numpy()
     cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
-    config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
-    model = inference_model(PolarStreamModel(config).to(device).eval(), PRECISIONS[precision])
+    network_model, _ = benchmark_network(network, num_sectors, checkpoint)
+    model = inference_model(network_model.to(device), PRECISIONS[precision])
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
     return model, sectors, max(points.shape[0] for _, points in sectors)
 
 
 def profile_sectors(device, network, num_points, num_sectors, precision, sweeps, warmup,
-                    compile_step=False):
+                    compile_step=False, checkpoint=None):
     """(rows, summary): the kernel rows and the sector's kernel time against its graph time."""
     model, sectors, max_points = static_setup(device, network, num_points, num_sectors,
-                                              precision)
+                                              precision, checkpoint)
     eager = StreamingRuntime(model, max_points=max_points, graphs=False,
                              compile_step=compile_step)
     stream(eager, sectors, warmup)
@@ -133,7 +138,8 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
         synchronize(device)
     rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
     summary = {"device": device_name(device), "network": network, "points": num_points,
-               "sectors": num_sectors, "precision": precision, "weights": "random",
+               "sectors": num_sectors, "precision": precision,
+               "weights": "random" if checkpoint is None else checkpoint,
                "compiled_step": compile_step,
                "profiled_us_per_sector": round(kernel_us, 2),
                "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1)}

@@ -13,7 +13,9 @@
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
 #      train_profile sector_host parity cpp_stream; sector_step at n = 32, 4 and 1, profile at
-#      n = 4 and 32, train_profile without and with cuDNN's benchmark mode, parity the bf16
+#      n = 4 and 32, both and sector_step_cudnn with the shipped weights
+#      (polarstream/weights/polarstream_paper_n4.pt; model and sector_host time random ones),
+#      train_profile without and with cuDNN's benchmark mode, parity the bf16
 #      static mode of the shipped weights against float32 on the synthetic validation split,
 #      cpp_stream the C++ program of docs/deployment.md against the Python runtime at n = 4 in
 #      fp32 and bf16, its CMake build with the CUDA kernels made in build/cmake-cuda while the
@@ -42,6 +44,7 @@ sanitizer_limit=${SANITIZER_TIMEOUT:-1200}
 # torch.aminmax over [400000, 3] int32 rows, as the canvas ops' coordinate check makes it
 aminmax_control="import torch; x = torch.randint(0, 9, (400000, 3), dtype=torch.int32, device='cuda'); \
 print(torch.aminmax(x, dim=0))"
+shipped=../polarstream/weights/polarstream_paper_n4.pt  # the shipped weights, from benchmarks/
 train_data=${TRAIN_DATA:-$out/synthetic}
 parity_data=${PARITY_DATA:-$out/synthetic-train}
 mkdir -p "$out/json"
@@ -138,14 +141,16 @@ for name in $benchmarks; do
     model) bench model bench_model.py --device cuda --json "$out/json/model.json" ;;
     sector_step)
       for n in 32 4 1; do
-        bench "sector_step_n$n" bench_sector_step.py --device cuda --sectors "$n" --json
+        bench "sector_step_n$n" bench_sector_step.py --device cuda --sectors "$n" \
+          --checkpoint "$shipped" --json
       done ;;
     sector_step_cudnn)
       bench sector_step_cudnn bench_sector_step.py --device cuda --sectors 4 32 \
-        --modes static-bf16 static-fp32 --cudnn-benchmark --json ;;
+        --modes static-bf16 static-fp32 --cudnn-benchmark --checkpoint "$shipped" --json ;;
     profile)
       for n in 4 32; do
-        bench "profile_n$n" profile_sector_step.py --device cuda --sectors "$n" --precision bf16 --json
+        bench "profile_n$n" profile_sector_step.py --device cuda --sectors "$n" --precision bf16 \
+          --checkpoint "$shipped" --json
       done ;;
     train_profile)
       for flag in "" --cudnn-benchmark; do
@@ -156,7 +161,7 @@ for name in $benchmarks; do
     sector_host) bench sector_host bench_sector_host.py --device cuda --json ;;
     parity)
       bench parity ../experiments/precision_parity.py --dataroot "$parity_data" \
-        --checkpoint ../polarstream/weights/polarstream_paper_n4.pt --precision bf16 \
+        --checkpoint "$shipped" --precision bf16 \
         --max-points 200000 --device cuda --out "$out/parity" ;;
     cpp_stream)
       for precision in fp32 bf16; do  # twice the cap: each run compiles its package first

@@ -34,6 +34,10 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
         assert name in scripts
     configure = next(line for line in lines if line.startswith("cmake -S . -B build/cmake-cuda"))
     assert "-DPOLARSTREAM_WITH_CUDA=ON" in configure and "-DCMAKE_CUDA_ARCHITECTURES=90" in configure
+    shipped = "--checkpoint ../polarstream/weights/polarstream_paper_n4.pt"
+    assert os.path.isfile(os.path.join(ROOT, "polarstream", "weights", "polarstream_paper_n4.pt"))
+    for script in ("bench_sector_step.py", "profile_sector_step.py", "precision_parity.py"):
+        assert all(shipped in line for line in lines if f"{script} " in line)
     program = "../build/cmake-cuda/polarstream_stream_sectors"
     assert all(program in line for line in lines if "bench_cpp_stream.py" in line)
     pytest_line = next(line for line in lines if " -m pytest " in line and "--tool" not in line)

@@ -9,6 +9,7 @@ import torch
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
+import common  # noqa: E402
 import profile_sector_step  # noqa: E402
 
 
@@ -26,3 +27,21 @@ def test_the_profile_lists_the_ops_of_a_sector(one_thread):
     assert summary["sectors"] == 4 and summary["profiled_us_per_sector"] > 0
     assert "graph_sector_median_us" not in summary  # CUDA only
     assert summary["compiled_step"] is False
+
+
+def test_a_checkpoint_profiles_its_trained_network(one_thread):
+    checkpoint = os.path.join(REPO, "tests", "fixtures", "small_n4_trained.pt")
+    trained, weights = common.benchmark_network("paper", 4, checkpoint)
+    random_small, _ = common.benchmark_network("small", 4)
+    assert weights == checkpoint and not trained.training
+    assert trained.config.num_sectors == 4
+    # the file's network, not --network's: same shapes as the small network's, other values
+    state, small = trained.state_dict(), random_small.state_dict()
+    assert state.keys() == small.keys()
+    assert any(not torch.equal(state[k], small[k]) for k in state if state[k].is_floating_point())
+    rows, summary = profile_sector_step.profile_sectors(torch.device("cpu"), "paper", 3000, 4,
+                                                        "fp32", sweeps=1, warmup=1,
+                                                        checkpoint=checkpoint)
+    assert summary["weights"] == checkpoint and rows
+    eight, _ = common.benchmark_network("paper", 8, checkpoint)
+    assert eight.config.num_sectors == 8 and eight.config.context.value == "bidirectional"

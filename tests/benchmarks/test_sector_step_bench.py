@@ -29,3 +29,12 @@ def test_every_mode_streams_and_is_reported_against_plain_pytorch(one_thread):
         assert np.isclose(row["end_to_end_ms"], 50 / 4 + row["sector_median_ms"])
         assert row["goal_sector_ms"] == 0.6 and row["meets_goal"] is None  # judged on a GPU
     assert rows[3]["speedup_vs_plain"] == 1.0
+
+
+def test_a_checkpoint_streams_its_trained_network(one_thread):
+    cloud = lidar_like_cloud(3000, num_extra=2).numpy()
+    cloud[:, 4] = 0.0
+    checkpoint = os.path.join(REPO, "tests", "fixtures", "small_n4_trained.pt")
+    rows = bench_sector_step.bench("paper", 4, cloud, torch.device("cpu"), ("static-fp32",),
+                                   sweeps=1, warmup=1, checkpoint=checkpoint)
+    assert [r["mode"] for r in rows] == ["static-fp32"] and rows[0]["sector_median_ms"] > 0
