@@ -171,7 +171,7 @@ def main():
         print(f"full sweep static-bf16: {full['sweep_ms']} ms, {full['speedup_vs_plain']}x "
               f"plain-fp32 (goals on an H100: <= {SECTOR_GOALS_MS[1]} ms and >= {SPEEDUP_GOAL}x)")
     if args.json:
-        write_json("sector_step", device, rows, {"network": args.network, "points": args.points,
+        write_json("sector_step", device, rows, {"network": network, "points": args.points,
                                                  "sweeps": args.sweeps,
                                                  "weights": args.checkpoint or "random",
                                                  "cudnn_benchmark": args.cudnn_benchmark})

@@ -137,7 +137,9 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
         stream(eager, sectors, sweeps)
         synchronize(device)
     rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
-    summary = {"device": device_name(device), "network": network, "points": num_points,
+    summary = {"device": device_name(device),
+               "network": network if checkpoint is None else "the checkpoint's",
+               "points": num_points,
                "sectors": num_sectors, "precision": precision,
                "weights": "random" if checkpoint is None else checkpoint,
                "compiled_step": compile_step,

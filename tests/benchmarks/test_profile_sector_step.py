@@ -42,6 +42,6 @@ def test_a_checkpoint_profiles_its_trained_network(one_thread):
     rows, summary = profile_sector_step.profile_sectors(torch.device("cpu"), "paper", 3000, 4,
                                                         "fp32", sweeps=1, warmup=1,
                                                         checkpoint=checkpoint)
-    assert summary["weights"] == checkpoint and rows
+    assert summary["weights"] == checkpoint and summary["network"] == "the checkpoint's" and rows
     eight, _ = common.benchmark_network("paper", 8, checkpoint)
     assert eight.config.num_sectors == 8 and eight.config.context.value == "bidirectional"
