@@ -12,11 +12,12 @@
 #      after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest still lists failures;
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
 #      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
-#      train_profile sector_host parity cpp_stream; sector_step at n = 32, 4 and 1, profile at
-#      n = 4 and 32, both and sector_step_cudnn with the shipped weights
-#      (polarstream/weights/polarstream_paper_n4.pt; model and sector_host time random ones),
-#      train_profile without and with cuDNN's benchmark mode, parity the bf16
-#      static mode of the shipped weights against float32 on the synthetic validation split,
+#      train_profile sector_host parity cpp_stream; context_pad contiguous and channels_last,
+#      sector_step at n = 32, 4 and 1, profile at n = 4 and 32, both and sector_step_cudnn
+#      with the shipped weights (polarstream/weights/polarstream_paper_n4.pt; model and
+#      sector_host time random ones), train_profile without and with cuDNN's benchmark mode,
+#      parity the bf16 static mode of the shipped weights against float32 on the synthetic
+#      validation split,
 #      cpp_stream the C++ program of docs/deployment.md against the Python runtime at n = 4 in
 #      fp32 and bf16, its CMake build with the CUDA kernels made in build/cmake-cuda while the
 #      tests run), each capped at BENCH_TIMEOUT seconds (default 240; cpp_stream twice that);
@@ -137,7 +138,10 @@ phase tests-done
 
 for name in $benchmarks; do
   case $name in
-    scatter|context_pad|range_norm|nms|canvas_memory) bench "$name" "bench_$name.py" --device cuda ;;
+    scatter|range_norm|nms|canvas_memory) bench "$name" "bench_$name.py" --device cuda ;;
+    context_pad)  # both layouts: the static step's buffers are channels_last
+      bench context_pad bench_context_pad.py --device cuda
+      bench context_pad_cl bench_context_pad.py --device cuda --channels-last ;;
     model) bench model bench_model.py --device cuda --json "$out/json/model.json" ;;
     sector_step)
       for n in 32 4 1; do

@@ -32,6 +32,8 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
                  "bench_sector_host.py", "bench_cpp_stream.py", "results_markdown.py",
                  "../experiments/precision_parity.py"):
         assert name in scripts
+    pads = [line for line in lines if "bench_context_pad.py" in line]
+    assert len(pads) == 2 and pads[1].endswith("--channels-last")
     configure = next(line for line in lines if line.startswith("cmake -S . -B build/cmake-cuda"))
     assert "-DPOLARSTREAM_WITH_CUDA=ON" in configure and "-DCMAKE_CUDA_ARCHITECTURES=90" in configure
     shipped = "--checkpoint ../polarstream/weights/polarstream_paper_n4.pt"
