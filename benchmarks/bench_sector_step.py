@@ -112,7 +112,7 @@ def summary(times, walls, num_sectors, peak):
 
 def bench(network, num_sectors, cloud, device, modes, sweeps, warmup, checkpoint=None):
     """Rows of every mode for one sector count, with speed-ups over plain-fp32."""
-    model = benchmark_network(network, num_sectors, checkpoint)[0].to(device)
+    model = benchmark_network(network, num_sectors, checkpoint).to(device)
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
     rows = []

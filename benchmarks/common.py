@@ -28,10 +28,10 @@ def lidar_like_cloud(num_points, seed=0, num_extra=2):
 
 
 def benchmark_network(network, num_sectors, checkpoint=None):
-    """``(model, weights)``: a ``PolarStreamModel`` in eval mode with ``num_sectors`` sectors and
-    bidirectional context, det + seg, on the CPU: the registry's ``network`` with random weights
-    (seed 0), or with ``checkpoint`` (a weights file or checkpoint path) that file's network and
-    weights (``network`` unused). ``weights`` is "random" or the path."""
+    """A ``PolarStreamModel`` in eval mode with ``num_sectors`` sectors and bidirectional
+    context, det + seg, on the CPU: the registry's ``network`` with random weights (seed 0), or
+    with ``checkpoint`` (a weights file or checkpoint path) that file's network and weights
+    (``network`` unused)."""
     from polarstream.models import ContextMode, PolarStreamModel
     from polarstream.models.registry import network_config
     from polarstream.models.shipped_weights import load_any_model
@@ -40,9 +40,9 @@ def benchmark_network(network, num_sectors, checkpoint=None):
     if checkpoint is None:
         torch.manual_seed(0)
         config = network_config(network, num_sectors, ContextMode.BIDIRECTIONAL)
-        return PolarStreamModel(config).eval(), "random"
+        return PolarStreamModel(config).eval()
     model = load_any_model(checkpoint).model
-    return with_streaming(model, num_sectors, ContextMode.BIDIRECTIONAL).eval(), checkpoint
+    return with_streaming(model, num_sectors, ContextMode.BIDIRECTIONAL).eval()
 
 
 def add_checkpoint_argument(parser):

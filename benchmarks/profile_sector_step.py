@@ -116,8 +116,8 @@ def static_setup(device, network, num_points, num_sectors, precision, checkpoint
     sector."""
     cloud = lidar_like_cloud(num_points, num_extra=2).numpy()
     cloud[:, 4] = np.random.default_rng(0).choice(np.arange(10) * 0.05, len(cloud))
-    network_model, _ = benchmark_network(network, num_sectors, checkpoint)
-    model = inference_model(network_model.to(device), PRECISIONS[precision])
+    model = inference_model(benchmark_network(network, num_sectors, checkpoint).to(device),
+                            PRECISIONS[precision])
     sectors = [(s.sector, torch.from_numpy(cloud[s.indices]).to(device))
                for s in slice_points(cloud, num_sectors)]
     return model, sectors, max(points.shape[0] for _, points in sectors)

@@ -31,9 +31,9 @@ def test_the_profile_lists_the_ops_of_a_sector(one_thread):
 
 def test_a_checkpoint_profiles_its_trained_network(one_thread):
     checkpoint = os.path.join(REPO, "tests", "fixtures", "small_n4_trained.pt")
-    trained, weights = common.benchmark_network("paper", 4, checkpoint)
-    random_small, _ = common.benchmark_network("small", 4)
-    assert weights == checkpoint and not trained.training
+    trained = common.benchmark_network("paper", 4, checkpoint)
+    random_small = common.benchmark_network("small", 4)
+    assert not trained.training
     assert trained.config.num_sectors == 4
     # the file's network, not --network's: same shapes as the small network's, other values
     state, small = trained.state_dict(), random_small.state_dict()
@@ -43,5 +43,5 @@ def test_a_checkpoint_profiles_its_trained_network(one_thread):
                                                         "fp32", sweeps=1, warmup=1,
                                                         checkpoint=checkpoint)
     assert summary["weights"] == checkpoint and summary["network"] == "the checkpoint's" and rows
-    eight, _ = common.benchmark_network("paper", 8, checkpoint)
+    eight = common.benchmark_network("paper", 8, checkpoint)
     assert eight.config.num_sectors == 8 and eight.config.context.value == "bidirectional"
