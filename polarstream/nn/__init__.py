@@ -2,8 +2,8 @@
 
 from polarstream.nn.band_affine_conv import BandAffineConv2d
 from polarstream.nn.fold import fold_batch_norm, fold_into_conv
-from polarstream.nn.range_stratified_conv import RangeStratifiedConv2d
+from polarstream.nn.range_stratified_conv import BandConv2d, RangeStratifiedConv2d, band_conv
 from polarstream.nn.range_stratified_norm import RangeStratifiedBatchNorm2d, RangeStratifiedGroupNorm
 
-__all__ = ["BandAffineConv2d", "RangeStratifiedBatchNorm2d", "RangeStratifiedConv2d", "RangeStratifiedGroupNorm",
-           "fold_batch_norm", "fold_into_conv"]
+__all__ = ["BandAffineConv2d", "BandConv2d", "RangeStratifiedBatchNorm2d", "RangeStratifiedConv2d",
+           "RangeStratifiedGroupNorm", "band_conv", "fold_batch_norm", "fold_into_conv"]

@@ -2,9 +2,13 @@
 
 Every batch norm that follows a conv or linear is folded into it (``nn.BatchNorm1d/2d`` with
 :func:`~polarstream.nn.fold_batch_norm`, range-stratified ones with
-:func:`~polarstream.nn.fold_into_conv`); norms with per-sample statistics (instance, group and
-range-stratified group norm) cannot be folded and are kept; a ReLU after a layer runs in place.
-Any other module raises, so a network with parts this file does not know is never half converted.
+:func:`~polarstream.nn.fold_into_conv`). Norms with per-sample statistics cannot be folded: 2-d
+instance and group norms become the range-stratified group norm with one stratum (the same
+statistics, in the input's memory format: torch's instance norm returns NCHW whatever it is
+given) and a ReLU after one of them is fused into it. A ReLU after a layer runs in place. Any
+other module raises, so a network with parts this file does not know is never half converted.
+Range-stratified convs become :class:`~polarstream.nn.BandConv2d`, their
+kernels stored as the grouped conv they run.
 """
 
 import copy
@@ -13,13 +17,13 @@ from typing import Iterable, Set
 import torch
 from torch import nn
 
-from polarstream.nn import (RangeStratifiedBatchNorm2d, RangeStratifiedConv2d,
+from polarstream.nn import (BandConv2d, RangeStratifiedBatchNorm2d, RangeStratifiedConv2d,
                             RangeStratifiedGroupNorm, fold_batch_norm, fold_into_conv)
 
 LAYERS = (nn.Linear, nn.Conv2d, nn.ConvTranspose2d, RangeStratifiedConv2d)
 BATCH_NORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
-# Copied and run as they are: norms with per-sample statistics (nothing to fold) and tanh.
-KEPT = (nn.InstanceNorm2d, nn.GroupNorm, RangeStratifiedGroupNorm, nn.Tanh)
+# Per-sample statistics, nothing to fold: run as a range-stratified group norm (one stratum).
+PER_SAMPLE_NORMS = (nn.InstanceNorm2d, nn.GroupNorm, RangeStratifiedGroupNorm)
 
 
 def fold_chain(modules: Iterable[nn.Module], where: str) -> nn.Sequential:
@@ -40,7 +44,11 @@ def fold_chain(modules: Iterable[nn.Module], where: str) -> nn.Sequential:
             folded = fold_into_conv(module, following)
             out += list(folded) if isinstance(folded, nn.Sequential) else [folded]
             i += 2
-        elif kind in LAYERS or kind in KEPT:
+        elif kind in PER_SAMPLE_NORMS:
+            relu = type(following) is nn.ReLU
+            out.append(per_sample_norm(module, relu, f"{where}[{i}]"))
+            i += 2 if relu else 1
+        elif kind in LAYERS or kind is nn.Tanh:
             out.append(copy.deepcopy(module))
             i += 1
         elif kind is nn.ReLU:
@@ -53,7 +61,38 @@ def fold_chain(modules: Iterable[nn.Module], where: str) -> nn.Sequential:
             raise TypeError(f"{where}: unsupported module {kind.__name__} at position {i}; the "
                             "inference form knows convs, linears, batch / range-stratified / "
                             "instance / group norms, ReLU and tanh")
-    return nn.Sequential(*_relu_in_place(out))
+    return nn.Sequential(*_relu_in_place([_inference_layer(m) for m in out]))
+
+
+def _inference_layer(module: nn.Module) -> nn.Module:
+    """A range-stratified conv as its :class:`BandConv2d`; any other module as it is."""
+    return BandConv2d(module) if type(module) is RangeStratifiedConv2d else module
+
+
+@torch.no_grad()
+def per_sample_norm(norm: nn.Module, relu: bool, where: str) -> RangeStratifiedGroupNorm:
+    """``norm`` (``nn.InstanceNorm2d`` without running statistics, ``nn.GroupNorm`` or a
+    :class:`RangeStratifiedGroupNorm`) followed by a ReLU when ``relu``, as one
+    :class:`RangeStratifiedGroupNorm`: instance norm is group norm with one channel a group, and
+    torch's group norm is the range-stratified one with a single stratum."""
+    if isinstance(norm, RangeStratifiedGroupNorm):
+        folded = copy.deepcopy(norm)
+        folded.relu = norm.relu or relu
+        return folded
+    if isinstance(norm, nn.InstanceNorm2d):
+        if norm.track_running_stats:
+            raise ValueError(f"{where}: InstanceNorm2d with running statistics normalizes with "
+                             "them in eval mode, which the inference form does not fold")
+        groups, channels = norm.num_features, norm.num_features
+    else:
+        groups, channels = norm.num_groups, norm.num_channels
+    folded = RangeStratifiedGroupNorm(groups, channels, 1, eps=norm.eps, affine=norm.affine,
+                                      relu=relu)
+    if norm.affine:
+        folded = folded.to(device=norm.weight.device, dtype=norm.weight.dtype)
+        folded.weight.copy_(norm.weight.reshape(1, channels))
+        folded.bias.copy_(norm.bias.reshape(1, channels))
+    return folded
 
 
 def _relu_in_place(modules):

@@ -1,8 +1,45 @@
 """Range-stratified convolution: one kernel per band of range columns, seamless across bands."""
 
+from typing import Optional
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch._prims_common import suggest_memory_format
+
+
+def band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor],
+              num_strata: int) -> torch.Tensor:
+    """``[B, Cin, H, W] -> [B, Cout, H, W]``: band s of the ``num_strata`` equal bands along W
+    convolved with kernel s (stride 1, zero padding ``k // 2``, each band reading ``k // 2``
+    columns of halo from its neighbours) as one grouped conv.
+
+    ``weight [S * Cout, Cin, k, k]`` (band s's kernel in rows ``s * Cout`` on), ``bias
+    [S * Cout]`` or None. The bands are laid side by side in channels, ``[B, S * Cin, H, band +
+    2 halo]``, and back, in x's memory format: in channels_last both rearrangements are a copy
+    of NHWC memory and the conv itself runs NHWC (no layout transform around it).
+    """
+    b, c, h, w = x.shape
+    s, k = num_strata, weight.shape[-1]
+    halo = k // 2
+    if c != weight.shape[1] or w % s or weight.shape[0] % s:
+        raise ValueError(f"x must be [B, {weight.shape[1]}, H, W] with W divisible by "
+                         f"num_strata={s}, got {tuple(x.shape)}")
+    band, out_channels = w // s, weight.shape[0] // s
+    if suggest_memory_format(x) == torch.channels_last:
+        # NHWC [B, H, W + 2 halo, Cin] -> windows [B, H, S, Cin, band + 2 halo]
+        windows = F.pad(x, (halo, halo)).permute(0, 2, 3, 1).unfold(2, band + 2 * halo, band)
+        bands = windows.permute(0, 1, 4, 2, 3).reshape(b, h, band + 2 * halo, s * c)
+        y = F.conv2d(bands.permute(0, 3, 1, 2), weight, bias, padding=(halo, 0), groups=s)
+        # NHWC [B, H, band, S, Cout] -> [B, H, S, band, Cout] = [B, H, W, Cout]
+        y = y.permute(0, 2, 3, 1).reshape(b, h, band, s, out_channels).transpose(2, 3)
+        return y.reshape(b, h, w, out_channels).permute(0, 3, 1, 2)
+    # [B, Cin, H, S, band + 2 halo] -> [B, S * Cin, H, band + 2 halo]
+    bands = F.pad(x, (halo, halo)).unfold(3, band + 2 * halo, band)
+    bands = bands.permute(0, 3, 1, 2, 4).reshape(b, s * c, h, band + 2 * halo)
+    y = F.conv2d(bands, weight, bias, padding=(halo, 0), groups=s)
+    y = y.view(b, s, out_channels, h, band).permute(0, 2, 3, 1, 4)
+    return y.reshape(b, out_channels, h, w)
 
 
 class RangeStratifiedConv2d(nn.Module):
@@ -12,7 +49,7 @@ class RangeStratifiedConv2d(nn.Module):
     computes its output columns with kernel s, reading ``k // 2`` columns of halo from the
     neighbouring bands, so the output equals, band by band, a plain conv of the whole map with that
     band's kernel. ``weight [S, Cout, Cin, k, k]``, ``bias [S, Cout]``. Runs as one grouped conv
-    over the bands laid side by side in channels.
+    over the bands laid side by side in channels (:func:`band_conv`), in x's memory format.
     """
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, num_strata: int,
@@ -38,21 +75,34 @@ class RangeStratifiedConv2d(nn.Module):
             nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, c, h, w = x.shape
-        s, k, halo = self.num_strata, self.kernel_size, self.kernel_size // 2
-        if c != self.in_channels or w % s:
-            raise ValueError(f"x must be [B, {self.in_channels}, H, W] with W divisible by "
-                             f"num_strata={s}, got {tuple(x.shape)}")
-        band = w // s
-        # [B, Cin, H, S, band + 2 halo] -> [B, S * Cin, H, band + 2 halo]
-        bands = F.pad(x, (halo, halo)).unfold(3, band + 2 * halo, band)
-        bands = bands.permute(0, 3, 1, 2, 4).reshape(b, s * c, h, band + 2 * halo)
+        s, k, c = self.num_strata, self.kernel_size, self.in_channels
         bias = None if self.bias is None else self.bias.reshape(-1)
-        y = F.conv2d(bands, self.weight.reshape(s * self.out_channels, c, k, k), bias,
-                     padding=(halo, 0), groups=s)
-        y = y.view(b, s, self.out_channels, h, band).permute(0, 2, 3, 1, 4)
-        return y.reshape(b, self.out_channels, h, w)
+        return band_conv(x, self.weight.reshape(s * self.out_channels, c, k, k), bias, s)
 
     def extra_repr(self) -> str:
         return (f"{self.in_channels}, {self.out_channels}, kernel_size={self.kernel_size}, "
                 f"num_strata={self.num_strata}, bias={self.bias is not None}")
+
+
+class BandConv2d(nn.Module):
+    """The inference form of a :class:`RangeStratifiedConv2d`: the same bands and kernels, its
+    ``[S, Cout, Cin, k, k]`` weight stored as the grouped conv's ``[S * Cout, Cin, k, k]`` (so
+    that the inference form lays it out like the activations once, not at every call) and its
+    bias as ``[S * Cout]``. ``[B, Cin, H, W] -> [B, Cout, H, W]`` in x's memory format."""
+
+    def __init__(self, conv: RangeStratifiedConv2d):
+        super().__init__()
+        s, cout, cin, k = conv.num_strata, conv.out_channels, conv.in_channels, conv.kernel_size
+        self.num_strata, self.out_channels = s, cout
+        self.weight = nn.Parameter(conv.weight.detach().reshape(s * cout, cin, k, k).clone(),
+                                   requires_grad=False)
+        self.bias = (None if conv.bias is None else
+                     nn.Parameter(conv.bias.detach().reshape(-1).clone(), requires_grad=False))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return band_conv(x, self.weight, self.bias, self.num_strata)
+
+    def extra_repr(self) -> str:
+        return (f"{self.weight.shape[1]}, {self.out_channels}, "
+                f"kernel_size={self.weight.shape[-1]}, num_strata={self.num_strata}, "
+                f"bias={self.bias is not None}")

@@ -5,8 +5,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from polarstream.nn import (BandAffineConv2d, RangeStratifiedBatchNorm2d, RangeStratifiedConv2d,
-                            fold_into_conv)
+from polarstream.nn import (BandAffineConv2d, BandConv2d, RangeStratifiedBatchNorm2d,
+                            RangeStratifiedConv2d, fold_into_conv)
 from devices import DEVICES
 
 
@@ -19,18 +19,45 @@ def reference(conv, x):
     return torch.cat(outs, dim=3)
 
 
+LAYOUTS = [torch.contiguous_format, torch.channels_last]
+
+
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("memory_format", LAYOUTS)
 @pytest.mark.parametrize("kernel_size,strata,bias", [(3, 4, True), (3, 1, False), (1, 2, True),
                                                       (5, 3, True)])
-def test_matches_per_band_convs(seed, device, kernel_size, strata, bias):
+def test_matches_per_band_convs_in_the_input_layout(seed, device, memory_format, kernel_size,
+                                                    strata, bias):
     conv = RangeStratifiedConv2d(3, 5, kernel_size, strata, bias=bias).double().to(device)
     x = torch.randn(2, 3, 6, 4 * strata, dtype=torch.float64, device=device)
-    torch.testing.assert_close(conv(x), reference(conv, x))
+    x = x.contiguous(memory_format=memory_format)
+    y = conv(x)
+    torch.testing.assert_close(y, reference(conv, x))
+    assert y.is_contiguous(memory_format=memory_format)
 
 
-def test_gradcheck_and_compile(seed):
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("memory_format", LAYOUTS)
+def test_band_conv_is_the_stratified_conv_with_its_weight_stored_grouped(seed, device,
+                                                                         memory_format):
+    conv = RangeStratifiedConv2d(4, 3, 3, 4).double().to(device)
+    band = BandConv2d(conv).to(memory_format=memory_format)
+    assert tuple(band.weight.shape) == (12, 4, 3, 3) and tuple(band.bias.shape) == (12,)
+    x = torch.randn(2, 4, 5, 16, dtype=torch.float64, device=device)
+    x = x.contiguous(memory_format=memory_format)
+    with torch.no_grad():
+        y = band(x)
+        torch.testing.assert_close(y, conv(x), rtol=1e-12, atol=1e-12)
+    assert y.is_contiguous(memory_format=memory_format)
+    with pytest.raises(ValueError, match=r"W divisible by num_strata=4"):
+        band(x[..., :15])
+
+
+@pytest.mark.parametrize("memory_format", LAYOUTS)
+def test_gradcheck_and_compile(seed, memory_format):
     conv = RangeStratifiedConv2d(2, 3, 3, 2).double()
-    x = torch.randn(1, 2, 4, 6, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(1, 2, 4, 6, dtype=torch.float64).contiguous(memory_format=memory_format)
+    x.requires_grad_(True)
     assert torch.autograd.gradcheck(conv, (x,))
     compiled = torch.compile(conv, fullgraph=True)
     torch.testing.assert_close(compiled(x), reference(conv, x))

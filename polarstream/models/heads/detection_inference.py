@@ -1,7 +1,7 @@
 """Inference form of the CenterPoint-style detection head: folded norms, precomputed
-undistortion, float32 maps."""
+undistortion, merged sibling branches, float32 maps."""
 
-from typing import Optional
+from typing import Optional, Tuple
 
 import torch
 from torch import nn
@@ -9,6 +9,7 @@ from torch import nn
 from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.undistortion import FeatureUndistortion
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
+from polarstream.nn.merged_branches import MergedConvBranches, mergeable
 
 
 class PrecomputedUndistortion(nn.Module):
@@ -27,13 +28,16 @@ class PrecomputedUndistortion(nn.Module):
         if tuple(self.gain.shape[2:]) != tuple(x.shape[2:]):
             raise ValueError(f"features {tuple(x.shape)} do not match the head grid "
                              f"{tuple(self.gain.shape[2:])}")
-        return x * self.gain + self.shift
+        return torch.addcmul(self.shift, x, self.gain)  # one pass, not a product and a sum
 
 
 class InferenceDetectionHead(nn.Module):
     """Backbone features ``[B, Cin, h, w]`` -> :class:`DetectionMaps` as
-    :class:`~polarstream.models.heads.DetectionHead` ``head`` in eval mode computes them; the maps
-    come out contiguous in ``output_dtype``."""
+    :class:`~polarstream.models.heads.DetectionHead` ``head`` in eval mode computes them, in
+    ``output_dtype`` and NCHW order. The branches after the heat map that are plain conv, ReLU,
+    conv (all but a range-stratified offset branch in the paper's head) run as one
+    :class:`~polarstream.nn.merged_branches.MergedConvBranches`; their maps are channel slices of
+    its one output (contiguous for a batch of one)."""
 
     def __init__(self, head: nn.Module, output_dtype: torch.dtype,
                  memory_format: torch.memory_format):
@@ -45,16 +49,30 @@ class InferenceDetectionHead(nn.Module):
         self.shared = fold_chain(head.shared, "detection_head.shared")
         self.undistortion: Optional[PrecomputedUndistortion] = (
             None if head.undistortion is None else PrecomputedUndistortion(head.undistortion))
+        folded = {name: fold_chain(getattr(head, name), f"detection_head.{name}")
+                  for name in branches}
+        merged = [name for name in branches[1:] if mergeable(folded[name])]
+        self.merged_names: Tuple[str, ...] = tuple(merged) if len(merged) > 1 else ()
+        self.merged = (MergedConvBranches([folded[name] for name in self.merged_names])
+                       if self.merged_names else None)
         for name in branches:
-            setattr(self, name, fold_chain(getattr(head, name), f"detection_head.{name}"))
+            if name not in self.merged_names:
+                setattr(self, name, folded[name])
         self.output_dtype = output_dtype
         self.memory_format = memory_format
+
+    def _output(self, map_: torch.Tensor) -> torch.Tensor:
+        return map_.to(self.output_dtype, memory_format=torch.contiguous_format)
 
     def forward(self, features: torch.Tensor) -> DetectionMaps:
         x = features.to(parameter_dtype(self.shared), memory_format=self.memory_format)
         shared = self.shared(x)
         undistorted = shared if self.undistortion is None else self.undistortion(shared)
-        maps = [self.heatmap(undistorted)]
-        maps += [getattr(self, name)(shared) for name in DetectionMaps._fields[1:]]
-        return DetectionMaps(*(m.to(self.output_dtype, memory_format=torch.contiguous_format)
-                               for m in maps))
+        maps = {"heatmap": self._output(self.heatmap(undistorted))}
+        if self.merged is not None:
+            maps.update(zip(self.merged_names,
+                            self.merged.split(self._output(self.merged(shared)))))
+        for name in DetectionMaps._fields[1:]:
+            if name not in maps:
+                maps[name] = self._output(getattr(self, name)(shared))
+        return DetectionMaps(**maps)
