@@ -9,7 +9,9 @@ One nuScenes-like cloud (``--points``, default 250k) is cut into ``--sectors`` s
 (``graphs=False``: the same kernels as the graph, one by one), and the kernels are summed per
 sector: calls, mean microseconds and share of the sector's kernel time, largest first. The same
 sectors are then timed replayed from CUDA graphs (CUDA events), so the table shows how much of a
-graph-mode sector is kernel time. ``--compile-step`` profiles the step compiled by
+graph-mode sector is kernel time. A second table sums the kernels by stage of the step (points,
+pillarize, backbone, heads, decode, point labels, store rows, NMS, pack: the step's profiler
+ranges). ``--compile-step`` profiles the step compiled by
 ``torch.compile`` (``StreamingRuntime(..., compile_step=True)``: its fused kernels). On a CPU the
 rows are the CPU operators (self time). Usage::
 
@@ -29,6 +31,7 @@ from common import (add_checkpoint_argument, benchmark_network, device_name, lid
                     print_table, synchronize, write_json)
 from polarstream.data.sectors import slice_points
 from polarstream.models.inference import PRECISIONS, inference_model
+from polarstream.models.inference.stages import STAGE_PREFIX, STAGES
 from polarstream.models.registry import NETWORKS
 from polarstream.streaming import StreamingRuntime
 
@@ -57,7 +60,8 @@ def name_column(device: torch.device) -> str:
 
 def kernel_rows(prof, device, num_sectors_run):
     """Per-sector rows of the profile's kernels (CUDA) or operators (CPU), largest first."""
-    events = [e for e in prof.key_averages() if self_time_us(e, device) > 0]
+    events = [e for e in prof.key_averages()
+              if self_time_us(e, device) > 0 and not e.key.startswith(STAGE_PREFIX)]
     if device.type == "cuda":  # kernels and memsets / copies, not the CPU-side operators
         events = [e for e in events if e.device_type == torch.autograd.DeviceType.CUDA]
     total = sum(self_time_us(e, device) for e in events)
@@ -69,6 +73,42 @@ def kernel_rows(prof, device, num_sectors_run):
                      "us_per_sector": round(us / num_sectors_run, 2),
                      "share": round(us / total, 4) if total else 0.0})
     return rows, total / num_sectors_run
+
+
+def stage_rows(prof, device, num_sectors_run, total_us):
+    """Per-sector rows of the step's stages (``stage/<name>`` ranges,
+    :mod:`polarstream.models.inference.stages`), in the order a sector runs them: the kernels
+    (CUDA) or top-level operators (CPU) inside each range and their time, then what ran outside
+    every range."""
+    calls = {name: 0 for name in STAGES}
+    times = {name: 0.0 for name in STAGES}
+    for event in prof.events():
+        if not event.name.startswith(STAGE_PREFIX):
+            continue
+        name = event.name[len(STAGE_PREFIX):]
+        if device.type == "cuda":
+            calls[name] += sum(len(e.kernels) for e in _subtree(event))
+            times[name] += event.device_time_total
+        else:  # the operators' own time, as in the operator table (not the range's wall time)
+            calls[name] += len(event.cpu_children)
+            times[name] += sum(e.self_cpu_time_total for e in _subtree(event) if e is not event)
+    rows = [{"stage": name, "calls_per_sector": round(calls[name] / num_sectors_run, 2),
+             "us_per_sector": round(times[name] / num_sectors_run, 2),
+             "share": round(times[name] / num_sectors_run / total_us, 4) if total_us else 0.0}
+            for name in STAGES if calls[name]]
+    outside = total_us - sum(times.values()) / num_sectors_run
+    rows.append({"stage": "outside the stages", "calls_per_sector": None,
+                 "us_per_sector": round(outside, 2),
+                 "share": round(outside / total_us, 4) if total_us else 0.0})
+    return rows
+
+
+def _subtree(event):
+    """``event`` and every event under it (the device kernels, copies and memsets it and they
+    launched are their ``kernels``)."""
+    yield event
+    for child in event.cpu_children:
+        yield from _subtree(child)
 
 
 def main():
@@ -88,8 +128,12 @@ def main():
                                     args.compile_step, args.checkpoint)
     print_table(rows[:args.top], [name_column(torch.device(args.device)), "calls_per_sector",
                                   "us_per_sector", "share"])
+    print()
+    print_table(summary["stages"], ["stage", "calls_per_sector", "us_per_sector", "share"])
+    printed = {k: v for k, v in summary.items() if k != "stages"}
     summary["cudnn_benchmark"] = args.cudnn_benchmark
-    print(", ".join(f"{k}: {v}" for k, v in summary.items()))
+    printed["cudnn_benchmark"] = args.cudnn_benchmark
+    print(", ".join(f"{k}: {v}" for k, v in printed.items()))
     if args.json:
         write_json("sector_profile", torch.device(args.device), rows, summary)
 
@@ -144,7 +188,8 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
                "weights": "random" if checkpoint is None else checkpoint,
                "compiled_step": compile_step,
                "profiled_us_per_sector": round(kernel_us, 2),
-               "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1)}
+               "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1),
+               "stages": stage_rows(prof, device, sweeps * num_sectors, kernel_us)}
     if device.type == "cuda":
         graphed = StreamingRuntime(model, max_points=max_points, compile_step=compile_step)
         stream(graphed, sectors, warmup)

@@ -44,6 +44,7 @@ from polarstream.data.sectors import rotate_xy_by, sector_angle
 from polarstream.models.config import ContextMode
 from polarstream.models.inference.model import InferencePolarStream
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
+from polarstream.models.inference.stages import stage
 from polarstream.models.postprocess import Detections
 from polarstream.ops import BoundedStatefulNMS, BoundedUpdate
 from polarstream.streaming.host_copy import HostPack, Packed, pack_bytes
@@ -293,30 +294,34 @@ class StaticSector:
             released.record(torch.cuda.current_stream(self.device))
 
     def _body(self, parity: int, first: bool, side: int) -> _StepResult:
-        # rows past the sector's points hold an earlier sector's: NaN, dropped like any
-        # non-finite point
-        points = torch.where(self._point_rows < self.point_count, self.points, float("nan"))
-        if self.nms is not None:  # sweep frame -> the sector's canonical frame
-            self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), points[None, :, :2])
-            rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
-            cos, sin = rotation[:2].to(points.dtype).unbind()
-            points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
+        with stage("points"):
+            # rows past the sector's points hold an earlier sector's: NaN, dropped like any
+            # non-finite point
+            points = torch.where(self._point_rows < self.point_count, self.points, float("nan"))
+            if self.nms is not None:  # sweep frame -> the sector's canonical frame
+                self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), points[None, :, :2])
+                rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
+                cos, sin = rotation[:2].to(points.dtype).unbind()
+                points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
         out = SectorStepOutput.of(self._network_step(points, self.sector_index, self.ego_motion,
                                                      self.trailing[side], previous,
                                                      first_sector=first))
         if self.mode != ContextMode.NONE:  # every conv's rows for what follows, in one call
-            current = self.maps[1 - parity] if self.maps else []
-            ops.store_sector_rows_(self.trailing[1 - side], current, out.conv_inputs,
-                                   self.sector_index)
+            with stage("store_rows"):
+                current = self.maps[1 - parity] if self.maps else []
+                ops.store_sector_rows_(self.trailing[1 - side], current, out.conv_inputs,
+                                       self.sector_index)
         if self.nms is None:
             return _StepResult(out, None, None, None)
-        cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()
-        candidates = Detections(out.boxes, out.velocities, out.scores,
-                                out.labels).rotated_by(cos, sin, angle)
-        update = self.nms.step_into(side, *candidates, self.cap)
-        packed = (pack_bytes((*candidates, *update, out.point_labels, out.pillar_stats))
-                  if self.pack_results else None)
+        with stage("nms"):
+            cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()
+            candidates = Detections(out.boxes, out.velocities, out.scores,
+                                    out.labels).rotated_by(cos, sin, angle)
+            update = self.nms.step_into(side, *candidates, self.cap)
+        with stage("pack"):
+            packed = (pack_bytes((*candidates, *update, out.point_labels, out.pillar_stats))
+                      if self.pack_results else None)
         return _StepResult(out, candidates, update, packed)
 
     def _side(self) -> int:

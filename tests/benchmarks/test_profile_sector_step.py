@@ -27,6 +27,17 @@ def test_the_profile_lists_the_ops_of_a_sector(one_thread):
     assert summary["sectors"] == 4 and summary["profiled_us_per_sector"] > 0
     assert "graph_sector_median_us" not in summary  # CUDA only
     assert summary["compiled_step"] is False
+    # the stage table: every stage of a bidirectional det + seg sector with an NMS, in order
+    stages = summary["stages"]
+    assert [r["stage"] for r in stages] == ["points", "pillarize", "backbone", "heads", "decode",
+                                            "point_labels", "store_rows", "nms",
+                                            "outside the stages"]
+    assert all(r["calls_per_sector"] >= 1 for r in stages[:-1])
+    assert not any(row["operator"].startswith("stage/") for row in rows)
+    assert sum(r["share"] for r in stages) == pytest.approx(1.0, abs=0.01)
+    assert stages[-1]["share"] >= 0
+    assert sum(r["us_per_sector"] for r in stages) == pytest.approx(
+        summary["profiled_us_per_sector"], rel=0.01)
 
 
 def test_a_checkpoint_profiles_its_trained_network(one_thread):

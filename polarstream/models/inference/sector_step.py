@@ -29,6 +29,7 @@ from polarstream import ops
 from polarstream.models.config import ContextMode, MemoryMode
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads.segmentation import point_cells, point_logits
+from polarstream.models.inference.stages import stage
 from polarstream.models.postprocess.decode import Detections, centre_table, decode_top_k
 from polarstream.models.polarstream_model import SectorNetwork
 
@@ -180,12 +181,17 @@ class SectorStep(nn.Module):
                 first_sector: Optional[bool] = None) -> Tuple[torch.Tensor, ...]:
         padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous,
                               first_sector, self.config.num_sectors)
-        pillars = self.network.pillarize(points)
-        features = self.network.backbone(pillars.canvas, padding)
-        maps, seg_logits = self.network.heads(features, pillars.canvas)
-        candidates: Detections = decode_top_k(maps, self.head_grid, self.config.postprocess,
-                                              self.config.detection.rotation_invariant,
-                                              self.head_centres)
-        cells = point_cells(points, pillars.index, self.config.sector_grid)
-        point_labels = point_logits(seg_logits, cells).argmax(1) + 1
+        with stage("pillarize"):
+            pillars = self.network.pillarize(points)
+        with stage("backbone"):
+            features = self.network.backbone(pillars.canvas, padding)
+        with stage("heads"):
+            maps, seg_logits = self.network.heads(features, pillars.canvas)
+        with stage("decode"):
+            candidates: Detections = decode_top_k(maps, self.head_grid, self.config.postprocess,
+                                                  self.config.detection.rotation_invariant,
+                                                  self.head_centres)
+        with stage("point_labels"):
+            cells = point_cells(points, pillars.index, self.config.sector_grid)
+            point_labels = point_logits(seg_logits, cells).argmax(1) + 1
         return (*candidates, point_labels, pillar_stats(pillars.index), *padding.conv_inputs)
