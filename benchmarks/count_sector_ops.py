@@ -29,7 +29,7 @@ from common import device_name, print_table, write_json
 from polarstream.streaming import StreamingRuntime
 from profile_sector_step import add_setup_arguments, static_setup, stream
 
-# Operators that launch nothing: views, allocations, metadata.
+# Operators that launch nothing: views, allocations, metadata (and the profiler's ranges).
 NOT_LAUNCHES = {
     "view", "_unsafe_view", "as_strided", "as_strided_", "slice", "select", "unsqueeze",
     "squeeze", "expand", "reshape", "_reshape_alias", "transpose", "permute", "t", "alias",
@@ -51,7 +51,7 @@ class OperatorCounter(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         name = func.__name__.split(".")[0]
-        if name not in NOT_LAUNCHES:
+        if name not in NOT_LAUNCHES and func.namespace != "profiler":  # the stage ranges
             frames = [f for f in traceback.extract_stack()[:-1] if PACKAGE in f.filename
                       and os.sep + "benchmarks" + os.sep not in f.filename]
             site = " < ".join(f"{f.filename.rsplit(PACKAGE, 1)[-1]}:{f.lineno}"

@@ -26,6 +26,7 @@ def test_the_count_names_each_operator_and_where_it_is_called(one_thread):
     assert by_op["polarstream::stateful_nms_bounded"][0]["site"].startswith(
         "ops/stateful_nms_bounded.py:")  # the innermost polarstream frames, package-relative
     assert not {"aten::view", "aten::empty", "aten::slice"} & set(by_op)
+    assert not [op for op in by_op if op.startswith("profiler::")]  # the stage ranges launch nothing
     assert summary["operators_per_sector"] == pytest.approx(
         sum(r["calls_per_sector"] for r in rows), abs=0.05)
     # the staging and the bookkeeping around the step: a few, the network's many inside
