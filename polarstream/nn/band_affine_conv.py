@@ -33,6 +33,17 @@ class BandAffineConv2d(nn.Module):
                                                       device=scale.device))
         self.register_buffer("unit_invstd", torch.ones_like(self.zero_mean))
 
+    def _apply(self, fn, recurse=True):
+        """``Module.to`` and the like, after which the four per-band buffers are in the dtype of
+        the statistics the apply kernel reads for the conv's output (float32 for a bf16 or fp16
+        conv: the buffers' values rounded to that dtype, converted once instead of at every
+        call)."""
+        super()._apply(fn, recurse)
+        stats = stats_dtype(self.conv.weight)
+        for name in ("scale", "shift", "zero_mean", "unit_invstd"):
+            setattr(self, name, getattr(self, name).to(stats))
+        return self
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.conv(x)
         stats = stats_dtype(y)

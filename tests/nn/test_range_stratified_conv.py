@@ -110,6 +110,12 @@ def test_folded_shared_conv_in_low_precision(seed, device, dtype):
     assert got.dtype == dtype
     tol = 1e-5 if dtype == torch.float32 else 5e-2
     torch.testing.assert_close(got.float(), expected, rtol=tol, atol=tol)
+    # the per-band buffers are kept in the statistics' dtype, rounded through the conv's dtype
+    reference = fold_into_conv(conv, norm)
+    for name in ("scale", "shift", "zero_mean", "unit_invstd"):
+        buffer = getattr(folded, name)
+        assert buffer.dtype == torch.float32 and buffer.device == got.device
+        assert torch.equal(buffer, getattr(reference, name).to(dtype).float())
 
 
 def test_fold_rejects_unsupported():
