@@ -18,6 +18,19 @@ FOLDER_DEFAULTS = {"poses": None, "layout": "auto", "sweep_period": 0.05, "pictu
 PICTURES_DIR = "pictures"
 
 
+def max_points_argument(text: str):
+    """``--max-points``: a positive integer, or ``auto`` (StreamingRuntime's growing buffers)."""
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer or 'auto', got {text!r}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--dataroot", default=DATASET_DEFAULTS["dataroot"],
@@ -58,12 +71,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "channels_last on CUDA) in this precision; default: the network as "
                              "trained, float32. Not for the baselines with a memory (han, strobe): "
                              "the inference form does not cover it")
-    parser.add_argument("--max-points", type=int, metavar="P",
+    parser.add_argument("--max-points", type=max_points_argument, metavar="P",
                         help="the runtime's static mode: each sector runs as one step over fixed "
                              "buffers for at most P points (replayed from CUDA graphs on a GPU, "
-                             "nothing read back per sector); P must cover the largest sector. "
-                             "It runs the inference form: in --precision, float32 without it. "
-                             "Default: the staged runtime. Not for the baselines with a memory")
+                             "nothing read back per sector); P must cover the largest sector, or "
+                             "'auto': the buffers grow to the next power of two whenever a "
+                             "sector needs it (that sector takes the graph capture). It runs the "
+                             "inference form: in --precision, float32 without it. Default: the "
+                             "staged runtime. Not for the baselines with a memory")
     parser.add_argument("--compile-step", action="store_true",
                         help="with --max-points: compile the step with torch.compile before its "
                              "graphs are captured (fewer, fused kernels; the first sectors take "

@@ -6,7 +6,7 @@ Used by ``polarstream stream``, the evaluation during training, the demo, the ex
 experiments."""
 
 import os
-from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -142,7 +142,7 @@ class StreamScores(NamedTuple):
 
 def stream_and_score(model: PolarStreamModel, nusc, dataset, indices: Sequence[int], out: str,
                      device: torch.device, on_item: Optional[ItemCallback] = None,
-                     max_points: Optional[int] = None,
+                     max_points: Optional[Union[int, str]] = None,
                      compile_step: bool = False) -> StreamScores:
     """Streams ``dataset[i]`` for ``i`` in ``indices`` (n sectors and context of
     ``model.config``), writes the results folder ``out`` (with ``latency.json``) and scores

@@ -32,7 +32,7 @@ Defined behaviour for imperfect streams:
 
 import math
 import operator
-from typing import Callable, List, NamedTuple, Optional, Tuple
+from typing import Callable, List, NamedTuple, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -53,6 +53,8 @@ from polarstream.streaming.static_sector import StaticSector
 from polarstream.streaming.timing import SWEEP_PERIOD_MS, SectorTiming, StageTimer
 
 MAX_INSTANCES = 999  # panoptic instance ids are 1..999
+AUTO_MAX_POINTS = "auto"  # max_points of a static mode that sizes its buffers itself
+INITIAL_MAX_POINTS = 1 << 14  # its first capacity (the first sector grows it as it needs)
 
 
 class SectorResult(NamedTuple):
@@ -220,7 +222,10 @@ class StreamingRuntime:
     ``max_points``: the static mode (:mod:`polarstream.streaming.static_sector`). The network runs
     as one step over fixed buffers for sectors of at most that many points (more raise
     ``ValueError`` before anything changes), captured in CUDA graphs on a GPU; its boxes and
-    labels are the staged mode's (floats up to rounding). Its timing reports the whole network as
+    labels are the staged mode's (floats up to rounding). ``max_points="auto"`` sizes the buffers
+    itself: at the first sector and whenever a sector has more points than they hold, they grow
+    to the next power of two and the step is captured again (that sector takes the capture
+    time, and with ``compile_step`` the compile time too). Its timing reports the whole network as
     the backbone stage (pillarization is then the rotation into the canonical frame, heads 0).
     Not for a streaming baseline's memory. ``graphs`` (static mode; default: on CUDA) captures the
     step in CUDA graphs; off, the same kernels run eagerly (e.g. to profile them one by one).
@@ -230,7 +235,8 @@ class StreamingRuntime:
     """
 
     def __init__(self, model: PolarStreamModel, device: Optional[torch.device] = None,
-                 sweep_period_ms: float = SWEEP_PERIOD_MS, max_points: Optional[int] = None,
+                 sweep_period_ms: float = SWEEP_PERIOD_MS,
+                 max_points: Optional[Union[int, str]] = None,
                  graphs: Optional[bool] = None, compile_step: bool = False):
         config = model.config
         self.model = model.eval()
@@ -255,10 +261,15 @@ class StreamingRuntime:
                                                   getattr(model, "output_dtype", self.dtype),
                                                   self.device)
                            if self.deferred else SweepDetections(config.postprocess))
+        if isinstance(max_points, str) and max_points != AUTO_MAX_POINTS:
+            raise ValueError(f"max_points must be a positive integer or {AUTO_MAX_POINTS!r}, got "
+                             f"{max_points!r}")
         if max_points is not None:
-            self.static = StaticSector(self.model, max_points, self.device, graphs,
+            grow = max_points == AUTO_MAX_POINTS
+            self.static = StaticSector(self.model, INITIAL_MAX_POINTS if grow else max_points,
+                                       self.device, graphs,
                                        self.detections.nms if self.deferred else None,
-                                       compile_step)
+                                       compile_step, grow)
             self.context = self.static
         elif config.grid.polar:
             self.context = StreamContext(config.context, config.grid, config.num_sectors,

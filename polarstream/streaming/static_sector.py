@@ -94,13 +94,16 @@ class StaticSector:
     ``max_points`` points on ``device`` (module docstring); ``graphs`` (default: on CUDA)
     captures the step in CUDA graphs; ``nms`` puts the rotations and the NMS update into the
     step; ``compile_step`` runs the SectorStep under ``torch.compile`` (compiled at its first
-    run, before any capture, once for sector 0 and once for the others)."""
+    run, before any capture, once for sector 0 and once for the others). ``grow``: a sector of
+    more points grows the buffers to the next power of two (and the graphs are captured again)
+    instead of raising ``ValueError``."""
 
     def __init__(self, network, max_points: int, device: torch.device,
                  graphs: Optional[bool] = None, nms: Optional[BoundedStatefulNMS] = None,
-                 compile_step: bool = False):
+                 compile_step: bool = False, grow: bool = False):
         if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
             raise ValueError(f"max_points must be a positive integer, got {max_points!r}")
+        self.grow = grow
         self.step = SectorStep(network).eval()
         # dynamic=False: every shape is fixed by max_points and the config
         self._network_step = (torch.compile(self.step, dynamic=False) if compile_step
@@ -113,19 +116,17 @@ class StaticSector:
                              "form's pillar index reads its sizes back to the host")
         if self.graphs and self.device.type != "cuda":
             raise ValueError("CUDA graphs need a CUDA device")
-        self.max_points = max_points
         self.num_sectors = self.step.config.num_sectors
         self.mode = self.step.mode
-        point_dtype = getattr(network, "point_dtype", next(network.parameters()).dtype)
+        self.point_dtype = point_dtype = getattr(network, "point_dtype",
+                                                 next(network.parameters()).dtype)
         dtype = getattr(network, "dtype", point_dtype)
         on = dict(device=self.device)
-        self.points = torch.full((max_points, 5), float("nan"), dtype=point_dtype, **on)
         # The step's scalar inputs, written once per sector: the sector, the NMS update's cap
         # and the sector's point count (rows from it on are NaN for the step).
         self.inputs = torch.zeros(3, dtype=torch.long, **on)
         self.sector_index, self.cap, self.point_count = self.inputs.unbind()
         self._inputs_on_host = self.inputs.numpy() if self.device.type == "cpu" else None
-        self._point_rows = torch.arange(max_points, **on).unsqueeze(1)
         self.ego_motion = torch.zeros(1, 3, dtype=torch.float64, **on)
         shapes = self.step.layer_shapes() if self.mode != ContextMode.NONE else []
         # the state in the conv inputs' layout (channels_last for the inference form), so that
@@ -150,20 +151,38 @@ class StaticSector:
         self._rotations = torch.tensor(
             [[math.cos(-a), math.sin(-a), math.cos(a), math.sin(a), a] for a in angles],
             dtype=torch.float64, **on)
-        # with an NMS: the sweep-frame x, y of every sector's points, written by the step
-        self.sweep_xy = (torch.zeros(self.num_sectors, max_points, 2, dtype=point_dtype, **on)
-                         if nms is not None else None)
-        # pinned staging of CPU points (two buffers, each with the event of its last copy)
-        pinned_upload = self.device.type == "cuda"
-        self._pinned = ([torch.empty(max_points, 5, dtype=point_dtype, pin_memory=True)
+        self._copy_stream = torch.cuda.Stream(self.device) if self.device.type == "cuda" else None
+        self._allocate_points(max_points)
+        self.reset()
+
+    def _allocate_points(self, max_points: int) -> None:
+        """The buffers sized by the point capacity: the step's points, with an NMS the
+        sweep-frame x, y of every sector's points (written by the step), and on a GPU two
+        pinned staging buffers for CPU points (each with the event of its last copy)."""
+        on = dict(device=self.device, dtype=self.point_dtype)
+        self.max_points = max_points
+        self.points = torch.full((max_points, 5), float("nan"), **on)
+        self._point_rows = torch.arange(max_points, device=self.device).unsqueeze(1)
+        self.sweep_xy = (torch.zeros(self.num_sectors, max_points, 2, **on)
+                         if self.nms is not None else None)
+        pinned_upload = self._copy_stream is not None
+        self._pinned = ([torch.empty(max_points, 5, dtype=self.point_dtype, pin_memory=True)
                          for _ in range(2)] if pinned_upload else [])
-        self._uploaded = [torch.empty(max_points, 5, dtype=point_dtype, **on)
-                          for _ in range(2)] if pinned_upload else []
+        self._uploaded = [torch.empty(max_points, 5, **on) for _ in range(2)] if pinned_upload else []
         self._copied: List[Optional[torch.cuda.Event]] = [None, None]
         self._released: List[Optional[torch.cuda.Event]] = [None, None]
-        self._copy_stream = torch.cuda.Stream(self.device) if pinned_upload else None
         self._slot = 0
-        self.reset()
+
+    def _grow_to(self, count: int) -> None:
+        """Room for ``count`` points: the point buffers of the next power of two at least
+        ``count``, and the captured graphs dropped (captured again at their next run, compiled
+        again with ``compile_step``). The sweep's earlier sectors keep their coordinates: the
+        views of them already handed out hold the old buffer."""
+        if self._copy_stream is not None:  # no copy may still read a staging buffer
+            self._copy_stream.synchronize()
+        self._graphs.clear()
+        self._outputs.clear()
+        self._allocate_points(1 << (count - 1).bit_length())
 
     # --- the context interface of the runtime ---------------------------------------------
 
@@ -279,8 +298,10 @@ class StaticSector:
     def _checked_count(self, points: torch.Tensor) -> int:
         count = points.shape[0]
         if count > self.max_points:
-            raise ValueError(f"the sector has {count} points, more than max_points = "
-                             f"{self.max_points} of the runtime's static mode")
+            if not self.grow:
+                raise ValueError(f"the sector has {count} points, more than max_points = "
+                                 f"{self.max_points} of the runtime's static mode")
+            self._grow_to(count)
         return count
 
     def commit(self) -> None:

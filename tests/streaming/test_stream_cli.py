@@ -152,24 +152,37 @@ def test_stream_in_the_static_mode_writes_the_staged_results(tiny_dataroot, cach
     torch.manual_seed(seed)
     save_checkpoint(checkpoint, PolarStreamModel(small_config(4)))
     outs = {}
-    for name, extra in (("staged", []), ("static", ["--max-points", "200000"])):
+    for name, extra in (("staged", []), ("static", ["--max-points", "200000"]),
+                        ("auto", ["--max-points", "auto"])):
         outs[name] = tmp_path / name
         assert main(["stream", "--dataroot", tiny_dataroot, "--split", "mini_val", "--checkpoint",
                      checkpoint, "--precision", "fp64", "--out", str(outs[name]), "--device",
                      "cpu", "--cache-dir", cache_dir, *extra]) == 0
-    staged, static = (json.load(open(outs[n] / "detection_results.json"))["results"]
-                      for n in ("staged", "static"))
-    assert staged.keys() == static.keys()
+    staged = json.load(open(outs["staged"] / "detection_results.json"))["results"]
     assert sum(len(boxes) for boxes in staged.values()) > 0
-    for token, boxes in staged.items():
-        assert len(static[token]) == len(boxes)
-        for a, b in zip(static[token], boxes):
-            assert a["detection_name"] == b["detection_name"]
-            np.testing.assert_allclose(a["translation"], b["translation"], atol=1e-6)
-    for name in os.listdir(outs["staged"] / "lidarseg" / "mini_val"):
-        a, b = (np.fromfile(outs[n] / "lidarseg" / "mini_val" / name, dtype=np.uint8)
-                for n in ("staged", "static"))
-        assert np.array_equal(a, b)
+    for mode in ("static", "auto"):
+        static = json.load(open(outs[mode] / "detection_results.json"))["results"]
+        assert staged.keys() == static.keys()
+        for token, boxes in staged.items():
+            assert len(static[token]) == len(boxes)
+            for a, b in zip(static[token], boxes):
+                assert a["detection_name"] == b["detection_name"]
+                np.testing.assert_allclose(a["translation"], b["translation"], atol=1e-6)
+        for name in os.listdir(outs["staged"] / "lidarseg" / "mini_val"):
+            a, b = (np.fromfile(outs[n] / "lidarseg" / "mini_val" / name, dtype=np.uint8)
+                    for n in ("staged", mode))
+            assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "many", "1.5"])
+def test_stream_max_points_is_a_positive_integer_or_auto(value, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["stream", "--dataroot", str(tmp_path), "--checkpoint", "x.pt", "--out",
+              str(tmp_path / "o"), "--max-points", value])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--max-points" in err and "a positive integer or 'auto'" in err
+    assert "Traceback" not in err
 
 
 def test_stream_static_mode_refuses_a_sector_over_its_capacity(tiny_dataroot, cache_dir,
