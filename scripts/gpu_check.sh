@@ -10,9 +10,9 @@
 #      none), and initcheck over torch.aminmax alone (a control: the canvas ops' coordinate
 #      check calls it). The tests stop after TEST_TIMEOUT seconds (default 600), the sanitizers
 #      after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest still lists failures;
-#   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, default all of: scatter
-#      context_pad range_norm nms canvas_memory model sector_step profile sector_step_cudnn
-#      train_profile sector_host parity cpp_stream; context_pad contiguous and channels_last,
+#   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, empty: none; default all
+#      of: scatter context_pad range_norm nms canvas_memory model sector_step profile
+#      sector_step_cudnn train_profile sector_host parity cpp_stream; context_pad contiguous and channels_last,
 #      sector_step at n = 32, 4 and 1, profile at n = 4 and 32, both and sector_step_cudnn
 #      with the shipped weights (polarstream/weights/polarstream_paper_n4.pt; model and
 #      sector_host time random ones), train_profile without and with cuDNN's benchmark mode,
@@ -37,7 +37,7 @@ out=${OUT:-benchmarks/results/gpu-record}
 python=${PYTHON:-python3}
 tests=${TESTS:-gpu}
 sanitizers=${SANITIZERS-memcheck racecheck initcheck}
-benchmarks=${BENCHMARKS:-scatter context_pad range_norm nms canvas_memory model sector_step
+benchmarks=${BENCHMARKS-scatter context_pad range_norm nms canvas_memory model sector_step
   profile sector_step_cudnn train_profile sector_host parity cpp_stream}
 cuda_arch=${TORCH_CUDA_ARCH_LIST:-9.0}
 limit=${BENCH_TIMEOUT:-240}

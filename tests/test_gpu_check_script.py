@@ -50,6 +50,13 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
     assert phases[0].endswith("start") and phases[-1].endswith("done")
 
 
+def test_empty_choices_run_nothing_but_the_build(tmp_path):
+    result = dry_run(tmp_path, TESTS="none", SANITIZERS="", BENCHMARKS="")
+    assert result.returncode == 0, result.stderr
+    commands = [line for line in result.stdout.splitlines() if ".py" in line]
+    assert [c for c in commands if "setup.py" not in c and "results_markdown.py" not in c] == []
+
+
 def test_unknown_choices_are_refused(tmp_path):
     result = dry_run(tmp_path, TESTS="some")
     assert result.returncode == 2 and "TESTS must be gpu, all or none" in result.stderr
