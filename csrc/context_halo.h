@@ -14,7 +14,8 @@
 
 namespace polarstream {
 
-// The ReLU the interior gets: positive values and NaN kept (as torch.relu), the rest +0.
+// The ReLU the interior gets: positive values and NaN kept (as torch.relu; nvcc may compile it
+// to a max that returns the GPU's canonical NaN, so a NaN's payload is not kept), the rest +0.
 template <typename scalar_t>
 PS_HOST_DEVICE inline scalar_t relu_value(scalar_t v) {
   const scalar_t zero(0);

@@ -33,7 +33,9 @@ def band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor
         y = F.conv2d(bands.permute(0, 3, 1, 2), weight, bias, padding=(halo, 0), groups=s)
         # NHWC [B, H, band, S, Cout] -> [B, H, S, band, Cout] = [B, H, W, Cout]
         y = y.permute(0, 2, 3, 1).reshape(b, h, band, s, out_channels).transpose(2, 3)
-        return y.reshape(b, h, w, out_channels).permute(0, 3, 1, 2)
+        # a copy only where the conv returned NCHW (float64 on CUDA) and one stratum needs none
+        y = y.reshape(b, h, w, out_channels).permute(0, 3, 1, 2)
+        return y.contiguous(memory_format=torch.channels_last)
     # [B, Cin, H, S, band + 2 halo] -> [B, S * Cin, H, band + 2 halo]
     bands = F.pad(x, (halo, halo)).unfold(3, band + 2 * halo, band)
     bands = bands.permute(0, 3, 1, 2, 4).reshape(b, s * c, h, band + 2 * halo)

@@ -17,13 +17,14 @@ from polarstream.streaming.runtime import INITIAL_MAX_POINTS
 
 
 def growing_sweeps(rng, sizes):
-    """One sweep per cloud size, each cut into 4 sectors, all sectors present; sector 2 holds
-    the points of its own a second time, jittered, so that it is the largest."""
+    """One sweep per cloud size, each cut into 4 sectors, all sectors present; sector 2 also
+    holds the sector-2 points of a second, independent cloud of that size, so that it is the
+    largest (no near-duplicate points: their near-equal scores would let rounding reorder the
+    NMS between the runtimes)."""
     sweeps = []
     for i, n in enumerate(sizes):
-        cloud = lidar_points(rng, n)
-        dense = cloud[slice_points(cloud, 4)[2].indices].copy()
-        dense[:, :3] += rng.normal(scale=0.05, size=(len(dense), 3))
+        cloud, extra = lidar_points(rng, n), lidar_points(rng, n)
+        dense = extra[slice_points(extra, 4)[2].indices]
         sweeps.append((np.concatenate([cloud, dense]).astype(cloud.dtype),
                        pose(0.7 * i, -0.2 * i, 0.03 * i)))
     return sweeps
