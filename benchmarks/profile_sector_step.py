@@ -86,9 +86,11 @@ def stage_rows(prof, device, num_sectors_run, total_us):
         if not event.name.startswith(STAGE_PREFIX):
             continue
         name = event.name[len(STAGE_PREFIX):]
-        if device.type == "cuda":
-            calls[name] += sum(len(e.kernels) for e in _subtree(event))
-            times[name] += event.device_time_total
+        if device.type == "cuda":  # the kernels' own durations (a range's device total
+            # counts a kernel again at every level above it)
+            kernels = [k for e in _subtree(event) for k in e.kernels]
+            calls[name] += len(kernels)
+            times[name] += sum(k.duration for k in kernels)
         else:  # the operators' own time, as in the operator table (not the range's wall time)
             calls[name] += len(event.cpu_children)
             times[name] += sum(e.self_cpu_time_total for e in _subtree(event) if e is not event)
