@@ -50,20 +50,18 @@ struct ContextHalo {
   PS_HOST_DEVICE void write_interior(index_t e) const {
     const index_t channels_ = static_cast<index_t>(channels), h = static_cast<index_t>(height);
     const index_t w = static_cast<index_t>(width);
-    index_t b, c, row, col;
     if (channels_inner) {
-      c = e % channels_;
       const index_t t = e / channels_;
-      col = t % w;
-      row = (t / w) % h;
-      b = t / (w * h);
+      write_interior_at(t / (w * h), e % channels_, (t / w) % h, t % w);
     } else {
-      col = e % w;
       const index_t t = e / w;
-      row = t % h;
-      c = (t / h) % channels_;
-      b = t / (h * channels_);
+      write_interior_at(t / (h * channels_), (t / h) % channels_, t % h, e % w);
     }
+  }
+
+  // Writes the interior element (b, c, row, col): the ReLU of the input's element.
+  template <typename index_t>
+  PS_HOST_DEVICE void write_interior_at(index_t b, index_t c, index_t row, index_t col) const {
     const scalar_t v = relu_input[static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
                                   static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw];
     out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +

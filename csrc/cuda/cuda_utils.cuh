@@ -1,6 +1,7 @@
 // Launch helpers shared by the CUDA kernels.
 #pragma once
 
+#include <ATen/cuda/detail/IntegerDivider.cuh>
 #include <c10/cuda/CUDAStream.h>
 #include <c10/cuda/CUDAException.h>
 
@@ -38,6 +39,36 @@ __device__ inline Index4 index4(int64_t i, int64_t channels, int64_t rows, int64
   return {i / (width * rows * channels), (i / (width * rows)) % channels, (i / width) % rows,
           i % width};
 }
+
+// index4 for element counts below 2^31, with torch's multiply-shift dividers
+// (ATen/cuda/detail/IntegerDivider.cuh) made once on the host: a 64-bit division costs a GPU
+// thread far more than the element's load and store, so the large copies use this form.
+struct FastIndex4 {
+  at::cuda::detail::IntDivider<uint32_t> first, second, third;  // the three fastest dimensions
+  bool channels_last = false;
+
+  FastIndex4() = default;
+  FastIndex4(int64_t channels, int64_t rows, int64_t width, bool channels_last_)
+      : first(divider(channels_last_ ? channels : width)),
+        second(divider(channels_last_ ? width : rows)),
+        third(divider(channels_last_ ? rows : channels)),
+        channels_last(channels_last_) {}
+
+  __device__ Index4 operator()(uint32_t i) const {
+    const auto x = first.divmod(i), y = second.divmod(x.div), z = third.divmod(y.div);
+    if (channels_last) return {z.div, x.mod, z.mod, y.mod};  // (c, col, row) fastest first
+    return {z.div, z.mod, y.mod, x.mod};                      // (col, row, c)
+  }
+
+  // Whether an element count fits the 32-bit form.
+  __host__ __device__ static bool fits(int64_t numel) { return numel < (int64_t(1) << 31); }
+
+ private:
+  static at::cuda::detail::IntDivider<uint32_t> divider(int64_t size) {
+    return at::cuda::detail::IntDivider<uint32_t>(
+        static_cast<uint32_t>(std::min<int64_t>(std::max<int64_t>(size, 1), INT32_MAX)));
+  }
+};
 
 // Grid-stride loop over [0, n) with 64-bit indices.
 #define PS_CUDA_LOOP(i, n)                                                              \

@@ -1,8 +1,9 @@
 // CUDA kernel of polarstream::fill_context_halo_: one thread per halo element of
 // csrc/context_halo.h (channels fastest for a channels_last buffer, so that neighbouring threads
 // write neighbouring addresses), then, with a ReLU input, one per interior element (in the same
-// launch); 32-bit index arithmetic where it fits. Without a ReLU input the interior is not
-// touched.
+// launch); 32-bit index arithmetic where it fits, with the interior's (b, c, row, col) from
+// multiply-shift dividers (FastIndex4): with hardware division the interior pass, a copy
+// otherwise, was bound by its index arithmetic. Without a ReLU input the interior is not touched.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
@@ -13,16 +14,28 @@
 namespace polarstream {
 namespace {
 
-template <typename scalar_t, typename index_t>
-__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, index_t halo_size,
-                                         index_t size) {
-  const index_t stride = static_cast<index_t>(blockDim.x) * gridDim.x;
-  for (index_t e = static_cast<index_t>(blockIdx.x) * blockDim.x + threadIdx.x; e < size;
-       e += stride) {
+template <typename scalar_t>
+__global__ void fill_context_halo_kernel(ContextHalo<scalar_t> halo, uint32_t halo_size,
+                                         uint32_t size, FastIndex4 interior) {
+  const uint32_t stride = blockDim.x * gridDim.x;
+  for (uint32_t e = blockIdx.x * blockDim.x + threadIdx.x; e < size; e += stride) {
     if (e < halo_size) {
-      halo.template write<index_t>(e);
+      halo.template write<uint32_t>(e);
     } else {
-      halo.template write_interior<index_t>(e - halo_size);
+      const Index4 p = interior(e - halo_size);
+      halo.write_interior_at(p.b, p.c, p.row, p.col);
+    }
+  }
+}
+
+template <typename scalar_t>
+__global__ void fill_context_halo_kernel_64(ContextHalo<scalar_t> halo, int64_t halo_size,
+                                            int64_t size) {
+  PS_CUDA_LOOP(e, size) {
+    if (e < halo_size) {
+      halo.template write<int64_t>(e);
+    } else {
+      halo.template write_interior<int64_t>(e - halo_size);
     }
   }
 }
@@ -41,10 +54,11 @@ void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Te
     const bool small = size < (int64_t(1) << 31) && padded.size(2) < (int64_t(1) << 31) &&
                        padded.size(3) < (int64_t(1) << 31);
     if (small) {
-      fill_context_halo_kernel<scalar_t, uint32_t><<<blocks_for(size), kThreads, 0, stream>>>(
-          halo, static_cast<uint32_t>(halo_size), static_cast<uint32_t>(size));
+      fill_context_halo_kernel<scalar_t><<<blocks_for(size), kThreads, 0, stream>>>(
+          halo, static_cast<uint32_t>(halo_size), static_cast<uint32_t>(size),
+          FastIndex4(halo.channels, halo.height, halo.width, halo.channels_inner));
     } else {
-      fill_context_halo_kernel<scalar_t, int64_t><<<blocks_for(size), kThreads, 0, stream>>>(
+      fill_context_halo_kernel_64<scalar_t><<<blocks_for(size), kThreads, 0, stream>>>(
           halo, halo_size, size);
     }
     C10_CUDA_KERNEL_LAUNCH_CHECK();

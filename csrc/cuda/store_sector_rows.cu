@@ -1,7 +1,10 @@
 // CUDA kernel of polarstream::store_sector_rows_: one launch for up to kStoreLayersPerLaunch layers
 // (blockIdx.y = layer, a grid-stride loop over the layer's input elements); each element goes to
 // the sector's rows of the map and, in the input's last row, to the trailing rows. The sector is
-// read on the device, so the launch is the same for every sector (what a CUDA graph replays).
+// read on the device, so the launch is the same for every sector (what a CUDA graph replays). An
+// element's (b, c, row, col) come from multiply-shift dividers (FastIndex4) below 2^31 elements:
+// with 64-bit division the copy was bound by its index arithmetic (0.52 ms of an n = 4 sector of
+// the paper network on an H100, 22 % of it).
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
@@ -24,6 +27,7 @@ struct LayerStore {
   int64_t tb, tc, tw;      // strides of the trailing rows
   int64_t mb, mc, mh, mw;  // strides of the map
   bool channels_last;      // thread order: channels innermost when true
+  FastIndex4 index;        // the same order, for fewer than 2^31 elements
 };
 
 struct StoreTable {
@@ -39,12 +43,17 @@ __global__ void store_sector_rows_kernel(StoreTable table, int64_t batch,
   scalar_t* map = static_cast<scalar_t*>(g.map);
   const int64_t s = *sector;
   const bool to_map = map != nullptr && 0 <= s && s < g.num_sectors;  // else no map rows
-  PS_CUDA_LOOP(i, batch * g.channels * g.rows * g.width) {
-    const Index4 idx = index4(i, g.channels, g.rows, g.width, g.channels_last);
+  const auto store = [&](const Index4& idx) {
     const int64_t b = idx.b, c = idx.c, r = idx.row, col = idx.col;
     const scalar_t v = input[b * g.ib + c * g.ic + r * g.ih + col * g.iw];
     if (to_map) map[b * g.mb + c * g.mc + (s * g.rows + r) * g.mh + col * g.mw] = v;
     if (r == g.rows - 1) trailing[b * g.tb + c * g.tc + col * g.tw] = v;
+  };
+  const int64_t numel = batch * g.channels * g.rows * g.width;
+  if (FastIndex4::fits(numel)) {
+    PS_CUDA_LOOP(i, numel) store(g.index(static_cast<uint32_t>(i)));
+  } else {
+    PS_CUDA_LOOP(i, numel) store(index4(i, g.channels, g.rows, g.width, g.channels_last));
   }
 }
 
@@ -64,12 +73,13 @@ void store_sector_rows_cuda(at::TensorList trailing, at::TensorList maps, at::Te
         const at::Tensor& t = trailing[first + j];
         const bool with_map = !maps.empty();
         const at::Tensor& m = with_map ? maps[first + j] : x;  // strides unused without a map
+        const bool channels_last = x.suggest_memory_format() == at::MemoryFormat::ChannelsLast;
         table.layer[j] = LayerStore{
             x.data_ptr(), t.data_ptr(), with_map ? m.data_ptr() : nullptr, x.size(1),
             x.size(2), x.size(3), with_map ? m.size(2) / x.size(2) : 0, x.stride(0),
             x.stride(1), x.stride(2), x.stride(3), t.stride(0), t.stride(1), t.stride(3),
-            m.stride(0), m.stride(1), m.stride(2), m.stride(3),
-            x.suggest_memory_format() == at::MemoryFormat::ChannelsLast};
+            m.stride(0), m.stride(1), m.stride(2), m.stride(3), channels_last,
+            FastIndex4(x.size(1), x.size(2), x.size(3), channels_last)};
         most = std::max(most, x.numel());
       }
       const dim3 grid(blocks_for(most), static_cast<unsigned int>(count));
