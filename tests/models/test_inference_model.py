@@ -87,7 +87,7 @@ def test_every_batch_norm_is_folded_and_undistortion_is_stored(make_config):
     kinds = {type(m) for m in fast.modules()}
     assert not kinds & {nn.BatchNorm1d, nn.BatchNorm2d}
     assert "RangeStratifiedBatchNorm2d" not in {k.__name__ for k in kinds}
-    assert nn.InstanceNorm2d not in kinds  # per-sample statistics: a group norm of one stratum
+    assert nn.InstanceNorm2d in kinds  # per-sample statistics: kept
     if model.detection_head.undistortion is None:
         assert fast.detection_head.undistortion is None
         return
@@ -103,9 +103,7 @@ def test_group_norm_config_keeps_its_norms_unfolded(rng):
     model = random_eval_model(group_norm_config())
     fast = inference_model(model, torch.float32)
     kept = [m for m in fast.modules() if isinstance(m, RangeStratifiedGroupNorm)]
-    # shared layer and offset branch, and the heat-map branch's instance norm as one of one stratum
-    strata = model.config.detection.num_strata
-    assert sorted(m.num_strata for m in kept) == [1, strata, strata]
+    assert len(kept) == 2  # shared layer and offset branch
     points = torch.from_numpy(lidar_points(rng, 4000))
     with torch.no_grad():
         expected = model.float()(points)

@@ -1,5 +1,5 @@
-"""fold_chain's per-sample norms: instance and group norms (and a ReLU after them) become one
-range-stratified group norm of one stratum that computes the same in the input's layout."""
+"""fold_chain's per-sample norms: instance and group norms are kept as they are, and a
+range-stratified group norm fuses the ReLU after it; all compute what the chain computes."""
 
 import pytest
 import torch
@@ -24,45 +24,31 @@ NORMS = {
     "instance, affine": lambda: nn.InstanceNorm2d(CHANNELS, affine=True),
     "instance, no affine": lambda: nn.InstanceNorm2d(CHANNELS),
     "group of 2": lambda: nn.GroupNorm(3, CHANNELS),
-    "group of 6, eps 1e-3": lambda: nn.GroupNorm(1, CHANNELS, eps=1e-3),
     "stratified group": lambda: RangeStratifiedGroupNorm(2, CHANNELS, 2),
 }
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("relu", [True, False])
-@pytest.mark.parametrize("memory_format", [torch.contiguous_format, torch.channels_last])
 @pytest.mark.parametrize("name", list(NORMS))
-def test_per_sample_norm_computes_the_chain_in_the_input_layout(seed, device, relu,
-                                                                memory_format, name):
+def test_per_sample_norms_compute_the_chain(seed, device, relu, name):
     norm = randomized(NORMS[name]()).double().to(device).eval()
     chain = [norm, nn.ReLU()] if relu else [norm]
     folded = fold_chain(chain, "chain")
-    assert [type(m) for m in folded] == [RangeStratifiedGroupNorm]
-    assert folded[0].relu is relu
-    x = (torch.randn(2, CHANNELS, 5, 8, dtype=torch.float64, device=device) * 3 + 10)
-    x = x.contiguous(memory_format=memory_format)
+    fused = isinstance(norm, RangeStratifiedGroupNorm)
+    assert [type(m) for m in folded] == [type(norm)] + ([nn.ReLU] if relu and not fused else [])
+    assert folded[0] is not norm
+    if fused:
+        assert folded[0].relu is relu
+    x = torch.randn(2, CHANNELS, 5, 8, dtype=torch.float64, device=device) * 3 + 10
     with torch.no_grad():
-        expected = nn.Sequential(*chain)(x)
-        got = folded(x)
-    torch.testing.assert_close(got, expected, rtol=1e-9, atol=1e-9)
-    assert got.is_contiguous(memory_format=memory_format)
-    assert (got.is_contiguous() == x.is_contiguous())
+        torch.testing.assert_close(folded(x), nn.Sequential(*chain)(x), rtol=1e-12, atol=1e-12)
 
 
-def test_folding_leaves_the_norm_alone_and_keeps_a_relu_it_already_has(seed):
+def test_fusing_leaves_the_norm_alone_and_keeps_a_relu_it_already_has(seed):
     norm = randomized(RangeStratifiedGroupNorm(2, CHANNELS, 2, relu=True)).double()
     folded = fold_chain([norm, nn.ReLU()], "chain")
     assert len(folded) == 1 and folded[0].relu and folded[0] is not norm
-    assert norm.relu  # the original module is not modified
-    instance = randomized(nn.InstanceNorm2d(CHANNELS, affine=True))
-    before = [p.clone() for p in instance.parameters()]
-    folded = fold_chain([instance, nn.ReLU()], "chain")
-    assert all(torch.equal(a, b) for a, b in zip(before, instance.parameters()))
-    folded[0].weight.data.zero_()
-    assert all(torch.equal(a, b) for a, b in zip(before, instance.parameters()))
-
-
-def test_an_instance_norm_with_running_statistics_is_refused():
-    with pytest.raises(ValueError, match=r"chain\[1\]: InstanceNorm2d with running statistics"):
-        fold_chain([nn.Conv2d(2, 2, 1), nn.InstanceNorm2d(2, track_running_stats=True)], "chain")
+    plain = randomized(RangeStratifiedGroupNorm(2, CHANNELS, 2))
+    fold_chain([plain, nn.ReLU()], "chain")
+    assert not plain.relu  # the original module is not modified
