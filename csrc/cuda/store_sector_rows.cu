@@ -2,9 +2,9 @@
 // (blockIdx.y = layer, a grid-stride loop over the layer's input elements); each element goes to
 // the sector's rows of the map and, in the input's last row, to the trailing rows. The sector is
 // read on the device, so the launch is the same for every sector (what a CUDA graph replays). An
-// element's (b, c, row, col) come from multiply-shift dividers (FastIndex4) below 2^31 elements:
-// with 64-bit division the copy was bound by its index arithmetic (0.52 ms of an n = 4 sector of
-// the paper network on an H100, 22 % of it).
+// element's (b, c, row, col) come from multiply-shift dividers (FastIndex4) below 2^31 elements
+// instead of 64-bit division: on an H200 this took the store of an n = 4 sector of the paper
+// network from 525 to 446 us (benchmarks/RESULTS.md); the copy is still far from the bandwidth.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
