@@ -23,8 +23,8 @@ LAYERS = (nn.Linear, nn.Conv2d, nn.ConvTranspose2d, RangeStratifiedConv2d)
 BATCH_NORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
 # Copied and run as they are: norms with per-sample statistics (nothing to fold) and tanh. (The
 # instance norm stays torch's: as a range-stratified group norm of one stratum it kept the
-# channels_last layout, but its statistics pass took 51-56 us a sector on an H200, where torch's
-# two batch-norm kernels take 7.5 us on an H100.)
+# channels_last layout, but its statistics pass took 51-56 us a sector on an H200, more than the
+# kernels it replaced; benchmarks/RESULTS.md.)
 KEPT = (nn.InstanceNorm2d, nn.GroupNorm, nn.Tanh)
 
 
