@@ -12,6 +12,11 @@ convs, channels 128/128/256, first conv of each block at stride 2; DESIGN.md §2
   relu_then_halo  torch.clamp_min(y, 0, out=interior) then the halo fill: the same result in
              two calls
   copy       dst.copy_(src) of tensors of the padded size: the plain copy of the same bytes
+  store      store_sector_rows_(trailing, maps, inputs, sector): every conv's input (the padded
+             buffers' interiors, as the inference backbone keeps them) into the sector's rows of
+             its full-sweep map and its last row into the trailing rows, one call (what the
+             runtime runs after each sector)
+  store_reference  the same as two copy_ per conv, into slices of the maps and trailing rows
 On CUDA each path is timed eagerly and replayed from a CUDA graph (device time without host
 launch overhead); the goal is padding within 1.2x of copy.
 
@@ -23,6 +28,7 @@ import argparse
 
 import torch
 import torch.nn.functional as F
+from torch._prims_common import suggest_memory_format
 
 from common import device_name, measure, print_table, write_json
 from polarstream import ops
@@ -43,12 +49,23 @@ def sector_tensors(n, batch, dtype, device, channels_last):
     return made
 
 
-def paths(tensors):
+def paths(tensors, num_sectors):
     outs = [torch.empty_like(ops.context_pad(x, t, l)) for x, t, l in tensors]
     srcs = [torch.randn_like(o) for o in outs]
     padded = [ops.padded_buffer(x.shape, x) for x, _, _ in tensors]
     interiors = [ops.padded_interior(p) for p in padded]
     pre_relu = [torch.randn_like(x) for x, _, _ in tensors]
+    maps = [x.new_zeros(x.shape[0], x.shape[1], num_sectors * x.shape[2], x.shape[3]).contiguous(
+        memory_format=suggest_memory_format(x)) for x, _, _ in tensors]
+    kept = [torch.empty_like(t) for _, t, _ in tensors]
+    stored = num_sectors // 2  # the sector whose rows are written
+    sector = torch.tensor(stored, device=interiors[0].device)
+
+    def store_reference():
+        for m, k, x in zip(maps, kept, interiors):
+            h = x.shape[2]
+            m[:, :, stored * h:(stored + 1) * h].copy_(x)
+            k.copy_(x[:, :, h - 1:])
 
     def relu_then_halo():
         for p, inside, y, (_, t, l) in zip(padded, interiors, pre_relu, tensors):
@@ -63,6 +80,8 @@ def paths(tensors):
         "relu_then_halo": relu_then_halo,
         "reference": lambda: [F.pad(torch.cat([t, x, l], dim=2), (1, 1)) for x, t, l in tensors],
         "copy": lambda: [o.copy_(s) for o, s in zip(outs, srcs)],
+        "store": lambda: ops.store_sector_rows_(kept, maps, interiors, sector),
+        "store_reference": store_reference,
     }
 
 
@@ -93,7 +112,7 @@ def main():
     rows = []
     for n in args.sectors:
         tensors = sector_tensors(n, args.batch, dtype, device, args.channels_last)
-        for (x, t, l), ref in zip(tensors, paths(tensors)["reference"]()):
+        for (x, t, l), ref in zip(tensors, paths(tensors, n)["reference"]()):
             assert torch.equal(ops.context_pad(x, t, l), ref)
             y = torch.randn_like(x)
             fused = ops.fill_context_halo_(ops.padded_buffer(x.shape, x), t, l, relu_input=y)
@@ -102,7 +121,7 @@ def main():
             ops.context_pad(x, t, l).numel() for x, t, l in tensors) * x.element_size() / 2**20, 2)}
         modes = [("eager", lambda f: f)] + ([("graph", graphed)] if device.type == "cuda" else [])
         for mode, wrap in modes:
-            for name, fn in paths(tensors).items():
+            for name, fn in paths(tensors, n).items():
                 row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)
             row[f"ours/copy_{mode}"] = round(row[f"ours_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
             row[f"halo/copy_{mode}"] = round(row[f"halo_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)
@@ -111,6 +130,8 @@ def main():
             row[f"relu_halo/relu_then_halo_{mode}"] = round(
                 row[f"relu_halo_{mode}_ms"] / row[f"relu_then_halo_{mode}_ms"], 3)
             row[f"ref/ours_{mode}"] = round(row[f"reference_{mode}_ms"] / row[f"ours_{mode}_ms"], 3)
+            row[f"store_ref/store_{mode}"] = round(
+                row[f"store_reference_{mode}_ms"] / row[f"store_{mode}_ms"], 3)
         rows.append(row)
     print(f"device: {device_name(device)}  dtype: {args.dtype}  batch: {args.batch}  "
           f"channels_last: {args.channels_last}  (16 convs per sector, times in ms)")

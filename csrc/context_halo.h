@@ -10,6 +10,7 @@
 
 #include <cstdint>
 
+#include "cuda/vec.cuh"
 #include "grid.h"
 
 namespace polarstream {
@@ -59,24 +60,30 @@ struct ContextHalo {
     }
   }
 
-  // Writes the interior element (b, c, row, col): the ReLU of the input's element.
-  template <typename index_t>
+  // Writes the interior elements (b, c + j, row, col), j < VEC: the ReLU of the input's (VEC > 1
+  // only where channels are innermost and every tensor holds aligned VEC-element vectors).
+  template <int VEC = 1, typename index_t>
   PS_HOST_DEVICE void write_interior_at(index_t b, index_t c, index_t row, index_t col) const {
-    const scalar_t v = relu_input[static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
-                                  static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw];
-    out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
-        static_cast<int64_t>(row + pad_rows) * sh + static_cast<int64_t>(col + pad_cols) * sw] =
-        relu_value(v);
+    Vec<scalar_t, VEC> v = *reinterpret_cast<const Vec<scalar_t, VEC>*>(
+        relu_input + static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
+        static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw);
+    for (int j = 0; j < VEC; ++j) v.v[j] = relu_value(v.v[j]);
+    *reinterpret_cast<Vec<scalar_t, VEC>*>(
+        out + static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
+        static_cast<int64_t>(row + pad_rows) * sh + static_cast<int64_t>(col + pad_cols) * sw) = v;
   }
 
-  // Writes halo element e in [0, size()); the index arithmetic is done in index_t (int64_t, or
-  // uint32_t when size() and every dimension fit, which is much cheaper on a GPU).
-  template <typename index_t>
+  // Writes halo unit e in [0, size() / VEC): VEC consecutive channels of one cell (VEC > 1 only
+  // as for write_interior_at). The index arithmetic is done in index_t (int64_t, or uint32_t
+  // when size() and every dimension fit, which is much cheaper on a GPU).
+  template <int VEC = 1, typename index_t>
   PS_HOST_DEVICE void write(index_t e) const {
-    const index_t n = static_cast<index_t>(cells()), channels_ = static_cast<index_t>(channels);
+    using Unit = Vec<scalar_t, VEC>;
+    const index_t n = static_cast<index_t>(cells());
+    const index_t channels_ = static_cast<index_t>(channels / VEC);
     index_t b, c, k;
     if (channels_inner) {
-      c = e % channels_;
+      c = e % channels_ * VEC;
       const index_t t = e / channels_;
       k = t % n;
       b = t / n;
@@ -103,14 +110,16 @@ struct ContextHalo {
       const index_t j = r % (2 * q);
       col = j < q ? j : w + j;
     }
-    scalar_t value = scalar_t(0);
+    Unit value;
+    for (int j = 0; j < VEC; ++j) value.v[j] = scalar_t(0);
     if (src >= 0 && rows[src] != nullptr && col >= q && col < q + w) {
-      value = rows[src][static_cast<int64_t>(b) * rb[src] + static_cast<int64_t>(c) * rc[src] +
-                        static_cast<int64_t>(src_row) * rh[src] +
-                        static_cast<int64_t>(col - q) * rw[src]];
+      value = *reinterpret_cast<const Unit*>(
+          rows[src] + static_cast<int64_t>(b) * rb[src] + static_cast<int64_t>(c) * rc[src] +
+          static_cast<int64_t>(src_row) * rh[src] + static_cast<int64_t>(col - q) * rw[src]);
     }
-    out[static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
-        static_cast<int64_t>(row) * sh + static_cast<int64_t>(col) * sw] = value;
+    *reinterpret_cast<Unit*>(out + static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
+                             static_cast<int64_t>(row) * sh + static_cast<int64_t>(col) * sw) =
+        value;
   }
 };
 

@@ -169,6 +169,11 @@ def arrange(t, layout):
         flat = t.new_zeros(t.numel() + 1)
         flat[1:] = t.reshape(-1)
         return flat[1:].view(t.shape)
+    if layout == "channels_last_offset":  # channels_last, one element into its allocation
+        view = t.new_zeros(t.numel() + 1).as_strided(
+            t.shape, t.contiguous(memory_format=torch.channels_last).stride(), 1)
+        view.copy_(t)
+        return view
     return t.contiguous()
 
 
@@ -355,6 +360,34 @@ def test_halo_fill_with_a_relu_input_writes_the_whole_padded_relu(device, shape,
     got = ops.fill_context_halo_(padded, t, l, p, q, relu_input=y)
     assert got is padded
     assert_same_bits_but_nan_payloads(padded, reference(relu_reference(y), t, l, p, q))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=60, deadline=None, database=None)
+@given(shape=st.tuples(st.integers(1, 2), st.sampled_from([8, 16, 24, 12, 9]), st.integers(0, 5),
+                       st.integers(0, 6)),
+       pads=st.tuples(st.integers(0, 2), st.integers(0, 2)), dtype=st.sampled_from(list(BITS)),
+       sources=st.tuples(st.booleans(), st.booleans()), relu=st.booleans(),
+       misaligned=st.sampled_from([None, 0, 1, 2, 3]), special_fraction=st.sampled_from([0, 0.3]),
+       seed=st.integers(0, 2**32 - 1))
+def test_halo_fill_in_channel_vectors_matches_reference(device, shape, pads, dtype, sources, relu,
+                                                        misaligned, special_fraction, seed):
+    """channels_last buffers, sources and ReLU input whose channels make whole 16-byte vectors
+    (the GPU's vector path) or not (9, 12 channels; one tensor starting one element into its
+    allocation: the element path), bit for bit but for NaN payloads."""
+    p, q = pads
+    b, c, h, w = shape
+    gen = torch.Generator().manual_seed(seed)
+    values = [random_values(s, dtype, gen, special_fraction).to(device)
+              for s in ((b, c, h + 2 * p, w + 2 * q), (b, c, p, w), (b, c, p, w), shape)]
+    padded, t, l, y = (arrange(v, "channels_last_offset" if k == misaligned else "channels_last")
+                       for k, v in enumerate(values))
+    t, l = (v if present else None for v, present in zip((t, l), sources))
+    interior = padded[:, :, p:p + h, q:q + w].clone()
+    got = ops.fill_context_halo_(padded, t, l, p, q, relu_input=y if relu else None)
+    assert got is padded
+    want = reference(relu_reference(y) if relu else interior, t, l, p, q)
+    (assert_same_bits_but_nan_payloads if relu else assert_same_bits)(padded, want)
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -127,6 +127,55 @@ def test_store_writes_the_rows_and_nothing_else(rng, device, dtype, with_maps):
             assert torch.equal(maps[k], want)
 
 
+def unit_layout(rng, shape, dtype, device, layout):
+    """A ``shape`` tensor for the store's 16-byte units: channels_last or contiguous, or one of
+    them starting one element into its allocation (no aligned vectors)."""
+    x = torch.randn(shape, dtype=dtype, device=device)
+    fmt = torch.channels_last if layout.startswith("channels_last") else torch.contiguous_format
+    if not layout.endswith("offset"):
+        return x.contiguous(memory_format=fmt)
+    view = x.new_zeros(x.numel() + 1).as_strided(shape, x.contiguous(memory_format=fmt).stride(),
+                                                 1)
+    view.copy_(x)
+    return view
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32, torch.float64])
+def test_store_in_vectors_and_elements_writes_the_rows(rng, device, dtype):
+    """Layers whose channels (channels_last) or columns (contiguous) make whole 16-byte vectors,
+    mixed in one launch with layers that do not (odd sizes, an offset tensor, another layout),
+    with empty layers and more than 16 layers: every layer gets its rows."""
+    num_sectors = int(rng.choice([1, 4, 32]))
+    layers = int(rng.integers(1, 21))
+    batch = int(rng.integers(1, 3))
+    shapes, layouts = [], []
+    for _ in range(layers):
+        c = int(rng.choice([0, 3, 8, 16, 24, 64]))
+        w = int(rng.choice([1, 5, 8, 16]))
+        shapes.append((batch, c, int(rng.integers(1, 4)), w))
+        base = str(rng.choice(["channels_last", "contiguous"]))
+        layout = [base] * 3  # input, trailing, map
+        if rng.random() < 0.3:  # one of them in another layout
+            layout[int(rng.integers(3))] = str(rng.choice([base + "_offset", "channels_last",
+                                                           "contiguous"]))
+        layouts.append(layout)
+    inputs = [unit_layout(rng, s, dtype, device, ls[0]) for s, ls in zip(shapes, layouts)]
+    trailing = [unit_layout(rng, (b, c, 1, w), dtype, device, ls[1])
+                for (b, c, h, w), ls in zip(shapes, layouts)]
+    maps = [unit_layout(rng, (b, c, num_sectors * h, w), dtype, device, ls[2])
+            for (b, c, h, w), ls in zip(shapes, layouts)]
+    before = [m.clone() for m in maps]
+    sector = int(rng.integers(num_sectors))
+    ops.store_sector_rows_(trailing, maps, inputs, torch.tensor(sector, device=device))
+    for k, x in enumerate(inputs):
+        h = x.shape[2]
+        assert torch.equal(trailing[k], x[:, :, h - 1:])
+        want = before[k].clone()
+        want[:, :, sector * h:(sector + 1) * h] = x
+        assert torch.equal(maps[k], want)
+
+
 def test_store_counts_its_writes_and_refuses_gradients():
     x = [torch.randn(1, 2, 3, 4)]
     trailing, maps = [torch.zeros(1, 2, 1, 4)], [torch.zeros(1, 2, 6, 4)]
