@@ -28,6 +28,8 @@ namespace {
 
 constexpr int kMaskTile = 64;       // candidates per mask word
 constexpr int kRankTile = 1024;     // keys per shared-memory tile of the rank
+constexpr int kRankWarps = 16;      // candidates per rank block (one warp each)
+constexpr int kMaskWarps = 8;       // warps per mask block (rows of its tile in turn)
 constexpr int kScanThreads = 1024;  // threads of the single scan block
 constexpr int kScanWarps = kScanThreads / 32;
 constexpr int kPrefetch = 4;        // mask words each scan thread loads ahead of the greedy step
@@ -66,30 +68,35 @@ struct Sources {
   }
 };
 
-// One thread per candidate: its rank in the visiting order (the number of keys before it,
-// counted over all keys a tile at a time through shared memory), then the candidate at that
-// rank (boxes in the accumulation type, labels). No atomics and no zeroed workspace: every rank
-// is complete when its thread writes.
+// One warp per candidate: its rank in the visiting order (the number of keys before it; the
+// lanes count a strided share of all keys, read a tile at a time through shared memory that the
+// block's kRankWarps candidates share, and add their counts), then the candidate at that rank
+// (boxes in the accumulation type, labels). No atomics and no zeroed workspace: every rank is
+// complete when its lane 0 writes. (One thread per candidate left all but a few SMs idle: on an
+// H200 it took 98 us for the 3656 entries of an n = 32 sector, benchmarks/RESULTS.md.)
 template <typename scalar_t, typename acc_t>
-__global__ void rank_gather_kernel(Sources<scalar_t> src, int64_t* perm,
-                                   geometry::Box<acc_t>* sorted, int64_t* sorted_labels) {
+__global__ void __launch_bounds__(kRankWarps * 32)
+    rank_gather_kernel(Sources<scalar_t> src, int64_t* perm, geometry::Box<acc_t>* sorted,
+                       int64_t* sorted_labels) {
   __shared__ uint64_t keys[kRankTile];
-  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  const int lane = threadIdx.x & 31;
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * kRankWarps + (threadIdx.x >> 5);
   const uint64_t ki = i < src.total ? src.key(i) : 0;
-  int64_t before = 0;
+  int before = 0;  // src.total < 2^31 (mask_words)
   for (int64_t j0 = 0; j0 < src.total; j0 += kRankTile) {
-    const int64_t jn = min(static_cast<int64_t>(kRankTile), src.total - j0);
+    const int jn = static_cast<int>(min(static_cast<int64_t>(kRankTile), src.total - j0));
     __syncthreads();  // the previous tile is no longer read
     for (int t = threadIdx.x; t < jn; t += blockDim.x) keys[t] = src.key(j0 + t);
     __syncthreads();
     if (i < src.total) {
-      for (int t = 0; t < jn; ++t) {
+      for (int t = lane; t < jn; t += 32) {
         const uint64_t kj = keys[t];
         before += (kj > ki) || (kj == ki && j0 + t < i);
       }
     }
   }
-  if (i >= src.total) return;
+  for (int offset = 16; offset > 0; offset >>= 1) before += __shfl_xor_sync(kFullWarp, before, offset);
+  if (i >= src.total || lane != 0) return;
   const int s = src.set_of(i);
   const int64_t li = src.local(i, s);
   perm[before] = i;
@@ -97,48 +104,77 @@ __global__ void rank_gather_kernel(Sources<scalar_t> src, int64_t* perm,
   if (src.class_aware) sorted_labels[before] = src.labels[s][li * src.label_stride[s]];
 }
 
-// Grid (column tiles, row tiles) of kMaskTile threads; blocks below the diagonal exit at once.
-// With valid_on_device (the bounded op: its valid entries, which rank first), a block whose rows
-// or columns all rank past them writes zero words without testing overlaps: the scan never
-// keeps such a row, and its columns start removed.
+// Radius of a box's circumscribed circle, or +inf (no pre-test of the pair) when a half side
+// lies outside the window of geometry::rescale: inside it the exact overlap works on these very
+// values, and neither the squares nor the radius over- or underflow.
 template <typename acc_t>
-__global__ void mask_kernel(const geometry::Box<acc_t>* sorted, const int64_t* labels, int64_t n,
-                            int64_t words, int64_t protect, const int64_t* protect_on_device,
-                            const int64_t* valid_on_device, acc_t threshold, uint64_t* mask) {
+__device__ __forceinline__ acc_t circumradius(const geometry::Box<acc_t>& b) {
+  const acc_t window = geometry::scale_window(acc_t(0)), low = acc_t(1) / window;
+  const bool inside = b.hl >= low && b.hl <= window && b.hw >= low && b.hw <= window;
+  return inside ? geometry::sqrt_of(b.hl * b.hl + b.hw * b.hw) : acc_t(INFINITY);
+}
+
+// Grid (column tiles, row tiles) of kMaskWarps warps; blocks below the diagonal exit at once. A
+// warp takes rows of the row tile in turn; lane l tests columns l and l + 32 of the column tile
+// and a ballot makes each half of the row's word. Pairs whose circumscribed circles lie apart by
+// a margin (6 % of the squared reach) are disjoint without the exact overlap, which would give 0
+// for them too: its own test of the circles, on the same values, says disjoint as well. With
+// valid_on_device (the bounded op: its valid entries, which rank first), a block whose rows or
+// columns all rank past them writes zero words without testing overlaps: the scan never keeps
+// such a row, and its columns start removed. (One thread per row, 64 a block, kept too few
+// threads busy: 51 us for an n = 32 sector on an H200.)
+template <typename acc_t>
+__global__ void __launch_bounds__(kMaskWarps * 32)
+    mask_kernel(const geometry::Box<acc_t>* sorted, const int64_t* labels, int64_t n,
+                int64_t words, int64_t protect, const int64_t* protect_on_device,
+                const int64_t* valid_on_device, acc_t threshold, uint64_t* mask) {
   const int64_t col_tile = blockIdx.x, row_tile = blockIdx.y;
   if (col_tile < row_tile) return;
   if (valid_on_device != nullptr) {
     const int64_t valid = min(*valid_on_device, n);
     if (col_tile * kMaskTile >= valid) {  // so is row_tile * kMaskTile (row_tile <= col_tile)
       const int64_t i = row_tile * kMaskTile + threadIdx.x;
-      if (i < n) mask[i * words + col_tile] = 0;
+      if (threadIdx.x < kMaskTile && i < n) mask[i * words + col_tile] = 0;
       return;
     }
   }
   if (protect_on_device != nullptr) protect = *protect_on_device;
   __shared__ geometry::Box<acc_t> tile[kMaskTile];
+  __shared__ acc_t tile_radius[kMaskTile];
   __shared__ int64_t tile_labels[kMaskTile];
   const int64_t j = col_tile * kMaskTile + threadIdx.x;
-  if (j < n) {
+  if (threadIdx.x < kMaskTile && j < n) {
     tile[threadIdx.x] = sorted[j];
+    tile_radius[threadIdx.x] = circumradius(tile[threadIdx.x]);
     tile_labels[threadIdx.x] = labels ? labels[j] : 0;
   }
   __syncthreads();
-  const int64_t i = row_tile * kMaskTile + threadIdx.x;
-  if (i >= n) return;
-  const geometry::Box<acc_t> box = sorted[i];
-  const int64_t label = labels ? labels[i] : 0;
+  const int lane = threadIdx.x & 31;
   const int count = static_cast<int>(min(static_cast<int64_t>(kMaskTile), n - col_tile * kMaskTile));
-  int t = col_tile == row_tile ? static_cast<int>(threadIdx.x) + 1 : 0;
   // Fixed mode: candidates before `protect` (the state) are never suppressed.
   const int64_t protected_in_tile = protect - col_tile * kMaskTile;
-  if (protected_in_tile > t) t = static_cast<int>(min(protected_in_tile, static_cast<int64_t>(kMaskTile)));
-  uint64_t bits = 0;
-  for (; t < count; ++t) {
-    if (labels && tile_labels[t] != label) continue;
-    if (geometry::overlap(box, tile[t], false) > threshold) bits |= uint64_t(1) << t;
+  for (int r = threadIdx.x >> 5; r < kMaskTile; r += kMaskWarps) {
+    const int64_t i = row_tile * kMaskTile + r;
+    if (i >= n) return;  // the same for the whole warp, as every later row
+    const geometry::Box<acc_t> box = sorted[i];
+    const acc_t radius = circumradius(box);
+    const int64_t label = labels ? labels[i] : 0;
+    const int first = col_tile == row_tile ? r + 1 : 0;
+    uint64_t word = 0;
+    for (int half = 0; half < 2; ++half) {
+      const int t = lane + 32 * half;
+      bool suppress = false;
+      if (t >= first && t < count && t >= protected_in_tile &&
+          (labels == nullptr || tile_labels[t] == label)) {
+        const acc_t dx = box.x - tile[t].x, dy = box.y - tile[t].y;
+        const acc_t reach = radius + tile_radius[t];
+        suppress = !(dx * dx + dy * dy > acc_t(1.0625) * (reach * reach)) &&
+                   geometry::overlap(box, tile[t], false) > threshold;
+      }
+      word |= static_cast<uint64_t>(__ballot_sync(kFullWarp, suppress)) << (32 * half);
+    }
+    if (lane == 0) mask[i * words + col_tile] = word;
   }
-  mask[i * words + col_tile] = bits;
 }
 
 __device__ __forceinline__ uint64_t warp_or(uint64_t v) {
@@ -377,12 +413,12 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
     auto* sorted_ptr = reinterpret_cast<geometry::Box<acc_t>*>(sorted.data_ptr<uint8_t>());
     int64_t* labels_ptr = class_aware ? sorted_labels.data_ptr<int64_t>() : nullptr;
 
-    rank_gather_kernel<scalar_t, acc_t><<<blocks_for(n), kThreads, 0, stream>>>(
+    rank_gather_kernel<scalar_t, acc_t><<<blocks_for(n, kRankWarps), kRankWarps * 32, 0, stream>>>(
         src, out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
     // Fixed mode: the (valid) state rows rank first and are never suppressed.
     const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));
-    mask_kernel<acc_t><<<mask_grid, kMaskTile, 0, stream>>>(
+    mask_kernel<acc_t><<<mask_grid, kMaskWarps * 32, 0, stream>>>(
         sorted_ptr, labels_ptr, n, words, fixed ? first : 0, fixed ? state_count : nullptr,
         num_valid, static_cast<acc_t>(iou_threshold), reinterpret_cast<uint64_t*>(out.mask.data_ptr<int64_t>()));
     C10_CUDA_KERNEL_LAUNCH_CHECK();

@@ -151,6 +151,32 @@ def test_degenerate_boxes_and_sizes(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
+def test_corners_that_just_meet_or_just_miss(rng, device):
+    """Pairs of boxes whose corners point at each other along the line of their centres, the
+    centres (1 -+ eps) times the sum of the circumscribed radii apart: a sliver of overlap or a
+    gap (|eps| 1-5 %), the closest pairs a test of the circumscribed circles can skip or must not.
+    At threshold 0 the second box of each pair goes exactly when the corners overlap."""
+    pairs = 150
+    half = rng.uniform(0.3, 3.0, (pairs, 2, 2))  # (pair, box, half length / half width)
+    radius = np.hypot(half[..., 0], half[..., 1])
+    eps = rng.uniform(0.01, 0.05, pairs) * rng.choice([-1, 1], pairs)
+    yaw_a = rng.uniform(-np.pi, np.pi, pairs)
+    theta = yaw_a + np.arctan2(half[:, 0, 1], half[:, 0, 0])  # a's corner direction
+    yaw_b = theta + np.pi - np.arctan2(half[:, 1, 1], half[:, 1, 0])  # b's corner points back
+    distance = (1 - eps) * radius.sum(1)
+    grid = np.stack([np.arange(pairs) % 15, np.arange(pairs) // 15], 1) * 30.0 - 200.0
+    centre_b = grid + distance[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+    boxes = np.zeros((pairs, 2, 5))
+    boxes[:, 0, :2], boxes[:, 1, :2] = grid, centre_b
+    boxes[..., 2:4] = 2 * half
+    boxes[:, 0, 4], boxes[:, 1, 4] = yaw_a, yaw_b
+    boxes = torch.from_numpy(boxes.reshape(-1, 5))
+    scores = torch.from_numpy(np.tile([0.9, 0.5], pairs) - np.repeat(np.arange(pairs), 2) * 1e-3)
+    keep = set(nms_bev(boxes.to(device), scores.to(device), 0.0).tolist())
+    assert keep == {2 * k + b for k in range(pairs) for b in (0, 1) if b == 0 or eps[k] < 0}
+
+
+@pytest.mark.parametrize("device", DEVICES)
 def test_tile_boundaries(rng, device):
     # Sizes around the 64-box tiles of the CUDA masks, a dense cluster so suppression crosses tiles.
     for n in (63, 64, 65, 128, 129):
