@@ -4,12 +4,15 @@
 // side columns; an interior row gets its side columns zeroed. Channels run innermost when they
 // are contiguous (channels_last), so that every row is written in address order. With a ReLU
 // input the interior is written too, row by row in the same order (relu_value of
-// csrc/context_halo.h; the CUDA kernel's per-element form is ContextHalo::write_interior).
+// csrc/context_halo.h, on the bits of 16-bit floats; the CUDA kernel's per-element form is
+// ContextHalo::write_interior).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
 #include <algorithm>
+#include <cstdint>
+#include <type_traits>
 
 #include "../context_halo.h"
 #include "../host/fill_context_halo.h"
@@ -59,6 +62,23 @@ void fill_rows(const ContextHalo<scalar_t>& h) {
   });
 }
 
+// out[k] = relu_value(in[k]) for k < n (unit strides). For Half and BFloat16 on their bits: kept
+// when the sign is clear or the value is NaN (above the infinity's bits), else +0; the same values
+// in integer operations the compiler vectorises (the float comparisons of a 16-bit type convert
+// every element, twenty times slower than a copy).
+template <typename scalar_t>
+void relu_run(scalar_t* out, const scalar_t* in, int64_t n) {
+  if constexpr (std::is_same_v<scalar_t, at::Half> || std::is_same_v<scalar_t, at::BFloat16>) {
+    constexpr uint16_t infinity = std::is_same_v<scalar_t, at::Half> ? 0x7c00 : 0x7f80;
+    for (int64_t k = 0; k < n; ++k) {
+      const uint16_t bits = in[k].x;
+      out[k].x = ((bits & 0x8000) == 0 || (bits & 0x7fff) > infinity) ? bits : uint16_t(0);
+    }
+  } else {
+    for (int64_t k = 0; k < n; ++k) out[k] = relu_value(in[k]);
+  }
+}
+
 template <typename scalar_t>
 void fill_interior(const ContextHalo<scalar_t>& h) {
   if (h.relu_input == nullptr || h.height == 0 || h.width == 0) return;
@@ -81,7 +101,7 @@ void fill_interior(const ContextHalo<scalar_t>& h) {
       const scalar_t* in = input + b * xb + c * xc + row * xh;
       if (!channels_inner) {
         if (sw == 1 && xw == 1) {
-          for (int64_t col = 0; col < width; ++col) out[col] = relu_value(in[col]);
+          relu_run(out, in, width);
         } else {
           for (int64_t col = 0; col < width; ++col) out[col * sw] = relu_value(in[col * xw]);
         }
@@ -91,7 +111,7 @@ void fill_interior(const ContextHalo<scalar_t>& h) {
         scalar_t* o = out + col * sw;
         const scalar_t* x = in + col * xw;
         if (sc == 1 && xc == 1) {
-          for (int64_t k = 0; k < channels; ++k) o[k] = relu_value(x[k]);
+          relu_run(o, x, channels);
         } else {
           for (int64_t k = 0; k < channels; ++k) o[k * sc] = relu_value(x[k * xc]);
         }
