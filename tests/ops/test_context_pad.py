@@ -391,6 +391,23 @@ def test_halo_fill_in_channel_vectors_matches_reference(device, shape, pads, dty
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_halo_fill_relu_of_every_16_bit_value(device, dtype, channels_last):
+    """Every one of the 65536 bit patterns of a 16-bit float through the fused ReLU, as the
+    independent reference writes it: bit for bit (the CPU works on the bits), NaN payloads aside
+    on a GPU."""
+    y = torch.arange(-2**15, 2**15, dtype=torch.int32).to(torch.int16).view(dtype)
+    y = y.reshape(1, 16, 64, 64).to(device)
+    if channels_last:
+        y = y.contiguous(memory_format=torch.channels_last)
+    padded = ops.padded_buffer(y.shape, y, 1, 1).fill_(float("nan"))
+    ops.fill_context_halo_(padded, None, None, 1, 1, relu_input=y)
+    want = reference(relu_reference(y), None, None, 1, 1)
+    (assert_same_bits if device == "cpu" else assert_same_bits_but_nan_payloads)(padded, want)
+
+
+@pytest.mark.parametrize("device", DEVICES)
 def test_halo_fill_with_a_relu_input_is_context_pad_of_the_relu(rng, device):
     y = torch.from_numpy(rng.normal(size=(2, 6, 5, 7))).float().to(device).contiguous(
         memory_format=torch.channels_last)
