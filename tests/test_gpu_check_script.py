@@ -29,7 +29,8 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
     for name in ("bench_scatter.py", "bench_context_pad.py", "bench_range_norm.py",
                  "bench_nms.py", "bench_canvas_memory.py", "bench_model.py",
                  "bench_sector_step.py", "profile_sector_step.py", "profile_train_step.py",
-                 "bench_sector_host.py", "bench_cpp_stream.py", "results_markdown.py",
+                 "bench_sector_host.py", "bench_cpp_stream.py", "bench_band_conv.py",
+                 "results_markdown.py",
                  "../experiments/precision_parity.py"):
         assert name in scripts
     pads = [line for line in lines if "bench_context_pad.py" in line]
