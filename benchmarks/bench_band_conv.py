@@ -22,8 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch._prims_common import suggest_memory_format
 
-from bench_context_pad import graphed
-from common import device_name, measure, print_table, write_json
+from common import cuda_graph, device_name, measure, print_table, write_json
 from polarstream.nn.range_stratified_conv import band_conv
 
 STRATA, COLUMNS, ROWS = 8, 128, 128  # the paper network's head grid at stride 4
@@ -83,8 +82,8 @@ def main():
                 torch.testing.assert_close(fn(x, weight, bias, STRATA).float(), want,
                                            rtol=tolerance, atol=tolerance, msg=name)
             row = {"sectors": n, "conv": f"{cin}->{cout}"}
-            modes = [("eager", lambda f: f)] + ([("graph", graphed)] if device.type == "cuda"
-                                                 else [])
+            modes = [("eager", lambda f: f)] + ([("graph", lambda f: cuda_graph(f)[0])]
+                                                 if device.type == "cuda" else [])
             for mode, wrap in modes:
                 for name, fn in METHODS.items():
                     call = wrap(lambda fn=fn: fn(x, weight, bias, STRATA))

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch._prims_common import suggest_memory_format
 
-from common import device_name, measure, print_table, write_json
+from common import cuda_graph, device_name, measure, print_table, write_json
 from polarstream import ops
 
 # (channels, rows of the full sweep, columns) of the input of each backbone conv.
@@ -85,20 +85,6 @@ def paths(tensors, num_sectors):
     }
 
 
-def graphed(fn):
-    """fn captured in a CUDA graph; returns the replay."""
-    stream = torch.cuda.Stream()
-    stream.wait_stream(torch.cuda.current_stream())
-    with torch.cuda.stream(stream):
-        for _ in range(3):
-            fn()
-    torch.cuda.current_stream().wait_stream(stream)
-    graph = torch.cuda.CUDAGraph()
-    with torch.cuda.graph(graph):
-        fn()
-    return graph.replay
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -119,7 +105,8 @@ def main():
             assert torch.equal(fused, ops.context_pad(torch.relu(y), t, l))
         row = {"sectors": n, "MB_written": round(sum(
             ops.context_pad(x, t, l).numel() for x, t, l in tensors) * x.element_size() / 2**20, 2)}
-        modes = [("eager", lambda f: f)] + ([("graph", graphed)] if device.type == "cuda" else [])
+        modes = [("eager", lambda f: f)] + ([("graph", lambda f: cuda_graph(f)[0])]
+                                             if device.type == "cuda" else [])
         for mode, wrap in modes:
             for name, fn in paths(tensors, n).items():
                 row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)

@@ -7,13 +7,15 @@ one sector; the K kept boxes lie in the previous sector and overlap its boundary
   ours_bounded BoundedStatefulNMS.step_into, the static mode's update (fixed buffers of
                --capacity rows holding the K kept boxes, nothing read back): its cost should
                follow K and N, not the capacity
+  ours_bounded_graph  the same update replayed from a CUDA graph (CUDA only): its device time,
+               what the captured sector step pays for it
   torch        vectorised pure-PyTorch IoU (hull of corners-inside + edge crossings, on the
                device, pairs pre-filtered by circumscribed circles) + greedy scan of the boolean
                suppression matrix copied to the host once
   authors      the released code's protocol: concatenate kept + new, loop over classes in Python
                and run NMS (ours) on each class of the union
   reference    the NumPy reference of the tests (float64 IoU + greedy loop); only up to 1500 boxes
-Every path's kept set is checked against ours. Goals on an H100: ours_update <= 0.1 ms for
+Every path's kept set is checked against ours. Goals on an H100: one update <= 0.1 ms for
 N = 1000, K = 500, and >= 10x faster than the best pure-PyTorch path.
 
 Usage: python benchmarks/bench_nms.py [--device cuda] [--candidates 1000 5000] [--kept 0 500]
@@ -28,7 +30,7 @@ import sys
 import numpy as np
 import torch
 
-from common import device_name, measure, print_table, write_json
+from common import cuda_graph, device_name, measure, print_table, write_json
 from polarstream.ops import BoundedStatefulNMS, StatefulNMS, nms_bev, stateful_nms
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
@@ -229,6 +231,12 @@ def main():
                                                args.capacity)
                 assert kept_of(update()) == expected, "ours_bounded disagrees with ours"
                 row["ours_bounded_ms"] = round(measure(update, device, repeats=args.repeats)[0], 4)
+                if device.type == "cuda":
+                    replay, result = cuda_graph(update)
+                    replay()
+                    assert kept_of(result) == expected, "the replayed bounded update disagrees"
+                    row["ours_bounded_graph_ms"] = round(
+                        measure(replay, device, repeats=args.repeats)[0], 4)
                 row["torch/ours"] = round(row["torch_ms"] / row["ours_update_ms"], 1)
                 rows.append(row)
                 print(row, flush=True)

@@ -76,6 +76,21 @@ def measure(fn, device, warmup=10, repeats=50):
     return statistics.median(times), times[int(0.9 * (len(times) - 1))]
 
 
+def cuda_graph(fn):
+    """``(replay, output)``: ``fn()`` captured in a CUDA graph after three warm-up calls on a
+    side stream; ``output`` is what the captured call returned, which every replay rewrites."""
+    stream = torch.cuda.Stream()
+    stream.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(stream):
+        for _ in range(3):
+            fn()
+    torch.cuda.current_stream().wait_stream(stream)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        output = fn()
+    return graph.replay, output
+
+
 def synchronize(device):
     """Waits for ``device`` (a no-op on the CPU)."""
     if device.type == "cuda":
