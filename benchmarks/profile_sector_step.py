@@ -11,7 +11,9 @@ sector: calls, mean microseconds and share of the sector's kernel time, largest 
 sectors are then timed replayed from CUDA graphs (CUDA events), so the table shows how much of a
 graph-mode sector is kernel time. A second table sums the kernels by stage of the step (points,
 pillarize, backbone, heads, decode, point labels, store rows, NMS, pack: the step's profiler
-ranges). ``--compile-step`` profiles the step compiled by
+ranges). On CUDA a third table lists the operators that launched the kernels, by operator and
+input shapes (which conv a layout transform or a slow kernel belongs to): their kernels' time
+and the kernels' names. ``--compile-step`` profiles the step compiled by
 ``torch.compile`` (``StreamingRuntime(..., compile_step=True)``: its fused kernels). On a CPU the
 rows are the CPU operators (self time). Usage::
 
@@ -21,6 +23,7 @@ rows are the CPU operators (self time). Usage::
 """
 
 import argparse
+import collections
 import statistics
 
 import numpy as np
@@ -105,6 +108,31 @@ def stage_rows(prof, device, num_sectors_run, total_us):
     return rows
 
 
+SHAPES_WIDTH = 90
+
+
+def operator_rows(prof, num_sectors_run, total_us):
+    """Per-sector rows of the operators that launched kernels (CUDA): each launching operator
+    with its input shapes, its kernels' time and their names (most frequent first), largest
+    first."""
+    totals = {}
+    for event in prof.events():
+        if not event.kernels or event.name.startswith(STAGE_PREFIX):
+            continue
+        key = (event.name, str(event.input_shapes)[:SHAPES_WIDTH])
+        entry = totals.setdefault(key, {"calls": 0, "us": 0.0, "kernels": collections.Counter()})
+        entry["calls"] += 1
+        entry["us"] += sum(k.duration for k in event.kernels)
+        entry["kernels"].update(k.name.split("(")[0][-48:] for k in event.kernels)
+    rows = [{"operator": name, "input_shapes": shapes,
+             "calls_per_sector": round(e["calls"] / num_sectors_run, 2),
+             "us_per_sector": round(e["us"] / num_sectors_run, 2),
+             "share": round(e["us"] / num_sectors_run / total_us, 4) if total_us else 0.0,
+             "kernels": "; ".join(f"{n}x {k}" for k, n in e["kernels"].most_common(3))}
+            for (name, shapes), e in totals.items()]
+    return sorted(rows, key=lambda r: -r["us_per_sector"])
+
+
 def _subtree(event):
     """``event`` and every event under it (the device kernels, copies and memsets it and they
     launched are their ``kernels``)."""
@@ -132,7 +160,12 @@ def main():
                                   "us_per_sector", "share"])
     print()
     print_table(summary["stages"], ["stage", "calls_per_sector", "us_per_sector", "share"])
-    printed = {k: v for k, v in summary.items() if k != "stages"}
+    if "operators" in summary:
+        print()
+        print_table(summary["operators"][:args.top], ["operator", "input_shapes",
+                                                      "calls_per_sector", "us_per_sector",
+                                                      "share", "kernels"])
+    printed = {k: v for k, v in summary.items() if k not in ("stages", "operators")}
     summary["cudnn_benchmark"] = args.cudnn_benchmark
     printed["cudnn_benchmark"] = args.cudnn_benchmark
     print(", ".join(f"{k}: {v}" for k, v in printed.items()))
@@ -179,7 +212,7 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
     stream(eager, sectors, warmup)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda"
                                            else [])
-    with profile(activities=activities) as prof:
+    with profile(activities=activities, record_shapes=device.type == "cuda") as prof:
         stream(eager, sectors, sweeps)
         synchronize(device)
     rows, kernel_us = kernel_rows(prof, device, sweeps * num_sectors)
@@ -192,6 +225,8 @@ def profile_sectors(device, network, num_points, num_sectors, precision, sweeps,
                "profiled_us_per_sector": round(kernel_us, 2),
                "calls_per_sector": round(sum(r["calls_per_sector"] for r in rows), 1),
                "stages": stage_rows(prof, device, sweeps * num_sectors, kernel_us)}
+    if device.type == "cuda":
+        summary["operators"] = operator_rows(prof, sweeps * num_sectors, kernel_us)
     if device.type == "cuda":
         graphed = StreamingRuntime(model, max_points=max_points, compile_step=compile_step)
         stream(graphed, sectors, warmup)

@@ -10,6 +10,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
 import common  # noqa: E402
+from devices import requires_cuda  # noqa: E402
 import profile_sector_step  # noqa: E402
 
 
@@ -56,3 +57,18 @@ def test_a_checkpoint_profiles_its_trained_network(one_thread):
     assert summary["weights"] == checkpoint and summary["network"] == "the checkpoint's" and rows
     eight = common.benchmark_network("paper", 8, checkpoint)
     assert eight.config.num_sectors == 8 and eight.config.context.value == "bidirectional"
+
+
+@requires_cuda
+def test_on_cuda_the_launching_operators_are_listed_with_shapes():
+    _, summary = profile_sector_step.profile_sectors(torch.device("cuda"), "small", 4000, 4,
+                                                     "fp32", sweeps=1, warmup=1)
+    operators = summary["operators"]
+    names = {row["operator"] for row in operators}
+    assert {"polarstream::stateful_nms_bounded", "polarstream::store_sector_rows_"} <= names
+    conv = next(row for row in operators if "conv" in row["operator"])
+    assert conv["input_shapes"].startswith("[[1, ") and conv["kernels"]
+    assert [r["us_per_sector"] for r in operators] == sorted(
+        (r["us_per_sector"] for r in operators), reverse=True)
+    # every kernel of the step belongs to one launching operator
+    assert sum(r["us_per_sector"] for r in operators) <= 1.01 * summary["profiled_us_per_sector"]
