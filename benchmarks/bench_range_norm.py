@@ -12,6 +12,11 @@ Inference (no grad), head shared conv 3x3 384->64 and reg conv (stratified 3x3 6
   folded       fold_into_conv(conv, norm)
   conv         the conv alone (the cost of folded inference should match it)
 
+Inference, the heat map's instance norm + ReLU (B = 1, C = 64, W = 128, H = 128 / n for the
+sector counts of --instance-sectors, bf16 channels_last, no grad):
+  ours         range_stratified_norm(mode="group", one stratum, one group per channel, relu=True)
+  torch        F.instance_norm then F.relu (what the inference head runs)
+
 Usage: python benchmarks/bench_range_norm.py [--device cuda] [--dtype float32] [--batch 8]
        [--heights 128 32 8 4] [--strata 8] [--groups 32] [--repeats 50]
 """
@@ -76,6 +81,29 @@ def inference_rows(args, device, dtype):
     return rows
 
 
+def instance_norm_rows(args, device):
+    """The heat map's instance norm + ReLU of one sector, ours against torch's."""
+    rows = []
+    c, dtype = 64, torch.bfloat16
+    weight, bias = torch.rand(1, c, device=device) + 0.5, torch.randn(1, c, device=device)
+    for n in args.instance_sectors:
+        x = (torch.randn(1, c, 128 // n, 128, device=device) * 2 + 3).to(dtype).contiguous(
+            memory_format=torch.channels_last)
+        paths = {"ours": lambda: ops.range_stratified_norm(x, weight, bias, None, None, 1, True,
+                                                           mode="group", num_groups=c, relu=True),
+                 "torch": lambda: F.relu(F.instance_norm(x, weight=weight[0].to(dtype),
+                                                         bias=bias[0].to(dtype)))}
+        with torch.no_grad():
+            torch.testing.assert_close(paths["ours"]().float(), paths["torch"]().float(),
+                                       rtol=3e-2, atol=3e-2)
+            row = {"sectors": n, "H": 128 // n}
+            for name, fn in paths.items():
+                row[f"{name}_ms"] = round(measure(fn, device, repeats=args.repeats)[0], 4)
+        row["torch/ours"] = round(row["torch_ms"] / row["ours_ms"], 3)
+        rows.append(row)
+    return rows
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -85,6 +113,7 @@ def main():
     parser.add_argument("--heights", type=int, nargs="+", default=[128, 32, 8, 4])
     parser.add_argument("--strata", type=int, default=8)
     parser.add_argument("--groups", type=int, default=32)
+    parser.add_argument("--instance-sectors", type=int, nargs="+", default=[1, 4, 32])
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
     device, dtype = torch.device(args.device), getattr(torch, args.dtype)
@@ -103,7 +132,11 @@ def main():
     inference = inference_rows(args, device, dtype)
     print("inference (no grad, ms)")
     print_table(inference, list(inference[0].keys()))
-    write_json("bench_range_norm", device, rows, {"inference": inference, "args": vars(args)})
+    instance = instance_norm_rows(args, device)
+    print("instance norm + ReLU of one sector (inference, bf16 channels_last, ms)")
+    print_table(instance, list(instance[0].keys()))
+    write_json("bench_range_norm", device, rows,
+               {"inference": inference, "instance_norm": instance, "args": vars(args)})
 
 
 if __name__ == "__main__":

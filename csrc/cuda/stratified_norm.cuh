@@ -105,7 +105,9 @@ int64_t launch_partial_reduce(const StrataGeometry& g, bool channels_last, Visit
   TORCH_CHECK(total < (int64_t(1) << 31), "a band holds too many elements (", total, ") for the "
               "CUDA reduction");
   const int64_t sets = channels_last ? g.stat_batches * g.strata : g.stat_batches * g.strata * g.channels;
-  const int64_t per_block = channels_last ? std::max<int64_t>(1, 4096 / std::max<int64_t>(g.channels, 1)) * 8 : 2048;
+  // cells (channels_last) or elements of one set per block: about 4096 values, 16 a thread (a
+  // block of 8x as many kept an n = 4 sector's instance norm on 8 SMs: 51-56 us on an H200)
+  const int64_t per_block = channels_last ? std::max<int64_t>(kCellLanes, 4096 / std::max<int64_t>(g.channels, 1)) : 2048;
   int device = 0, sm_count = 1;
   C10_CUDA_CHECK(cudaGetDevice(&device));
   C10_CUDA_CHECK(cudaDeviceGetAttribute(&sm_count, cudaDevAttrMultiProcessorCount, device));
