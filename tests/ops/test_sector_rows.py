@@ -100,6 +100,21 @@ def test_more_layers_than_one_launch_takes(rng, device):
         assert torch.equal(t, x[:, :, 1:]) and torch.equal(m[:, :, 2 * s:2 * s + 2], x)
 
 
+def assert_store_writes_the_rows(rng, trailing, maps, inputs, num_sectors, device):
+    """Stores ``inputs`` at a random sector: every layer's last row goes to its trailing rows
+    and, with maps, the input to the sector's rows of its map, nothing else."""
+    before = [m.clone() for m in maps]
+    sector = int(rng.integers(num_sectors))
+    ops.store_sector_rows_(trailing, maps, inputs, torch.tensor(sector, device=device))
+    for k, x in enumerate(inputs):
+        h = x.shape[2]
+        assert torch.equal(trailing[k], x[:, :, h - 1:])
+        if maps:
+            want = before[k].clone()
+            want[:, :, sector * h:(sector + 1) * h] = x
+            assert torch.equal(maps[k], want)
+
+
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.float64])
 @pytest.mark.parametrize("with_maps", [False, True])
@@ -115,16 +130,7 @@ def test_store_writes_the_rows_and_nothing_else(rng, device, dtype, with_maps):
                 for k, (b, c, h, w) in enumerate(shapes)]
     maps = ([random_map(rng, (b, c, num_sectors * h, w), dtype, device, layouts[3 * k + 2])
              for k, (b, c, h, w) in enumerate(shapes)] if with_maps else [])
-    before = [m.clone() for m in maps]
-    sector = int(rng.integers(num_sectors))
-    ops.store_sector_rows_(trailing, maps, inputs, torch.tensor(sector, device=device))
-    for k, x in enumerate(inputs):
-        h = x.shape[2]
-        assert torch.equal(trailing[k], x[:, :, h - 1:])
-        if with_maps:
-            want = before[k].clone()
-            want[:, :, sector * h:(sector + 1) * h] = x
-            assert torch.equal(maps[k], want)
+    assert_store_writes_the_rows(rng, trailing, maps, inputs, num_sectors, device)
 
 
 def unit_layout(rng, shape, dtype, device, layout):
@@ -165,15 +171,7 @@ def test_store_in_vectors_and_elements_writes_the_rows(rng, device, dtype):
                 for (b, c, h, w), ls in zip(shapes, layouts)]
     maps = [unit_layout(rng, (b, c, num_sectors * h, w), dtype, device, ls[2])
             for (b, c, h, w), ls in zip(shapes, layouts)]
-    before = [m.clone() for m in maps]
-    sector = int(rng.integers(num_sectors))
-    ops.store_sector_rows_(trailing, maps, inputs, torch.tensor(sector, device=device))
-    for k, x in enumerate(inputs):
-        h = x.shape[2]
-        assert torch.equal(trailing[k], x[:, :, h - 1:])
-        want = before[k].clone()
-        want[:, :, sector * h:(sector + 1) * h] = x
-        assert torch.equal(maps[k], want)
+    assert_store_writes_the_rows(rng, trailing, maps, inputs, num_sectors, device)
 
 
 def test_store_counts_its_writes_and_refuses_gradients():
