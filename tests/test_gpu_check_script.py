@@ -40,7 +40,8 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
     shipped = "--checkpoint ../polarstream/weights/polarstream_paper_n4.pt"
     assert os.path.isfile(os.path.join(ROOT, "polarstream", "weights", "polarstream_paper_n4.pt"))
     for script in ("bench_sector_step.py", "profile_sector_step.py", "precision_parity.py"):
-        assert all(shipped in line for line in lines if f"{script} " in line)
+        runs = [line for line in lines if re.search(rf"(^|[ /]){script} ", line)]
+        assert runs and all(shipped in line for line in runs)
     program = "../build/cmake-cuda/polarstream_stream_sectors"
     assert all(program in line for line in lines if "bench_cpp_stream.py" in line)
     pytest_line = next(line for line in lines if " -m pytest " in line and "--tool" not in line)
