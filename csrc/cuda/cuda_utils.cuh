@@ -70,6 +70,16 @@ struct FastIndex4 {
   }
 };
 
+// The entry of block `block` in a launch over the first `count` entries of table.layer, each
+// given its own consecutive blocks from layer[l].first_block on (ascending; an empty entry
+// starts where the next one does): the last entry that starts at or before the block.
+template <typename Table>
+__device__ inline int layer_of_block(const Table& table, int count, unsigned int block) {
+  int l = 0;
+  while (l + 1 < count && block >= table.layer[l + 1].first_block) ++l;
+  return l;
+}
+
 // Grid-stride loop over [0, n) with 64-bit indices.
 #define PS_CUDA_LOOP(i, n)                                                              \
   for (int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x; i < (n); \

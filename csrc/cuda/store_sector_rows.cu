@@ -70,9 +70,7 @@ __device__ void store_unit(const LayerStore& g, int64_t s, int64_t u) {
 template <typename scalar_t>
 __global__ void store_sector_rows_kernel(StoreTable table, int count,
                                          const int64_t* __restrict__ sector) {
-  int l = 0;
-  while (l + 1 < count && blockIdx.x >= table.layer[l + 1].first_block) ++l;
-  const LayerStore& g = table.layer[l];
+  const LayerStore& g = table.layer[layer_of_block(table, count, blockIdx.x)];
   const int64_t u = (blockIdx.x - g.first_block) * blockDim.x + threadIdx.x;
   if (u >= g.units) return;
   if (g.vector) {

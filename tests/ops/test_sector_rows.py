@@ -49,8 +49,9 @@ def test_context_rows_are_warped_rows_bit_for_bit(rng, device, dtype, layout, se
     layers = int(rng.integers(1, 5))
     grids = layer_grids(rng, num_sectors, layers)
     batch = int(rng.integers(1, 3))
-    maps = [random_map(rng, (batch, int(rng.integers(1, 6)), *g.shape), dtype, device, layout)
-            for g in grids]
+    # channel counts below, at and past the CUDA kernel's groups of 8 channels a thread
+    maps = [random_map(rng, (batch, int(rng.choice([1, 3, 5, 8, 13, 24])), *g.shape), dtype,
+                       device, layout) for g in grids]
     sector = int(rng.integers(num_sectors))
     ego = random_ego(rng, batch, device, nonfinite=rng.random() < 0.25)
     got = ops.sector_context_rows(maps, torch.tensor(sector, device=device), ego, grids,
