@@ -46,7 +46,9 @@ struct ShiftedMoments {
 template <typename scalar_t, typename acc_t>
 struct StatsVisit {
   const scalar_t* x;
-  __device__ ShiftedMoments<acc_t> identity() const { return {acc_t(0), acc_t(0), acc_t(0), acc_t(0)}; }
+  __device__ ShiftedMoments<acc_t> identity() const {
+    return {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+  }
   __device__ int context(int64_t, int64_t, int64_t) const { return 0; }
   __device__ void operator()(ShiftedMoments<acc_t>& a, int64_t off, int) const {
     a.push(static_cast<acc_t>(x[off]));

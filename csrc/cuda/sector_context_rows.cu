@@ -1,7 +1,7 @@
 // CUDA kernel of polarstream::sector_context_rows: one launch for up to kRowsLayersPerLaunch
 // layers, each given exactly the blocks it needs (a block finds its layer from the table's first
-// blocks). A thread takes kChannelGroup channels of one output cell: it finds the cell's bilinear
-// taps once (warped_rows' warp_taps, csrc/warp_taps.h) and samples each channel at them
+// blocks). A thread takes kWarpChannelGroup channels of one output cell: it finds the cell's
+// bilinear taps once (warped_rows' warp_taps, csrc/warp_taps.h) and samples each channel at them
 // (tap_sample, csrc/cuda/warp_sample.cuh), so every value is warped_rows' bit for bit while the
 // trigonometry of the warp is done once per 8 channels instead of once per value. The sector is
 // read on the device, so the launch is the same for every sector (what a CUDA graph replays).
@@ -19,14 +19,13 @@ namespace polarstream {
 namespace {
 
 constexpr int kRowsLayersPerLaunch = 16;  // layers per launch: their table stays well under 4 KB
-constexpr int kChannelGroup = 8;          // channels of one cell per thread
 
 template <typename acc_t>
 struct LayerRows {
   const void* map;
   void* out;
   int64_t channels, height, width, sector_rows, rows;
-  int64_t groups, units;   // channel groups of kChannelGroup, threads (cells x groups)
+  int64_t groups, units;   // channel groups of kWarpChannelGroup, threads (cells x groups)
   int64_t mb, mc, mh, mw;  // strides of the map
   int64_t ob, oc, ok, ow;  // strides of the output
   acc_t dr, dth;           // cell sizes of the layer's grid
@@ -53,14 +52,15 @@ __global__ void sector_context_rows_kernel(LayerTable<acc_t> table, int count, i
   if (s < 0) s += num_sectors;
   const int64_t next_row = wrap_row((s + 1) * g.sector_rows, g.height);
   const Index4 idx = index4(u, g.groups, g.rows, g.width, g.channels_last);
-  const int64_t b = idx.b, c0 = idx.c * kChannelGroup, k = idx.row, col = idx.col;
+  const int64_t b = idx.b, c0 = idx.c * kWarpChannelGroup, k = idx.row, col = idx.col;
   // as warped_rows: the motion in the op-math type
   const acc_t dx = static_cast<acc_t>(ego[3 * b]), dy = static_cast<acc_t>(ego[3 * b + 1]);
   const acc_t yaw = static_cast<acc_t>(ego[3 * b + 2]);
   const BilinearTaps<acc_t> tp = warp_taps<acc_t>(
       k == 0 ? next_row : g.height - 1, col, g.height, g.width, r0, g.dr, th0, g.dth, dx, dy,
       std::cos(yaw), std::sin(yaw));
-  const int64_t c_end = c0 + kChannelGroup < g.channels ? c0 + kChannelGroup : g.channels;
+  const int64_t c_end =
+      c0 + kWarpChannelGroup < g.channels ? c0 + kWarpChannelGroup : g.channels;
   for (int64_t c = c0; c < c_end; ++c) {
     const acc_t value = tp.finite ? tap_sample(map + b * g.mb + c * g.mc, g.mh, g.mw, tp, g.width)
                                   : acc_t(NAN);
@@ -86,7 +86,7 @@ void sector_context_rows_cuda(at::TensorList prev_maps, const at::Tensor& sector
       for (int j = 0; j < count; ++j) {
         const at::Tensor& m = prev_maps[first + j];
         const at::Tensor& o = outs[first + j];
-        const int64_t groups = (m.size(1) + kChannelGroup - 1) / kChannelGroup;
+        const int64_t groups = (m.size(1) + kWarpChannelGroup - 1) / kWarpChannelGroup;
         const int64_t units = batch * groups * o.size(2) * m.size(3);
         table.layer[j] = LayerRows<acc_t>{
             m.data_ptr(), o.data_ptr(), m.size(1), m.size(2), m.size(3),

@@ -1,6 +1,6 @@
 // The CUDA sample of warped_rows, shared with sector_context_rows: the bilinear sample of one
-// channel plane of the previous sweep's map at the warped position of a current-frame cell
-// (tap_sample samples a plane at taps already found, for several channels of one cell).
+// channel plane of the previous sweep's map at the warped position of a current-frame cell, its
+// taps found once by warp_taps (csrc/warp_taps.h) for kWarpChannelGroup channels.
 #pragma once
 
 #include <cmath>
@@ -9,6 +9,8 @@
 #include "../warp_taps.h"
 
 namespace polarstream {
+
+constexpr int kWarpChannelGroup = 8;  // channels of one cell per thread of the warp kernels
 
 // The bilinear sample at the finite taps tp of one (batch, channel) plane of the map with row
 // stride mh and column stride mw, width columns.
@@ -27,19 +29,6 @@ __device__ inline acc_t tap_sample(const scalar_t* __restrict__ plane, int64_t m
   if (in0) acc += tp.frow * (1 - tp.fcol) * static_cast<acc_t>(p1[tp.col0 * mw]);
   if (in1) acc += tp.frow * tp.fcol * static_cast<acc_t>(p1[c1 * mw]);
   return acc;
-}
-
-// plane: one (batch, channel) plane of the map with row stride mh and column stride mw, height
-// x width cells; (row, col): the current-frame cell (row already wrapped into [0, height)). The
-// grid and motion as in warp_taps; NaN when the motion is not finite.
-template <typename scalar_t, typename acc_t>
-__device__ inline acc_t warped_sample(const scalar_t* __restrict__ plane, int64_t mh, int64_t mw,
-                                      int64_t row, int64_t col, int64_t height, int64_t width,
-                                      acc_t r0, acc_t dr, acc_t th0, acc_t dth, acc_t dx,
-                                      acc_t dy, acc_t cos_yaw, acc_t sin_yaw) {
-  const BilinearTaps<acc_t> tp = warp_taps<acc_t>(row, col, height, width, r0, dr, th0, dth, dx,
-                                                  dy, cos_yaw, sin_yaw);
-  return tp.finite ? tap_sample(plane, mh, mw, tp, width) : acc_t(NAN);
 }
 
 }  // namespace polarstream

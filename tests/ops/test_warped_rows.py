@@ -250,7 +250,7 @@ MOTION = st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(-math.pi, math.
 
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=80, deadline=None, database=None)
-@given(grid=polar_grids(), batch=st.integers(0, 3), channels=st.integers(1, 3),
+@given(grid=polar_grids(), batch=st.integers(0, 3), channels=st.sampled_from([1, 2, 3, 8, 11]),
        rows=st.lists(ROW, max_size=6), rows_as=st.sampled_from(["list", "int64", "int32"]),
        dtype=st.sampled_from([torch.float32, torch.float64]), layout=st.sampled_from(LAYOUTS),
        data=st.data())
