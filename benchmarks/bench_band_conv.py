@@ -3,14 +3,14 @@
 For the two convs of the paper network's offset branch (64 -> 64 and 64 -> 2 channels, 3x3, 8
 range bands of the 128 head columns) on one sector of n (128 / n head rows), times:
   grouped    band_conv: the bands laid side by side in channels and one grouped conv (what the
-             inference form runs)
-  dense      one dense conv with every band's kernel stacked in the output channels (S times the
-             arithmetic), then each band's columns taken from its own kernel's channels (one copy)
+             inference form runs on a CPU, and training everywhere)
+  dense      dense_band_conv: one dense conv with every band's kernel stacked in the output
+             channels (S times the arithmetic), then each band's columns taken from its own
+             kernel's channels (one copy; what the inference form runs on a GPU)
   reference  per band, a plain conv of the band with its halo columns, then torch.cat (plain
              PyTorch)
 checked equal first (to the dtype's rounding), each timed eagerly and, on CUDA, replayed from a
-CUDA graph. A candidate for the inference form: `dense` trades S times the FLOPs for no channel
-slicing and no band rearrangement.
+CUDA graph. `dense` trades S times the FLOPs for no channel slicing and no band rearrangement.
 
 Usage: python benchmarks/bench_band_conv.py [--device cuda] [--dtype bfloat16] [--sectors 1 4 32]
        [--channels-last] [--repeats 50]
@@ -20,27 +20,12 @@ import argparse
 
 import torch
 import torch.nn.functional as F
-from torch._prims_common import suggest_memory_format
 
 from common import cuda_graph, device_name, measure, print_table, write_json
-from polarstream.nn.range_stratified_conv import band_conv
+from polarstream.nn.range_stratified_conv import band_conv, dense_band_conv
 
 STRATA, COLUMNS, ROWS = 8, 128, 128  # the paper network's head grid at stride 4
 CONVS = [(64, 64), (64, 2)]          # (in, out) channels of the offset branch's two band convs
-
-
-def dense_band_conv(x, weight, bias, num_strata):
-    """band_conv as one dense conv over all columns with all S kernels, then band s's columns
-    of kernel s's output channels."""
-    s, k = num_strata, weight.shape[-1]
-    y = F.conv2d(x, weight, bias, padding=k // 2)  # [B, S * Cout, H, W]
-    b, _, h, w = y.shape
-    out = torch.empty(b, weight.shape[0] // s, h, w, dtype=y.dtype, device=y.device,
-                      memory_format=suggest_memory_format(x))
-    # [B, S, Cout, H, S', band] -> the diagonal S == S': [B, Cout, H, band, S]
-    diagonal = torch.diagonal(y.unflatten(1, (s, -1)).unflatten(4, (s, -1)), dim1=1, dim2=4)
-    out.unflatten(3, (s, -1)).copy_(diagonal.permute(0, 1, 2, 4, 3))
-    return out
 
 
 def reference_band_conv(x, weight, bias, num_strata):

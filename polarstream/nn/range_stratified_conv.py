@@ -8,6 +8,15 @@ from torch import nn
 from torch._prims_common import suggest_memory_format
 
 
+def _check_bands(x: torch.Tensor, weight: torch.Tensor, num_strata: int) -> None:
+    """Raises ``ValueError`` unless ``x [B, Cin, H, W]`` fits ``weight [S * Cout, Cin, k, k]``
+    with W divisible by S."""
+    c, w = x.shape[1], x.shape[3]
+    if c != weight.shape[1] or w % num_strata or weight.shape[0] % num_strata:
+        raise ValueError(f"x must be [B, {weight.shape[1]}, H, W] with W divisible by "
+                         f"num_strata={num_strata}, got {tuple(x.shape)}")
+
+
 def band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor],
               num_strata: int) -> torch.Tensor:
     """``[B, Cin, H, W] -> [B, Cout, H, W]``: band s of the ``num_strata`` equal bands along W
@@ -22,9 +31,7 @@ def band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor
     b, c, h, w = x.shape
     s, k = num_strata, weight.shape[-1]
     halo = k // 2
-    if c != weight.shape[1] or w % s or weight.shape[0] % s:
-        raise ValueError(f"x must be [B, {weight.shape[1]}, H, W] with W divisible by "
-                         f"num_strata={s}, got {tuple(x.shape)}")
+    _check_bands(x, weight, s)
     band, out_channels = w // s, weight.shape[0] // s
     if suggest_memory_format(x) == torch.channels_last:
         # NHWC [B, H, W + 2 halo, Cin] -> windows [B, H, S, Cin, band + 2 halo]
@@ -42,6 +49,28 @@ def band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor
     y = F.conv2d(bands, weight, bias, padding=(halo, 0), groups=s)
     y = y.view(b, s, out_channels, h, band).permute(0, 2, 3, 1, 4)
     return y.reshape(b, out_channels, h, w)
+
+
+def dense_band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor],
+                    num_strata: int) -> torch.Tensor:
+    """:func:`band_conv`'s result from one dense conv over all columns with all ``S`` kernels
+    stacked in its output channels, then band s's columns of kernel s's channels (one copy, in
+    x's memory format). S times the arithmetic of the grouped conv, but no channel slicing: on
+    an H200 cuDNN took 185-197 us for the grouped 64 -> 2 conv of the offset branch (8 bands)
+    and 57-59 us for its 64 -> 64 conv, at n = 4 and 32 alike (benchmarks/RESULTS.md), where
+    dense convs of that size take about 10 us; on a CPU, where the arithmetic is what costs, the
+    grouped conv is 4-7x faster for 64 -> 64.
+    """
+    b, _, h, w = x.shape
+    s, k = num_strata, weight.shape[-1]
+    _check_bands(x, weight, s)
+    y = F.conv2d(x, weight, bias, padding=k // 2)  # [B, S * Cout, H, W]
+    out = torch.empty(b, weight.shape[0] // s, h, w, dtype=y.dtype, device=y.device,
+                      memory_format=suggest_memory_format(x))
+    # [B, S, Cout, H, S', band]: the diagonal S = S' is [B, Cout, H, band, S]
+    diagonal = torch.diagonal(y.unflatten(1, (s, -1)).unflatten(4, (s, -1)), dim1=1, dim2=4)
+    out.unflatten(3, (s, -1)).copy_(diagonal.permute(0, 1, 2, 4, 3))
+    return out
 
 
 class RangeStratifiedConv2d(nn.Module):
@@ -88,9 +117,10 @@ class RangeStratifiedConv2d(nn.Module):
 
 class BandConv2d(nn.Module):
     """The inference form of a :class:`RangeStratifiedConv2d`: the same bands and kernels, its
-    ``[S, Cout, Cin, k, k]`` weight stored as the grouped conv's ``[S * Cout, Cin, k, k]`` (so
-    that the inference form lays it out like the activations once, not at every call) and its
-    bias as ``[S * Cout]``. ``[B, Cin, H, W] -> [B, Cout, H, W]`` in x's memory format."""
+    ``[S, Cout, Cin, k, k]`` weight stored as ``[S * Cout, Cin, k, k]`` (so that the inference
+    form lays it out like the activations once, not at every call) and its bias as
+    ``[S * Cout]``. ``[B, Cin, H, W] -> [B, Cout, H, W]`` in x's memory format: on a GPU as
+    :func:`dense_band_conv`, elsewhere as :func:`band_conv`'s grouped conv."""
 
     def __init__(self, conv: RangeStratifiedConv2d):
         super().__init__()
@@ -102,7 +132,8 @@ class BandConv2d(nn.Module):
                      nn.Parameter(conv.bias.detach().reshape(-1).clone(), requires_grad=False))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return band_conv(x, self.weight, self.bias, self.num_strata)
+        conv = dense_band_conv if x.is_cuda else band_conv
+        return conv(x, self.weight, self.bias, self.num_strata)
 
     def extra_repr(self) -> str:
         return (f"{self.weight.shape[1]}, {self.out_channels}, "

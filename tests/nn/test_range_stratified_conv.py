@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from polarstream.nn import (BandAffineConv2d, BandConv2d, RangeStratifiedBatchNorm2d,
-                            RangeStratifiedConv2d, fold_into_conv)
+                            RangeStratifiedConv2d, band_conv, dense_band_conv, fold_into_conv)
 from devices import DEVICES
 
 
@@ -51,6 +51,28 @@ def test_band_conv_is_the_stratified_conv_with_its_weight_stored_grouped(seed, d
     assert y.is_contiguous(memory_format=memory_format)
     with pytest.raises(ValueError, match=r"W divisible by num_strata=4"):
         band(x[..., :15])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("memory_format", LAYOUTS)
+@pytest.mark.parametrize("kernel_size,strata,bias", [(3, 8, True), (3, 1, False), (1, 2, True),
+                                                      (5, 3, True)])
+def test_dense_band_conv_is_the_grouped_band_conv(seed, device, memory_format, kernel_size,
+                                                  strata, bias):
+    """The GPU's form (one dense conv, then each band's columns of its own kernel) gives the
+    grouped conv's result in the input's layout, on every device."""
+    conv = RangeStratifiedConv2d(4, 3, kernel_size, strata, bias=bias).double().to(device)
+    band = BandConv2d(conv).to(memory_format=memory_format)
+    x = torch.randn(2, 4, 5, 4 * strata, dtype=torch.float64, device=device)
+    x = x.contiguous(memory_format=memory_format)
+    with torch.no_grad():
+        dense = dense_band_conv(x, band.weight, band.bias, strata)
+        torch.testing.assert_close(dense, band_conv(x, band.weight, band.bias, strata),
+                                   rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(dense, reference(conv, x), rtol=1e-12, atol=1e-12)
+    assert dense.is_contiguous(memory_format=memory_format)
+    with pytest.raises(ValueError, match=r"x must be \[B, 4, H, W\]"):
+        dense_band_conv(x[:, :3], band.weight, band.bias, strata)
 
 
 @pytest.mark.parametrize("memory_format", LAYOUTS)
