@@ -55,11 +55,12 @@ def dense_band_conv(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.
                     num_strata: int) -> torch.Tensor:
     """:func:`band_conv`'s result from one dense conv over all columns with all ``S`` kernels
     stacked in its output channels, then band s's columns of kernel s's channels (one copy, in
-    x's memory format). S times the arithmetic of the grouped conv, but no channel slicing: on
-    an H200 cuDNN took 185-197 us for the grouped 64 -> 2 conv of the offset branch (8 bands)
-    and 57-59 us for its 64 -> 64 conv, at n = 4 and 32 alike (benchmarks/RESULTS.md), where
-    dense convs of that size take about 10 us; on a CPU, where the arithmetic is what costs, the
-    grouped conv is 4-7x faster for 64 -> 64.
+    x's memory format). S times the arithmetic of the grouped conv, but no channel slicing. On
+    an H200 (bf16, channels_last, CUDA graphs; benchmarks/RESULTS.md) the offset branch's two
+    convs (8 bands) took 38-73 us this way against 115-141 us grouped for one sector of n = 1,
+    4 or 32: the grouped 64 -> 2 conv alone took 88-100 us, this form 15-20 us; only the 64 ->
+    64 conv of a whole sweep (n = 1) is faster grouped (41 against 53 us). On a CPU, where the
+    arithmetic is what costs, the grouped conv is 4-7x faster for 64 -> 64.
     """
     b, _, h, w = x.shape
     s, k = num_strata, weight.shape[-1]
