@@ -6,7 +6,9 @@
 #      CPU-only; TESTS=all: the whole suite; TESTS=none) and, beside them on the same GPU (both
 #      check correctness only), compute-sanitizer over the CUDA op tests but those of
 #      torch.compile, opcheck and CUDA graphs (a capture needs torch's caching allocator, which
-#      the sanitizer runs turn off) (SANITIZERS, default "memcheck racecheck initcheck"; empty:
+#      the sanitizer runs turn off) and gradcheck (the same kernels called many times over,
+#      which took most of a 240 s cap on an H200) (SANITIZERS, default "memcheck racecheck
+#      initcheck"; empty:
 #      none), and initcheck over torch.aminmax alone (a control: the canvas ops' coordinate
 #      check calls it). The tests stop after TEST_TIMEOUT seconds (default 600), the sanitizers
 #      after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest still lists failures;
@@ -111,7 +113,7 @@ fi
 for tool in $sanitizers; do
   (run "$out/$tool.txt" env PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout -s INT -k 60 "$sanitizer_limit" \
      "$sanitizer" --tool "$tool" --error-exitcode 99 "$python" -m pytest -v -rfE --tb=short \
-     -p no:cacheprovider tests/ops -k "cuda and not compile and not opcheck and not graph"
+     -p no:cacheprovider tests/ops -k "cuda and not compile and not opcheck and not graph and not gradcheck"
    phase "$tool rc=$? $(grep -E 'ERROR SUMMARY' "$out/$tool.txt" 2>/dev/null | tail -1)") &
 done
 if [[ " $sanitizers " == *" initcheck "* ]]; then  # torch's own reduction, for attributing reports
