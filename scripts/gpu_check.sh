@@ -9,8 +9,9 @@
 #      the sanitizer runs turn off) and gradcheck (the same kernels called many times over,
 #      which took most of a 240 s cap on an H200) (SANITIZERS, default "memcheck racecheck
 #      initcheck"; empty: none), and initcheck over torch.aminmax alone (a control: the canvas
-#      ops' coordinate check calls it). The tests stop after TEST_TIMEOUT seconds (default 600), the sanitizers
-#      after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest still lists failures;
+#      ops' coordinate check calls it). The tests stop after TEST_TIMEOUT seconds (default
+#      600), the sanitizers after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest
+#      still lists failures;
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, empty: none; default all
 #      of: scatter context_pad range_norm nms canvas_memory model sector_step profile
 #      sector_step_cudnn train_profile sector_host parity cpp_stream band_conv; context_pad
