@@ -158,7 +158,15 @@ class StaticSector:
     def _allocate_points(self, max_points: int) -> None:
         """The buffers sized by the point capacity: the step's points, with an NMS the
         sweep-frame x, y of every sector's points (written by the step), and on a GPU two
-        pinned staging buffers for CPU points (each with the event of its last copy)."""
+        pinned staging buffers for CPU points (each with the event of its last copy). Captured
+        graphs read the buffers they were captured with, so they are dropped (captured again at
+        their next run, compiled again with ``compile_step``), once the device no longer reads
+        or writes the old buffers (their memory may go to the new ones, which the copy stream
+        writes)."""
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        self._graphs.clear()
+        self._outputs.clear()
         on = dict(device=self.device, dtype=self.point_dtype)
         self.max_points = max_points
         self.points = torch.full((max_points, 5), float("nan"), **on)
@@ -175,13 +183,8 @@ class StaticSector:
 
     def _grow_to(self, count: int) -> None:
         """Room for ``count`` points: the point buffers of the next power of two at least
-        ``count``, and the captured graphs dropped (captured again at their next run, compiled
-        again with ``compile_step``). The sweep's earlier sectors keep their coordinates: the
-        views of them already handed out hold the old buffer."""
-        if self._copy_stream is not None:  # no copy may still read a staging buffer
-            self._copy_stream.synchronize()
-        self._graphs.clear()
-        self._outputs.clear()
+        ``count`` (the captured graphs dropped with the old ones). The sweep's earlier sectors
+        keep their coordinates: the views of them already handed out hold the old buffer."""
         self._allocate_points(1 << (count - 1).bit_length())
 
     # --- the context interface of the runtime ---------------------------------------------

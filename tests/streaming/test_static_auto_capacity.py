@@ -84,6 +84,21 @@ def test_a_fixed_capacity_still_refuses_and_a_bad_one_names_auto(rng, one_thread
             StreamingRuntime(network, max_points=bad)
 
 
+def test_reallocating_the_points_drops_the_captured_graphs(one_thread):
+    """A graph reads the buffers it was captured with: any reallocation of the point buffers
+    (growing, or a capacity set anew) drops every captured step and its outputs."""
+    static = StreamingRuntime(inference_model(random_eval_model(small_config(4)), torch.float64),
+                              max_points="auto").static
+    for capacity in (64, 4096):
+        static._graphs[(0, True, 0)], static._outputs[(0, True, 0)] = object(), object()
+        static._allocate_points(capacity)
+        assert not static._graphs and not static._outputs
+        assert static.max_points == capacity and static.points.shape[0] == capacity
+    static._graphs[(1, False, 1)] = object()
+    static._grow_to(5000)
+    assert not static._graphs and static.max_points == 8192
+
+
 @requires_cuda
 def test_auto_capacity_on_cuda_captures_again_after_growing(rng):
     config = small_config(4, ContextMode.BIDIRECTIONAL)
