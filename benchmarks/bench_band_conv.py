@@ -21,7 +21,7 @@ import argparse
 import torch
 import torch.nn.functional as F
 
-from common import cuda_graph, device_name, measure, print_table, write_json
+from common import device_name, measure, print_table, timing_modes, write_json
 from polarstream.nn.range_stratified_conv import band_conv, dense_band_conv
 
 STRATA, COLUMNS, ROWS = 8, 128, 128  # the paper network's head grid at stride 4
@@ -67,9 +67,7 @@ def main():
                 torch.testing.assert_close(fn(x, weight, bias, STRATA).float(), want,
                                            rtol=tolerance, atol=tolerance, msg=name)
             row = {"sectors": n, "conv": f"{cin}->{cout}"}
-            modes = [("eager", lambda f: f)] + ([("graph", lambda f: cuda_graph(f)[0])]
-                                                 if device.type == "cuda" else [])
-            for mode, wrap in modes:
+            for mode, wrap in timing_modes(device):
                 for name, fn in METHODS.items():
                     call = wrap(lambda fn=fn: fn(x, weight, bias, STRATA))
                     row[f"{name}_{mode}_ms"] = round(measure(call, device,

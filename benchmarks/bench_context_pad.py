@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch._prims_common import suggest_memory_format
 
-from common import cuda_graph, device_name, measure, print_table, write_json
+from common import device_name, measure, print_table, timing_modes, write_json
 from polarstream import ops
 
 # (channels, rows of the full sweep, columns) of the input of each backbone conv.
@@ -105,9 +105,7 @@ def main():
             assert torch.equal(fused, ops.context_pad(torch.relu(y), t, l))
         row = {"sectors": n, "MB_written": round(sum(
             ops.context_pad(x, t, l).numel() for x, t, l in tensors) * x.element_size() / 2**20, 2)}
-        modes = [("eager", lambda f: f)] + ([("graph", lambda f: cuda_graph(f)[0])]
-                                             if device.type == "cuda" else [])
-        for mode, wrap in modes:
+        for mode, wrap in timing_modes(device):
             for name, fn in paths(tensors, n).items():
                 row[f"{name}_{mode}_ms"] = round(measure(wrap(fn), device, repeats=args.repeats)[0], 4)
             row[f"ours/copy_{mode}"] = round(row[f"ours_{mode}_ms"] / row[f"copy_{mode}_ms"], 3)

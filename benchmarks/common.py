@@ -91,6 +91,16 @@ def cuda_graph(fn):
     return graph.replay, output
 
 
+def timing_modes(device):
+    """``[(mode, wrap)]``: how a path is timed, ``wrap(fn)`` giving the callable to measure:
+    "eager" (as it is) and, on CUDA, "graph" (replayed from a CUDA graph: device time without
+    host launch overhead)."""
+    modes = [("eager", lambda fn: fn)]
+    if device.type == "cuda":
+        modes.append(("graph", lambda fn: cuda_graph(fn)[0]))
+    return modes
+
+
 def synchronize(device):
     """Waits for ``device`` (a no-op on the CPU)."""
     if device.type == "cuda":
