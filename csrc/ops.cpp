@@ -86,4 +86,11 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor(c!) next_scores, Tensor(d!) next_labels, Tensor(e!) next_ids, "
       "Tensor(f!) next_count, Tensor(g!) next_num_candidates) -> (Tensor added_ids, "
       "Tensor removed_ids)");
+
+  // Native ops IV: the head's candidates, decoded into boxes in one launch.
+  m.def(
+      "decode_boxes(Tensor flat, Tensor offset, Tensor height, Tensor size, Tensor rotation, "
+      "Tensor velocity, Tensor centres, int sample, int num_classes, bool rotation_invariant, "
+      "Tensor? frame=None, bool check=True) -> (Tensor boxes, Tensor velocities, "
+      "Tensor labels)");
 }

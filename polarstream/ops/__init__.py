@@ -2,7 +2,7 @@
 
 Every op has CPU and CUDA kernels and fake kernels for ``torch.compile`` / ``torch.export``.
 The differentiable ones (dynamic scatter, decorations, canvas, context padding, stratified norm)
-have autograd formulas; box IoU and the NMS ops have no gradient.
+have autograd formulas; box decoding, box IoU and the NMS ops have no gradient.
 """
 
 from polarstream.ops._library import cuda_kernels_built
@@ -10,6 +10,7 @@ from polarstream.ops.box_iou_bev import box_iou_bev
 from polarstream.ops.context_pad import (context_pad, fill_context_halo_, padded_buffer,
                                          padded_interior, sector_context_rows,
                                          store_sector_rows_, warped_rows)
+from polarstream.ops.decode_boxes import DecodedBoxes, decode_boxes
 from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
@@ -35,8 +36,8 @@ __all__ = [
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",
-    # rotated IoU and NMS
-    "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
+    # decoding, rotated IoU and NMS
+    "DecodedBoxes", "decode_boxes", "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
     "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "gather_nms_state",
     "nms_bev", "nms_rotated", "stateful_nms", "stateful_nms_bounded",
     "cuda_kernels_built",

@@ -328,9 +328,11 @@ class StaticSector:
                 cos, sin = rotation[:2].to(points.dtype).unbind()
                 points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
+        # with an NMS the candidates come in the sweep frame (canonical -> sweep: rotation[2:])
+        frame = rotation[2:] if self.nms is not None else None
         out = SectorStepOutput.of(self._network_step(points, self.sector_index, self.ego_motion,
                                                      self.trailing[side], previous,
-                                                     first_sector=first))
+                                                     first_sector=first, frame=frame))
         if self.mode != ContextMode.NONE:  # every conv's rows for what follows, in one call
             with stage("store_rows"):
                 current = self.maps[1 - parity] if self.maps else []
@@ -339,9 +341,7 @@ class StaticSector:
         if self.nms is None:
             return _StepResult(out, None, None, None)
         with stage("nms"):
-            cos, sin, angle = rotation[2:].to(out.boxes.dtype).unbind()
-            candidates = Detections(out.boxes, out.velocities, out.scores,
-                                    out.labels).rotated_by(cos, sin, angle)
+            candidates = Detections(out.boxes, out.velocities, out.scores, out.labels)
             update = self.nms.step_into(side, *candidates, self.cap)
         with stage("pack"):
             packed = (pack_bytes((*candidates, *update, out.point_labels, out.pillar_stats))

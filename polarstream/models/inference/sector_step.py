@@ -38,7 +38,7 @@ class SectorStepOutput(NamedTuple):
     """Outputs of :class:`SectorStep` for N points, K = ``top_k`` candidates and L convs.
 
     boxes [K, 7], velocities [K, 2], scores [K], labels [K] int64: the candidates in the
-    canonical frame (rank order, every one of them, including those under the score threshold);
+    canonical frame, or in the step's ``frame`` when it was given (rank order, every one of them, including those under the score threshold);
     point_labels [N] int64 in 1..16; pillar_stats [4] int64: (pillars kept, points kept, pillars
     dropped for lack of capacity, points dropped with them); conv_inputs: L tensors
     ``[1, C_l, h_l, W_l]``. ``SectorStep.forward`` returns them flattened in this order.
@@ -137,7 +137,9 @@ class SectorStep(nn.Module):
     previous, first_sector=None)`` returns the fields of :class:`SectorStepOutput` as one flat
     tuple (what ``torch.export`` and AOTInductor pass on; ``SectorStepOutput.of`` names them).
     ``first_sector`` (``sector == 0`` known to the caller) skips the previous sweep's seam row
-    in every other sector; None, the exported form, selects it on the device.
+    in every other sector; None, the exported form, selects it on the device. ``frame [3]``
+    (cos, sin, angle) on the device returns the candidates turned by ``angle`` (the sweep frame
+    of the sector) instead of in the canonical frame, decoded and turned in one launch.
     ``layer_shapes()`` gives ``(C_l, H_l, W_l)`` of every conv's full-sweep input, for the caller
     to allocate ``previous`` and the sweep's maps. A streaming baseline's memory is not
     supported.
@@ -178,7 +180,8 @@ class SectorStep(nn.Module):
 
     def forward(self, points: torch.Tensor, sector: torch.Tensor, ego: torch.Tensor,
                 trailing: List[torch.Tensor], previous: List[torch.Tensor],
-                first_sector: Optional[bool] = None) -> Tuple[torch.Tensor, ...]:
+                first_sector: Optional[bool] = None,
+                frame: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, ...]:
         padding = StepPadding(self.mode, self.layer_grids, sector, ego, trailing, previous,
                               first_sector, self.config.num_sectors)
         with stage("pillarize"):
@@ -190,7 +193,7 @@ class SectorStep(nn.Module):
         with stage("decode"):
             candidates: Detections = decode_top_k(maps, self.head_grid, self.config.postprocess,
                                                   self.config.detection.rotation_invariant,
-                                                  self.head_centres)
+                                                  self.head_centres, frame)
         with stage("point_labels"):
             cells = point_cells(points, pillars.index, self.config.sector_grid)
             point_labels = point_logits(seg_logits, cells).argmax(1) + 1

@@ -9,6 +9,7 @@ from polarstream.data.sectors import rotate_xy_by
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.geometry import cell_centres
 from polarstream.models.heads.detection_maps import DetectionMaps
+from polarstream import ops
 from polarstream.ops import Grid
 
 
@@ -56,14 +57,17 @@ def decode_detections(maps: DetectionMaps, head_grid: Grid, config: PostprocessC
 
 
 def decode_top_k(maps: DetectionMaps, head_grid: Grid, config: PostprocessConfig,
-                 rotation_invariant: bool, centres: Optional[torch.Tensor] = None) -> Detections:
+                 rotation_invariant: bool, centres: Optional[torch.Tensor] = None,
+                 frame: Optional[torch.Tensor] = None) -> Detections:
     """The top ``min(config.top_k, cells)`` cells of a batch of one, decoded as
     :func:`decode_detections` decodes them but without the score threshold: a fixed number of
     candidates (what an exported sector returns; the caller applies the threshold).
-    ``centres`` is ``centre_table(head_grid)`` on the maps' device, to reuse it (else computed)."""
+    ``centres`` is ``centre_table(head_grid)`` on the maps' device, to reuse it (else computed).
+    ``frame [3]`` (cos, sin, angle) on the maps' device turns the boxes as
+    ``Detections.rotated_by(cos, sin, angle)`` does, in the same launch."""
     top_scores, top_index = _top_cells(maps, config)
     return _decode_cells(maps, 0, top_scores[0], top_index[0], head_grid, rotation_invariant,
-                         centres)
+                         centres, frame)
 
 
 def centre_table(grid: Grid, device=None) -> torch.Tensor:
@@ -81,29 +85,14 @@ def _top_cells(maps: DetectionMaps, config: PostprocessConfig):
 
 def _decode_cells(maps: DetectionMaps, b: int, scores: torch.Tensor, flat: torch.Tensor,
                   head_grid: Grid, rotation_invariant: bool,
-                  centres: Optional[torch.Tensor] = None) -> Detections:
-    """Boxes of sample ``b`` at the flat (class, cell) indices ``flat [K]`` with ``scores [K]``."""
-    _, _, rows, cols = maps.heatmap.shape
+                  centres: Optional[torch.Tensor] = None,
+                  frame: Optional[torch.Tensor] = None) -> Detections:
+    """Boxes of sample ``b`` at the flat (class, cell) indices ``flat [K]`` with ``scores [K]``
+    (:func:`~polarstream.ops.decode_boxes`, turned into the frame ``frame`` when given)."""
     if centres is None:
         centres = centre_table(head_grid, maps.offset.device)
-    labels, cell = flat // (rows * cols), flat % (rows * cols)
-
-    def at(t: torch.Tensor) -> torch.Tensor:
-        return t[b].reshape(t.shape[1], -1)[:, cell].transpose(0, 1)
-
-    offset, height, size = at(maps.offset), at(maps.height), at(maps.size)
-    rotation, velocity = at(maps.rotation), at(maps.velocity)
-    centre = centres[cell].to(offset.dtype)
-    cx = centre[:, 0] + offset[:, 0]
-    cy = centre[:, 1] + offset[:, 1]
-    yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
-    if rotation_invariant:
-        azimuth = torch.atan2(cy, cx)
-        yaw = yaw + azimuth
-        cos, sin = torch.cos(azimuth), torch.sin(azimuth)
-        velocity = torch.stack((cos * velocity[:, 0] - sin * velocity[:, 1],
-                                sin * velocity[:, 0] + cos * velocity[:, 1]), 1)
-    yaw = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
-    dims = torch.exp(size.clamp(max=6.0))
-    boxes = torch.stack((cx, cy, height[:, 0], dims[:, 1], dims[:, 0], dims[:, 2], yaw), 1)
-    return Detections(boxes, velocity, scores, labels)
+    decoded = ops.decode_boxes(flat, maps.offset, maps.height, maps.size, maps.rotation,
+                               maps.velocity, centres, num_classes=maps.heatmap.shape[1],
+                               sample=b, rotation_invariant=rotation_invariant, frame=frame,
+                               check=False)
+    return Detections(decoded.boxes, decoded.velocities, scores, decoded.labels)
