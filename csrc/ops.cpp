@@ -87,10 +87,14 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor(f!) next_count, Tensor(g!) next_num_candidates) -> (Tensor added_ids, "
       "Tensor removed_ids)");
 
-  // Native ops IV: the head's candidates, decoded into boxes in one launch.
+  // Native ops IV: the heads' outputs read out in one launch each: the detection candidates
+  // decoded into boxes, the segmentation labels of the points.
   m.def(
       "decode_boxes(Tensor flat, Tensor offset, Tensor height, Tensor size, Tensor rotation, "
       "Tensor velocity, Tensor centres, int sample, int num_classes, bool rotation_invariant, "
       "Tensor? frame=None, bool check=True) -> (Tensor boxes, Tensor velocities, "
       "Tensor labels)");
+  m.def(
+      "point_labels(Tensor points, Tensor inverse, Tensor coords, Tensor logits, Tensor? batch, "
+      "bool polar, float[] low, float[] high, int[] shape, float azimuth_offset) -> Tensor");
 }

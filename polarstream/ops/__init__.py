@@ -2,7 +2,7 @@
 
 Every op has CPU and CUDA kernels and fake kernels for ``torch.compile`` / ``torch.export``.
 The differentiable ones (dynamic scatter, decorations, canvas, context padding, stratified norm)
-have autograd formulas; box decoding, box IoU and the NMS ops have no gradient.
+have autograd formulas; box decoding, point labels, box IoU and the NMS ops have no gradient.
 """
 
 from polarstream.ops._library import cuda_kernels_built
@@ -19,6 +19,7 @@ from polarstream.ops.nms_bev import nms_bev
 from polarstream.ops.pillar_decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
 from polarstream.ops.pillar_index import PillarIndex, pillar_index
 from polarstream.ops.pillar_index_bounded import BoundedPillarIndex, pillar_index_bounded
+from polarstream.ops.point_labels import point_labels
 from polarstream.ops.range_stratified_norm import range_stratified_norm
 from polarstream.ops.scatter_to_canvas import scatter_to_canvas, segment_max_to_canvas
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
@@ -32,7 +33,7 @@ __all__ = [
     "BoundedPillarIndex", "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID",
     "PillarIndex", "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS",
     "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_index_bounded",
-    "pillar_segments", "scatter_to_canvas", "segment_max_to_canvas",
+    "pillar_segments", "point_labels", "scatter_to_canvas", "segment_max_to_canvas",
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",

@@ -37,12 +37,12 @@ from typing import Callable, List, NamedTuple, Optional, Tuple, Union
 import numpy as np
 import torch
 
+from polarstream import ops
 from polarstream.data.frames import close_to, is_rigid_pose
 from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import ContextMode, NMSMode, PanopticFusion, PolarStreamModel
 from polarstream.models.registry import memory_state
 from polarstream.models.geometry import grid_at_stride
-from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.postprocess import (BoundedSweepDetections, Detections,
                                             PanopticFusionTable, SweepDetections,
                                             decode_detections, panoptic_ids)
@@ -440,8 +440,8 @@ class StreamingRuntime:
         self.timer.mark()
         candidates = decode_detections(maps, self.head_grid, self.config.postprocess,
                                        self.config.detection.rotation_invariant)[0]
-        cells = point_cells(canonical, pillars.index, self.sector_grid)
-        return candidates, point_logits(seg_logits, cells).argmax(1) + 1, stats
+        labels = ops.point_labels(canonical, pillars.index, seg_logits, self.sector_grid)
+        return candidates, labels, stats
 
     def _static_network(self, canonical: torch.Tensor, sector: int):
         """The same from the static mode's one step (a CUDA graph replay on a GPU): its time is

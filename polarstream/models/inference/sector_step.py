@@ -28,7 +28,6 @@ from torch import nn
 from polarstream import ops
 from polarstream.models.config import ContextMode, MemoryMode
 from polarstream.models.geometry import grid_at_stride
-from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.models.inference.stages import stage
 from polarstream.models.postprocess.decode import Detections, centre_table, decode_top_k
 from polarstream.models.polarstream_model import SectorNetwork
@@ -195,6 +194,6 @@ class SectorStep(nn.Module):
                                                   self.config.detection.rotation_invariant,
                                                   self.head_centres, frame)
         with stage("point_labels"):
-            cells = point_cells(points, pillars.index, self.config.sector_grid)
-            point_labels = point_logits(seg_logits, cells).argmax(1) + 1
+            point_labels = ops.point_labels(points, pillars.index, seg_logits,
+                                            self.config.sector_grid)
         return (*candidates, point_labels, pillar_stats(pillars.index), *padding.conv_inputs)
