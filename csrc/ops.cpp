@@ -87,8 +87,9 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor(f!) next_count, Tensor(g!) next_num_candidates) -> (Tensor added_ids, "
       "Tensor removed_ids)");
 
-  // Native ops IV: the heads' outputs read out in one launch each: the detection candidates
-  // decoded into boxes, the segmentation labels of the points.
+  // Native ops IV: the heads' outputs read out in one launch each: the heat map's best cells,
+  // the detection candidates decoded into boxes, the segmentation labels of the points.
+  m.def("heatmap_top_k(Tensor heatmap, int k) -> (Tensor scores, Tensor index)");
   m.def(
       "decode_boxes(Tensor flat, Tensor offset, Tensor height, Tensor size, Tensor rotation, "
       "Tensor velocity, Tensor centres, int sample, int num_classes, bool rotation_invariant, "

@@ -14,6 +14,7 @@ from polarstream.ops.decode_boxes import DecodedBoxes, decode_boxes
 from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
+from polarstream.ops.heatmap_top_k import TopCells, heatmap_top_k
 from polarstream.ops.mmcv_compat import box_iou_rotated, nms_rotated
 from polarstream.ops.nms_bev import nms_bev
 from polarstream.ops.pillar_decorations import RAW_CHANNELS, RELATIVE_CHANNELS, pillar_decorations
@@ -38,7 +39,8 @@ __all__ = [
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",
     # decoding, rotated IoU and NMS
-    "DecodedBoxes", "decode_boxes", "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
+    "DecodedBoxes", "TopCells", "decode_boxes", "heatmap_top_k",
+    "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",
     "StatefulNMSResult", "StatefulNMSStep", "box_iou_bev", "box_iou_rotated", "gather_nms_state",
     "nms_bev", "nms_rotated", "stateful_nms", "stateful_nms_bounded",
     "cuda_kernels_built",

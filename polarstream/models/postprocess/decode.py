@@ -79,8 +79,8 @@ def centre_table(grid: Grid, device=None) -> torch.Tensor:
 
 def _top_cells(maps: DetectionMaps, config: PostprocessConfig):
     """``(scores [B, k], flat index [B, k])`` of the k best (class, cell) pairs per sample."""
-    scores = torch.sigmoid(maps.heatmap).reshape(maps.heatmap.shape[0], -1)
-    return scores.topk(min(config.top_k, scores.shape[1]), dim=1)
+    entries = maps.heatmap[0].numel()
+    return ops.heatmap_top_k(maps.heatmap, min(config.top_k, entries))
 
 
 def _decode_cells(maps: DetectionMaps, b: int, scores: torch.Tensor, flat: torch.Tensor,
