@@ -141,7 +141,6 @@ class StaticSector:
         self.maps = [[zeros(1, c, h, w) for c, h, w in shapes] for _ in range(two)]
         self._graphs: Dict[Tuple[int, bool, int], torch.cuda.CUDAGraph] = {}
         self._outputs: Dict[Tuple[int, bool, int], _StepResult] = {}
-        self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
         self.nms = nms
         # with an NMS: pack the results for the host inside the step (where they are copied)
         self.pack_results = nms is not None and self.device.type == "cuda"
@@ -162,11 +161,13 @@ class StaticSector:
         graphs read the buffers they were captured with, so they are dropped (captured again at
         their next run, compiled again with ``compile_step``), once the device no longer reads
         or writes the old buffers (their memory may go to the new ones, which the copy stream
-        writes)."""
+        writes). The new graphs get a new memory pool: the old one is released with the last of
+        its graphs, and the caching allocator refuses a capture into a released pool."""
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         self._graphs.clear()
         self._outputs.clear()
+        self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
         on = dict(device=self.device, dtype=self.point_dtype)
         self.max_points = max_points
         self.points = torch.full((max_points, 5), float("nan"), **on)
