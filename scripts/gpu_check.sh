@@ -4,11 +4,13 @@
 #   1. build the extension with its CUDA kernels in place;
 #   2. the tests (TESTS=gpu, the default: the test files that touch the GPU, the rest being
 #      CPU-only; TESTS=all: the whole suite; TESTS=none) and, beside them on the same GPU (both
-#      check correctness only), compute-sanitizer over the CUDA op tests but those of
-#      torch.compile, opcheck and CUDA graphs (a capture needs torch's caching allocator, which
-#      the sanitizer runs turn off) and gradcheck (the same kernels called many times over,
-#      which took most of a 240 s cap on an H200) (SANITIZERS, default "memcheck racecheck
-#      initcheck"; empty: none), and initcheck over torch.aminmax alone (a control: the canvas
+#      check correctness only), compute-sanitizer over the CUDA tests of SANITIZER_TESTS
+#      (default tests/ops/test_kernel_coverage.py: every native kernel once on small inputs;
+#      the whole of tests/ops took over 330 s a tool on an H200 and covered a fifth of it) but
+#      those of torch.compile, opcheck and CUDA graphs (a capture needs torch's caching
+#      allocator, which the sanitizer runs turn off) and gradcheck (SANITIZERS, default
+#      "memcheck racecheck initcheck"; empty: none), and initcheck over torch.aminmax alone
+#      (a control: the canvas
 #      ops' coordinate check calls it). The tests stop after TEST_TIMEOUT seconds (default
 #      600), the sanitizers after SANITIZER_TIMEOUT (default 1200), by an interrupt, so pytest
 #      still lists failures;
@@ -45,6 +47,7 @@ benchmarks=${BENCHMARKS-scatter context_pad range_norm nms canvas_memory model s
 cuda_arch=${TORCH_CUDA_ARCH_LIST:-9.0}
 limit=${BENCH_TIMEOUT:-240}
 sanitizer_limit=${SANITIZER_TIMEOUT:-1200}
+sanitizer_tests=${SANITIZER_TESTS:-tests/ops/test_kernel_coverage.py}
 # torch.aminmax over [400000, 3] int32 rows, as the canvas ops' coordinate check makes it
 aminmax_control="import torch; x = torch.randint(0, 9, (400000, 3), dtype=torch.int32, device='cuda'); \
 print(torch.aminmax(x, dim=0))"
@@ -113,7 +116,7 @@ fi
 for tool in $sanitizers; do
   (run "$out/$tool.txt" env PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout -s INT -k 60 "$sanitizer_limit" \
      "$sanitizer" --tool "$tool" --error-exitcode 99 "$python" -m pytest -v -rfE --tb=short \
-     -p no:cacheprovider tests/ops -k "cuda and not compile and not opcheck and not graph and not gradcheck"
+     -p no:cacheprovider $sanitizer_tests -k "cuda and not compile and not opcheck and not graph and not gradcheck"
    phase "$tool rc=$? $(grep -E 'ERROR SUMMARY' "$out/$tool.txt" 2>/dev/null | tail -1)") &
 done
 if [[ " $sanitizers " == *" initcheck "* ]]; then  # torch's own reduction, for attributing reports
@@ -145,7 +148,9 @@ for name in $benchmarks; do
     context_pad)  # both layouts: the static step's buffers are channels_last
       bench context_pad bench_context_pad.py --device cuda
       bench context_pad_cl bench_context_pad.py --device cuda --channels-last ;;
-    model) bench model bench_model.py --device cuda --json "$out/json/model.json" ;;
+    model)  # fewer sweeps than the default: every n within the cap
+      bench model bench_model.py --device cuda --sweeps 10 --plain-sweeps 5 \
+        --json "$out/json/model.json" ;;
     band_conv) bench band_conv bench_band_conv.py --device cuda --channels-last ;;
     sector_step)
       for n in 32 4 1; do

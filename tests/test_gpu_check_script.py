@@ -80,7 +80,7 @@ def test_the_sanitizers_run_over_the_cuda_op_tests_with_a_control(tmp_path):
     for line in runs:
         if " -m pytest " in line:
             assert "timeout -s INT -k 60 77 " in line
-            assert line.endswith("tests/ops -k cuda and not compile and not opcheck and not graph"
-                                 " and not gradcheck")
+            assert line.endswith("tests/ops/test_kernel_coverage.py -k cuda and not compile and "
+                                 "not opcheck and not graph and not gradcheck")
         else:
             assert "torch.aminmax" in line
