@@ -114,10 +114,12 @@ SHAPES_WIDTH = 90
 def operator_rows(prof, num_sectors_run, total_us):
     """Per-sector rows of the operators that launched kernels (CUDA): each launching operator
     with its input shapes, its kernels' time and their names (most frequent first), largest
-    first."""
+    first. Only dispatcher operators (namespaced names, ``aten::...``, ``polarstream::...``)
+    count: the profiler also links some kernels to CUDA runtime calls (``cudaEventQuery``,
+    ``INVALID``, ...), which would count them twice."""
     totals = {}
     for event in prof.events():
-        if not event.kernels or event.name.startswith(STAGE_PREFIX):
+        if not event.kernels or "::" not in event.name:  # (the stage ranges have none)
             continue
         key = (event.name, str(event.input_shapes)[:SHAPES_WIDTH])
         entry = totals.setdefault(key, {"calls": 0, "us": 0.0, "kernels": collections.Counter()})
