@@ -2,9 +2,12 @@
 // fill_context_halo_: every element of padded [B, C, H + 2 p, W + 2 q] outside its interior
 // [p, p + H) x [q, q + W), written from the trailing / leading rows [B, C, p, W] above / below the
 // interior (zeros for a missing source) and zeros in the q side columns, as context_pad writes it;
-// with a ReLU input [B, C, H, W], also the interior as its ReLU (NaN stays NaN, as torch.relu).
+// with a ReLU input [B, C, H, W], also the interior as its ReLU (NaN stays NaN, as torch.relu),
+// after the per-channel bias when there is one (added in the op-math type and rounded, as a
+// conv's bias add rounds it).
 #pragma once
 
+#include <ATen/OpMathType.h>
 #include <ATen/core/Tensor.h>
 #include <c10/util/Optional.h>
 
@@ -23,6 +26,14 @@ PS_HOST_DEVICE inline scalar_t relu_value(scalar_t v) {
   return (v > zero || v != v) ? v : zero;
 }
 
+// v + bias, as torch adds a bias tensor: in the op-math type (float for Half and BFloat16),
+// rounded once.
+template <typename scalar_t>
+PS_HOST_DEVICE inline scalar_t biased(scalar_t v, scalar_t bias) {
+  using acc_t = at::opmath_type<scalar_t>;
+  return static_cast<scalar_t>(static_cast<acc_t>(v) + static_cast<acc_t>(bias));
+}
+
 template <typename scalar_t>
 struct ContextHalo {
   scalar_t* out;
@@ -33,6 +44,7 @@ struct ContextHalo {
   bool channels_inner;             // channels vary fastest (channels_last padded)
   const scalar_t* relu_input;      // the interior's source; nullptr: the interior is kept
   int64_t xb, xc, xh, xw;
+  const scalar_t* relu_bias;       // [channels], added before the ReLU; nullptr: none
 
   // Halo cells of one (batch, channel) plane: the p rows above and below, whole, then the q
   // columns on each side of the H interior rows.
@@ -60,13 +72,17 @@ struct ContextHalo {
     }
   }
 
-  // Writes the interior elements (b, c + j, row, col), j < VEC: the ReLU of the input's (VEC > 1
-  // only where channels are innermost and every tensor holds aligned VEC-element vectors).
+  // Writes the interior elements (b, c + j, row, col), j < VEC: the ReLU of the input's (plus
+  // the bias of channel c + j; VEC > 1 only where channels are innermost and every tensor holds
+  // aligned VEC-element vectors).
   template <int VEC = 1, typename index_t>
   PS_HOST_DEVICE void write_interior_at(index_t b, index_t c, index_t row, index_t col) const {
     Vec<scalar_t, VEC> v = *reinterpret_cast<const Vec<scalar_t, VEC>*>(
         relu_input + static_cast<int64_t>(b) * xb + static_cast<int64_t>(c) * xc +
         static_cast<int64_t>(row) * xh + static_cast<int64_t>(col) * xw);
+    if (relu_bias != nullptr) {
+      for (int j = 0; j < VEC; ++j) v.v[j] = biased(v.v[j], relu_bias[static_cast<int64_t>(c) + j]);
+    }
     for (int j = 0; j < VEC; ++j) v.v[j] = relu_value(v.v[j]);
     *reinterpret_cast<Vec<scalar_t, VEC>*>(
         out + static_cast<int64_t>(b) * sb + static_cast<int64_t>(c) * sc +
@@ -129,7 +145,8 @@ ContextHalo<scalar_t> context_halo(const at::Tensor& padded,
                                    const c10::optional<at::Tensor>& trailing,
                                    const c10::optional<at::Tensor>& leading, int64_t pad_rows,
                                    int64_t pad_cols,
-                                   const c10::optional<at::Tensor>& relu_input) {
+                                   const c10::optional<at::Tensor>& relu_input,
+                                   const c10::optional<at::Tensor>& relu_bias) {
   ContextHalo<scalar_t> h{};
   h.out = padded.data_ptr<scalar_t>();
   h.sb = padded.stride(0);
@@ -159,6 +176,8 @@ ContextHalo<scalar_t> context_halo(const at::Tensor& padded,
   h.xc = relu ? relu_input->stride(1) : 0;
   h.xh = relu ? relu_input->stride(2) : 0;
   h.xw = relu ? relu_input->stride(3) : 0;
+  const bool bias = relu && relu_bias.has_value() && relu_bias->defined();
+  h.relu_bias = bias ? relu_bias->data_ptr<scalar_t>() : nullptr;
   return h;
 }
 

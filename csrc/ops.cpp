@@ -36,7 +36,7 @@ TORCH_LIBRARY(polarstream, m) {
   m.def("context_pad(Tensor x, Tensor? trailing, Tensor? leading, int pad_rows, int pad_cols) -> Tensor");
   m.def(
       "fill_context_halo_(Tensor(a!) padded, Tensor? trailing, Tensor? leading, int pad_rows, "
-      "int pad_cols, Tensor? relu_input=None) -> ()");
+      "int pad_cols, Tensor? relu_input=None, Tensor? relu_bias=None) -> ()");
   m.def(
       "warped_rows(Tensor prev_map, Tensor rows, Tensor ego, float[] low, float[] high, "
       "float azimuth_offset) -> Tensor");

@@ -66,17 +66,19 @@ bool needs_grad(const std::optional<at::Tensor>& t) { return defined(t) && t->re
 // fill_context_halo_ writes into its buffer with no gradient; it says so rather than cut a graph.
 void fill_context_halo_autograd(const at::Tensor& padded, const std::optional<at::Tensor>& trailing,
                                 const std::optional<at::Tensor>& leading, int64_t pad_rows,
-                                int64_t pad_cols, const std::optional<at::Tensor>& relu_input) {
+                                int64_t pad_cols, const std::optional<at::Tensor>& relu_input,
+                                const std::optional<at::Tensor>& relu_bias) {
   TORCH_CHECK(!(at::GradMode::is_enabled() &&
                 (needs_grad(padded) || needs_grad(trailing) || needs_grad(leading) ||
-                 needs_grad(relu_input))),
+                 needs_grad(relu_input) || needs_grad(relu_bias))),
               "fill_context_halo_ has no gradient (it is for inference); under autograd use "
               "context_pad");
   static const auto op =
       op_handle<void(const at::Tensor&, const std::optional<at::Tensor>&,
                      const std::optional<at::Tensor>&, int64_t, int64_t,
+                     const std::optional<at::Tensor>&,
                      const std::optional<at::Tensor>&)>("polarstream::fill_context_halo_");
-  call_below_autograd(op, padded, trailing, leading, pad_rows, pad_cols, relu_input);
+  call_below_autograd(op, padded, trailing, leading, pad_rows, pad_cols, relu_input, relu_bias);
   padded.unsafeGetTensorImpl()->bump_version();  // tensors saved before see the write
 }
 

@@ -4,8 +4,8 @@
 // side columns; an interior row gets its side columns zeroed. Channels run innermost when they
 // are contiguous (channels_last), so that every row is written in address order. With a ReLU
 // input the interior is written too, row by row in the same order (relu_value of
-// csrc/context_halo.h, on the bits of 16-bit floats; the CUDA kernel's per-element form is
-// ContextHalo::write_interior).
+// csrc/context_halo.h, on the bits of 16-bit floats; with a bias, biased then relu_value per
+// element; the CUDA kernel's per-element form is ContextHalo::write_interior).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -87,6 +87,7 @@ void fill_interior(const ContextHalo<scalar_t>& h) {
   const int64_t xb = h.xb, xc = h.xc, xh = h.xh, xw = h.xw;
   scalar_t* const base = h.out + h.pad_rows * sh + h.pad_cols * sw;
   const scalar_t* const input = h.relu_input;
+  const scalar_t* const bias = h.relu_bias;
   const bool channels_inner = h.channels_inner;
   // One task per interior row: (batch, row) with the channels innermost, else (batch, channel,
   // row) along the columns; unit strides take the plain loop, which the compiler vectorises.
@@ -99,6 +100,14 @@ void fill_interior(const ContextHalo<scalar_t>& h) {
       const int64_t c = channels_inner ? 0 : plane % channels;
       scalar_t* out = base + b * sb + c * sc + row * sh;
       const scalar_t* in = input + b * xb + c * xc + row * xh;
+      if (bias != nullptr) {  // (b, c0, row) of a row; channel c0 + k at out[k * sc] for C > 1
+        for (int64_t col = 0; col < width; ++col) {
+          for (int64_t k = 0; k < (channels_inner ? channels : 1); ++k) {
+            out[col * sw + k * sc] = relu_value(biased(in[col * xw + k * xc], bias[c + k]));
+          }
+        }
+        continue;
+      }
       if (!channels_inner) {
         if (sw == 1 && xw == 1) {
           relu_run(out, in, width);
@@ -122,11 +131,12 @@ void fill_interior(const ContextHalo<scalar_t>& h) {
 
 void fill_context_halo_cpu(const at::Tensor& padded, const c10::optional<at::Tensor>& trailing,
                            const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                           int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
+                           int64_t pad_cols, const c10::optional<at::Tensor>& relu_input,
+                           const c10::optional<at::Tensor>& relu_bias) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, padded.scalar_type(),
                                   "fill_context_halo_", [&] {
-    const ContextHalo<scalar_t> halo =
-        context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols, relu_input);
+    const ContextHalo<scalar_t> halo = context_halo<scalar_t>(padded, trailing, leading, pad_rows,
+                                                              pad_cols, relu_input, relu_bias);
     fill_interior(halo);
     fill_rows(halo);
   });

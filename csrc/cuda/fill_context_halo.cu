@@ -2,9 +2,9 @@
 // csrc/context_halo.h (channels fastest for a channels_last buffer, so that neighbouring threads
 // write neighbouring addresses), then, with a ReLU input, one per interior unit (in the same
 // launch). A unit is 16 bytes of consecutive channels where channels are innermost and every
-// tensor allows aligned vectors, else one element. 32-bit index arithmetic where it fits, with
-// the interior's (b, c, row, col) from multiply-shift dividers (FastIndex4) instead of division
-// (on an H200 the fused ReLU + halo fill of n <= 4 sectors became 24-32 % faster, still one
+// tensor allows aligned vectors, else one element (a bias is read per element). 32-bit index
+// arithmetic where it fits, with the interior's (b, c, row, col) from multiply-shift dividers
+// (FastIndex4) instead of division (on an H200 the fused ReLU + halo fill of n <= 4 sectors became 24-32 % faster, still one
 // element a thread). Without a ReLU input the interior is not touched.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
@@ -48,11 +48,12 @@ __global__ void fill_context_halo_kernel_64(ContextHalo<scalar_t> halo, int64_t 
 
 void fill_context_halo_cuda(const at::Tensor& padded, const c10::optional<at::Tensor>& trailing,
                             const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                            int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
+                            int64_t pad_cols, const c10::optional<at::Tensor>& relu_input,
+                            const c10::optional<at::Tensor>& relu_bias) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, padded.scalar_type(),
                                   "fill_context_halo_", [&] {
-    const ContextHalo<scalar_t> halo =
-        context_halo<scalar_t>(padded, trailing, leading, pad_rows, pad_cols, relu_input);
+    const ContextHalo<scalar_t> halo = context_halo<scalar_t>(padded, trailing, leading, pad_rows,
+                                                              pad_cols, relu_input, relu_bias);
     const int64_t halo_size = halo.size(), size = halo_size + halo.interior_size();
     const cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
     // 32-bit index arithmetic when the element count and the padded sizes fit (a grid-stride

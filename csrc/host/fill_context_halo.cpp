@@ -1,6 +1,7 @@
 // Host function of polarstream::fill_context_halo_: checks padded [B, C, H + 2 pad_rows,
-// W + 2 pad_cols], the optional trailing / leading rows [B, C, pad_rows, W] and the optional
-// relu_input [B, C, H, W] of the interior. Shape errors are ValueErrors in Python.
+// W + 2 pad_cols], the optional trailing / leading rows [B, C, pad_rows, W], the optional
+// relu_input [B, C, H, W] of the interior and its optional per-channel relu_bias [C]. Shape
+// errors are ValueErrors in Python.
 #include "fill_context_halo.h"
 
 #include <ATen/MemoryOverlap.h>
@@ -14,7 +15,8 @@ namespace polarstream {
 void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
                         const c10::optional<at::Tensor>& trailing,
                         const c10::optional<at::Tensor>& leading, int64_t pad_rows,
-                        int64_t pad_cols, const c10::optional<at::Tensor>& relu_input) {
+                        int64_t pad_cols, const c10::optional<at::Tensor>& relu_input,
+                        const c10::optional<at::Tensor>& relu_bias) {
   TORCH_CHECK_VALUE(padded.dim() == 4,
                     "padded must be [B, C, H + 2 * pad_rows, W + 2 * pad_cols], got ",
                     padded.sizes());
@@ -57,11 +59,23 @@ void fill_context_halo_(ContextHaloKernel kernel, const at::Tensor& padded,
       if (sources[k]->has_value()) at::assert_no_overlap(padded, sources[k]->value());
     }
   }
+  c10::optional<at::Tensor> bias;
+  if (relu_bias.has_value() && relu_bias->defined()) {
+    TORCH_CHECK_VALUE(interior, "relu_bias is added to relu_input: give both or neither");
+    const at::Tensor& b = relu_bias.value();
+    TORCH_CHECK_VALUE(b.dim() == 1 && b.size(0) == padded.size(1) &&
+                          b.scalar_type() == padded.scalar_type(),
+                      "relu_bias must be [C] = [", padded.size(1), "] in ", padded.scalar_type(),
+                      ", got ", b.sizes(), " ", b.scalar_type());
+    check_same_device(padded, "padded", b, "relu_bias");
+    at::assert_no_overlap(padded, b);
+    bias = b.contiguous();
+  }
   at::assert_no_internal_overlap(padded);
   const c10::DeviceGuard guard(padded.device());
   const bool halo = pad_rows > 0 || (pad_cols > 0 && h > 0);
   if (padded.size(0) > 0 && padded.size(1) > 0 && (halo || (interior && h > 0 && w > 0))) {
-    kernel(padded, trailing, leading, pad_rows, pad_cols, relu_input);
+    kernel(padded, trailing, leading, pad_rows, pad_cols, relu_input, bias);
   }
 }
 

@@ -54,18 +54,21 @@ def padded_interior(padded: torch.Tensor, pad_rows: int = 1, pad_cols: int = 1) 
 def fill_context_halo_(padded: torch.Tensor, trailing: Optional[torch.Tensor] = None,
                        leading: Optional[torch.Tensor] = None, pad_rows: int = 1,
                        pad_cols: int = 1,
-                       relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
+                       relu_input: Optional[torch.Tensor] = None,
+                       relu_bias: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Writes the edges of ``padded [B, C, H + 2 * pad_rows, W + 2 * pad_cols]`` as
     :func:`context_pad` would (``trailing`` / ``leading [B, C, pad_rows, W]`` above and below the
     interior, zeros for a missing one and in the side columns); returns ``padded``. Without
     ``relu_input`` the interior is left as it is (written by the layer that produced the conv
     input: ``context_pad``'s copy of the whole input is saved); with ``relu_input [B, C, H, W]``
     the same call also writes the interior as ``torch.relu(relu_input)`` (a conv's ReLU and its
-    output's padding in one pass). The sources must not overlap the interior when it is written.
+    output's padding in one pass), or with ``relu_bias [C]`` as ``torch.relu(relu_input +
+    relu_bias[:, None, None])`` (the bias a conv leaves to a separate add on a GPU, with the same
+    rounding). The sources must not overlap the interior when it is written.
     One native kernel per call, any strides; inference only (it raises for tensors that require
     grad); a bad shape raises ``ValueError``.
     """
-    ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols, relu_input)
+    ops.fill_context_halo_(padded, trailing, leading, pad_rows, pad_cols, relu_input, relu_bias)
     return padded
 
 
@@ -171,7 +174,7 @@ def _(grad, rows, ego, low, high, azimuth_offset, height):
 
 
 @torch.library.register_fake("polarstream::fill_context_halo_")
-def _(padded, trailing, leading, pad_rows, pad_cols, relu_input=None):
+def _(padded, trailing, leading, pad_rows, pad_cols, relu_input=None, relu_bias=None):
     return None
 
 

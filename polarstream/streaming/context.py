@@ -125,15 +125,15 @@ class StreamContext:
             return ops.context_pad(x, None, None)
         return ops.context_pad(x, *self._edges(layer, x))
 
-    def halo(self, layer: int, padded: torch.Tensor,
-             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """The same for the input ``relu(relu_input)`` written into the interior of ``padded``
-        with the edges, or (without ``relu_input``) already there (only the edges are
+    def halo(self, layer: int, padded: torch.Tensor, relu_input: Optional[torch.Tensor] = None,
+             relu_bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """The same for the input ``relu(relu_input + relu_bias)`` written into the interior of
+        ``padded`` with the edges, or (without ``relu_input``) already there (only the edges are
         written)."""
         if self.mode == ContextMode.NONE:
-            return ops.fill_context_halo_(padded, relu_input=relu_input)
+            return ops.fill_context_halo_(padded, relu_input=relu_input, relu_bias=relu_bias)
         edges = self._edges(layer, ops.padded_interior(padded))  # the input is kept, not read
-        return ops.fill_context_halo_(padded, *edges, relu_input=relu_input)
+        return ops.fill_context_halo_(padded, *edges, relu_input=relu_input, relu_bias=relu_bias)
 
     def _edges(self, layer: int, x: torch.Tensor):
         """(trailing, leading) rows of conv ``layer``'s input ``x``; keeps x for ``commit``."""

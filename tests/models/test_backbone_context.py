@@ -3,8 +3,11 @@
 import pytest
 import torch
 
+from devices import DEVICES
+from polarstream import ops
 from polarstream.models import ContextMode, PolarStreamModel, small_config
 from polarstream.models.backbone import CircularPadding, ConvInputs, ZeroPadding
+from polarstream.models.backbone.padding import padded_relu
 from polarstream.streaming import StreamContext
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -127,3 +130,21 @@ def test_a_sector_keeps_its_context_only_once_committed(seed):
             assert torch.equal(before, after)
         context.commit()
         assert not all(torch.equal(b, a) for b, a in zip(kept[0], context.trailing))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_padded_relu_adds_the_bias_before_the_relu(rng, device):
+    """padded_relu(padding, layer, y, bias) is padding(layer, relu(y + bias)) bit for bit, with a
+    padding that fills the halo in place and with one that only pads (the fallback)."""
+    y = torch.from_numpy(rng.normal(size=(1, 6, 5, 7))).float().to(device).contiguous(
+        memory_format=torch.channels_last)
+    bias = torch.from_numpy(rng.normal(size=6)).float().to(device)
+    want_relu = torch.relu(y + bias[:, None, None])
+    for padding in (ZeroPadding(), CircularPadding()):
+        want = padding(0, want_relu)
+        assert torch.equal(padded_relu(padding, 0, y, bias), want)
+        assert torch.equal(padded_relu(padding, 0, y), padding(0, torch.relu(y)))
+    def pads_only(layer, x):  # a padding without a halo method
+        return ops.context_pad(x, None, None)
+
+    assert torch.equal(padded_relu(pads_only, 0, y, bias), ops.context_pad(want_relu, None, None))

@@ -367,14 +367,15 @@ def test_halo_fill_with_a_relu_input_writes_the_whole_padded_relu(device, shape,
 @given(shape=st.tuples(st.integers(1, 2), st.sampled_from([8, 16, 24, 12, 9]), st.integers(0, 5),
                        st.integers(0, 6)),
        pads=st.tuples(st.integers(0, 2), st.integers(0, 2)), dtype=st.sampled_from(list(BITS)),
-       sources=st.tuples(st.booleans(), st.booleans()), relu=st.booleans(),
+       sources=st.tuples(st.booleans(), st.booleans()), relu=st.booleans(), bias=st.booleans(),
        misaligned=st.sampled_from([None, 0, 1, 2, 3]), special_fraction=st.sampled_from([0, 0.3]),
        seed=st.integers(0, 2**32 - 1))
 def test_halo_fill_in_channel_vectors_matches_reference(device, shape, pads, dtype, sources, relu,
-                                                        misaligned, special_fraction, seed):
+                                                        bias, misaligned, special_fraction, seed):
     """channels_last buffers, sources and ReLU input whose channels make whole 16-byte vectors
     (the GPU's vector path) or not (9, 12 channels; one tensor starting one element into its
-    allocation: the element path), bit for bit but for NaN payloads."""
+    allocation: the element path), with or without a bias before the ReLU (added as torch adds
+    it on that device), bit for bit but for NaN payloads."""
     p, q = pads
     b, c, h, w = shape
     gen = torch.Generator().manual_seed(seed)
@@ -384,9 +385,11 @@ def test_halo_fill_in_channel_vectors_matches_reference(device, shape, pads, dty
                        for k, v in enumerate(values))
     t, l = (v if present else None for v, present in zip((t, l), sources))
     interior = padded[:, :, p:p + h, q:q + w].clone()
-    got = ops.fill_context_halo_(padded, t, l, p, q, relu_input=y if relu else None)
+    b = random_values((c,), dtype, gen, special_fraction).to(device) if relu and bias else None
+    got = ops.fill_context_halo_(padded, t, l, p, q, relu_input=y if relu else None, relu_bias=b)
     assert got is padded
-    want = reference(relu_reference(y) if relu else interior, t, l, p, q)
+    summed = y if b is None else y + b[:, None, None]
+    want = reference(relu_reference(summed) if relu else interior, t, l, p, q)
     (assert_same_bits_but_nan_payloads if relu else assert_same_bits)(padded, want)
 
 
@@ -416,6 +419,38 @@ def test_halo_fill_with_a_relu_input_is_context_pad_of_the_relu(rng, device):
     padded = ops.padded_buffer(y.shape, y).fill_(float("nan"))
     ops.fill_context_halo_(padded, trailing, leading, relu_input=y)
     assert torch.equal(padded, ops.context_pad(torch.relu(y), trailing, leading))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
+def test_halo_fill_adds_the_bias_as_a_conv_does(rng, device, dtype):
+    """relu(conv(x) + bias) as torch computes it (cuDNN's conv adds its bias in a separate add of
+    the output): the same bits from the conv without bias and the fill with relu_bias, in the
+    halo-filled buffer of the padding."""
+    x = torch.from_numpy(rng.normal(size=(1, 8, 6, 9))).to(device=device, dtype=dtype)
+    conv = torch.nn.Conv2d(8, 16, 3, padding=1).to(device=device, dtype=dtype)
+    with torch.no_grad():
+        y = torch.nn.functional.conv2d(x, conv.weight, None, padding=1)
+        padded = ops.padded_buffer(y.shape, y).fill_(float("nan"))
+        ops.fill_context_halo_(padded, None, None, relu_input=y, relu_bias=conv.bias)
+        assert_same_bits(padded, ops.context_pad(torch.relu(y + conv.bias[:, None, None])))
+        strided = torch.stack((conv.bias, -conv.bias), 1)[:, 0]  # a bias of stride 2
+        ops.fill_context_halo_(padded, None, None, relu_input=y, relu_bias=strided)
+        assert_same_bits(padded, ops.context_pad(torch.relu(y + conv.bias[:, None, None])))
+
+
+def test_halo_fill_rejects_a_bad_relu_bias():
+    padded, y = torch.zeros(1, 2, 5, 6), torch.zeros(1, 2, 3, 4)
+    with pytest.raises(ValueError, match="give both or neither"):
+        ops.fill_context_halo_(padded, relu_bias=torch.zeros(2))
+    with pytest.raises(ValueError, match=r"relu_bias must be \[C\] = \[2\] in Float"):
+        ops.fill_context_halo_(padded, relu_input=y, relu_bias=torch.zeros(3))
+    with pytest.raises(ValueError, match="relu_bias must be"):
+        ops.fill_context_halo_(padded, relu_input=y, relu_bias=torch.zeros(2, dtype=torch.float64))
+    with pytest.raises(RuntimeError, match="no gradient"):
+        ops.fill_context_halo_(padded, relu_input=y, relu_bias=torch.zeros(2, requires_grad=True))
+    torch.library.opcheck(torch.ops.polarstream.fill_context_halo_,
+                          (padded, None, None, 1, 1, torch.randn(1, 2, 3, 4), torch.randn(2)))
 
 
 def test_halo_fill_rejects_a_bad_relu_input_and_its_gradient():

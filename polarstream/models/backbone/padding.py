@@ -5,12 +5,13 @@ input ``x [B, C, H, W]`` and uses the result ``[B, C, H + 2, W + 2]`` with no fu
 Range edges are always zero. :class:`ZeroPadding` and :class:`CircularPadding` serve a full sweep
 (or an isolated sector); the streaming runtime has its own padding that reads and writes its state.
 
-A padding may also offer ``halo(layer, padded, relu_input=None)``: the same for the input
-``relu(relu_input)`` of a conv, written into the interior of ``padded`` (``ops.padded_buffer``)
-together with the edges, or, without ``relu_input``, for an input its producer already wrote
-there (only the edges are filled). The inference backbone then writes each conv's ReLU straight
-into the next conv's padded input (:func:`padded_relu`): one pass instead of a ReLU and
-``context_pad``'s copy of the whole input.
+A padding may also offer ``halo(layer, padded, relu_input=None, relu_bias=None)``: the same for
+the input ``relu(relu_input + relu_bias)`` of a conv (``relu_bias [C]`` or none), written into the
+interior of ``padded`` (``ops.padded_buffer``) together with the edges, or, without
+``relu_input``, for an input its producer already wrote there (only the edges are filled). The
+inference backbone then writes each conv's ReLU straight into the next conv's padded input
+(:func:`padded_relu`): one pass instead of a ReLU and ``context_pad``'s copy of the whole input
+(and on a GPU instead of the conv's separate bias add too).
 """
 
 from typing import List, Optional, Protocol
@@ -25,13 +26,15 @@ class Padding(Protocol):
         """Padded input ``[B, C, H + 2, W + 2]`` of 3x3 conv ``layer`` for its input ``x``."""
 
 
-def padded_relu(padding: Padding, layer: int, y: torch.Tensor) -> torch.Tensor:
-    """``padding(layer, relu(y))``: with a padding that offers ``halo``, the ReLU is written into
-    the interior of the padded buffer with its edges (the same values, no copy)."""
+def padded_relu(padding: Padding, layer: int, y: torch.Tensor,
+                bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """``padding(layer, relu(y + bias[:, None, None]))`` (no bias: ``relu(y)``): with a padding
+    that offers ``halo``, the sum and the ReLU are written into the interior of the padded buffer
+    with its edges (the same values, no copy)."""
     halo = getattr(padding, "halo", None)
     if halo is None:
-        return padding(layer, torch.relu(y))
-    return halo(layer, ops.padded_buffer(y.shape, y), relu_input=y)
+        return padding(layer, torch.relu(y if bias is None else y + bias[:, None, None]))
+    return halo(layer, ops.padded_buffer(y.shape, y), relu_input=y, relu_bias=bias)
 
 
 class ConvInputs:
@@ -52,9 +55,9 @@ class ZeroPadding:
     def __call__(self, layer: int, x: torch.Tensor) -> torch.Tensor:
         return ops.context_pad(x, None, None)
 
-    def halo(self, layer: int, padded: torch.Tensor,
-             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
-        return ops.fill_context_halo_(padded, relu_input=relu_input)
+    def halo(self, layer: int, padded: torch.Tensor, relu_input: Optional[torch.Tensor] = None,
+             relu_bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+        return ops.fill_context_halo_(padded, relu_input=relu_input, relu_bias=relu_bias)
 
 
 class CircularPadding:
@@ -71,10 +74,10 @@ class CircularPadding:
             self.record.store(layer, x)
         return ops.context_pad(x, x[:, :, -1:], x[:, :, :1])
 
-    def halo(self, layer: int, padded: torch.Tensor,
-             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
+    def halo(self, layer: int, padded: torch.Tensor, relu_input: Optional[torch.Tensor] = None,
+             relu_bias: Optional[torch.Tensor] = None) -> torch.Tensor:
         if relu_input is not None:  # the edges come from the interior: it is written first
-            ops.fill_context_halo_(padded, relu_input=relu_input)
+            ops.fill_context_halo_(padded, relu_input=relu_input, relu_bias=relu_bias)
         x = ops.padded_interior(padded)
         if self.record is not None:
             self.record.store(layer, x)

@@ -3,6 +3,7 @@
 from typing import Any, Tuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from polarstream.models.backbone.conv_block import PaddedConvBlock
@@ -17,7 +18,10 @@ class InferenceBackbone(nn.Module):
 
     ``blocks[b][i]`` is (3x3 conv i of block b with its batch norm folded, ReLU); inside a block
     each ReLU writes straight into the next conv's padded input when the padding allows it
-    (``padded_relu``). The canvas is cast to the weights' dtype and ``memory_format`` on entry.
+    (``padded_relu``), on a GPU with the conv's bias: cuDNN's conv leaves the bias to a separate
+    add over the whole output, which the ReLU's pass then does (the same rounding, bit for bit).
+    On a CPU the conv adds its own bias, as before. The canvas is cast to the weights' dtype and
+    ``memory_format`` on entry.
     """
 
     def __init__(self, backbone: nn.Module, memory_format: torch.memory_format):
@@ -60,9 +64,19 @@ class InferenceBackbone(nn.Module):
             padded = padding(layer, x)
             for i, (conv, relu) in enumerate(block):
                 if i + 1 < len(block):  # the ReLU writes into the next conv's padded input
-                    padded = padded_relu(padding, layer + 1, conv(padded))
+                    padded = _conv_into_next_input(padding, layer + 1, conv, padded)
                 else:
                     x = relu(conv(padded))
                 layer += 1
             outputs.append(x)
         return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)
+
+
+def _conv_into_next_input(padding: Padding, layer: int, conv: nn.Conv2d,
+                          padded: torch.Tensor) -> torch.Tensor:
+    """``padded_relu(padding, layer, conv(padded))``; on a GPU the conv runs without its bias and
+    the ReLU's pass adds it."""
+    if not padded.is_cuda or conv.bias is None:
+        return padded_relu(padding, layer, conv(padded))
+    y = F.conv2d(padded, conv.weight, None, conv.stride, conv.padding, conv.dilation, conv.groups)
+    return padded_relu(padding, layer, y, conv.bias)

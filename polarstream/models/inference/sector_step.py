@@ -93,15 +93,16 @@ class StepPadding:
             return ops.context_pad(x, None, None)
         return ops.context_pad(x, *self._edges(layer, x))
 
-    def halo(self, layer: int, padded: torch.Tensor,
-             relu_input: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """The same for the input ``relu(relu_input)`` written into the interior of ``padded``
-        with the edges (or, without ``relu_input``, already there)."""
+    def halo(self, layer: int, padded: torch.Tensor, relu_input: Optional[torch.Tensor] = None,
+             relu_bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """The same for the input ``relu(relu_input + relu_bias)`` written into the interior of
+        ``padded`` with the edges (or, without ``relu_input``, already there)."""
         x = ops.padded_interior(padded)
         self.conv_inputs.append(x)
         if self.mode == ContextMode.NONE:
-            return ops.fill_context_halo_(padded, relu_input=relu_input)
-        return ops.fill_context_halo_(padded, *self._edges(layer, x), relu_input=relu_input)
+            return ops.fill_context_halo_(padded, relu_input=relu_input, relu_bias=relu_bias)
+        return ops.fill_context_halo_(padded, *self._edges(layer, x), relu_input=relu_input,
+                                      relu_bias=relu_bias)
 
     def _once(self, key, make) -> torch.Tensor:
         """``make()``, computed on the first call of the step for ``key`` and reused."""
