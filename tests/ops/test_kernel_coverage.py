@@ -252,7 +252,7 @@ def case_segment_max_to_canvas(device, gen):
     points = strided(cloud(gen), device)
     batch = sample_ids(gen, len(points), 2, device)
     index = ops.pillar_index(points, POLAR, batch)
-    bounded = ops.pillar_index_bounded(points, POLAR, 2, 40, batch)
+    bounded = ops.pillar_index_bounded(points, POLAR, 2, 120, batch)
     feats = torch.randn(len(points), 33, generator=gen).to(device)
     segments = ops.PillarSegments(index.order, index.offsets)
     fixed = ops.PillarSegments(bounded.order, bounded.offsets)
@@ -318,18 +318,25 @@ def case_context_pad(device, gen):
 
 
 def case_fill_context_halo(device, gen):
-    """The edges around a written interior from both sources (strided views), and a
-    channels_last buffer written whole from a ReLU input, one source and no side columns."""
+    """The edges around a written interior from both sources (strided views); a channels_last
+    buffer written whole from a ReLU input, one source and no side columns; a contiguous one
+    from a channels_last ReLU input plus a per-channel bias."""
     x = torch.randn(2, 3, 4, 5, generator=gen).to(device)
     sources = torch.randn(2, 3, 2, 5, generator=gen).to(device)
     relu_input = torch.randn(2, 3, 4, 5, generator=gen).to(device).contiguous(
         memory_format=CHANNELS_LAST)
+    relu_bias = torch.randn(3, generator=gen).to(device)
     padded = ops.padded_buffer(x.shape, x)
     ops.padded_interior(padded).copy_(x)
     ops.fill_context_halo_(padded, sources[:, :, :1], sources[:, :, 1:], 1, 1)
     fused = ops.padded_buffer(x.shape, relu_input, 2, 0)
     ops.fill_context_halo_(fused, None, sources, 2, 0, relu_input=relu_input)
-    return expect(padded, (2, 3, 6, 7), torch.float32), expect(fused, (2, 3, 8, 5), torch.float32)
+    biased = ops.padded_buffer(x.shape, x)
+    ops.fill_context_halo_(biased, sources[:, :, 1:], None, 1, 1, relu_input=relu_input,
+                           relu_bias=relu_bias)
+    return (expect(padded, (2, 3, 6, 7), torch.float32),
+            expect(fused, (2, 3, 8, 5), torch.float32),
+            expect(biased, (2, 3, 6, 7), torch.float32))
 
 
 def case_warped_rows(device, gen):
@@ -389,9 +396,9 @@ def case_store_sector_rows(device, gen):
 
 def case_range_stratified_norm(device, gen):
     """Batch statistics (one band of zero variance) of a channels_last float32 input updating
-    running statistics, per-sample group statistics with a fused ReLU, and the running
-    statistics applied with a ReLU (float64, where no value rounds across the kink); every
-    output backpropagated (the backward reduce and apply kernels)."""
+    running statistics; per-sample group statistics, and the running statistics applied, each
+    with a fused ReLU (in float64, where no value rounds across the kink); every output
+    backpropagated (the backward reduce and apply kernels)."""
     values = torch.randn(2, 4, 3, 8, generator=gen) * 2 + 5
     values[:, 0, :, :4] = 1.5
     x = values.to(device).contiguous(memory_format=CHANNELS_LAST).requires_grad_()
