@@ -14,6 +14,7 @@ from hypothesis import given, settings, strategies as st
 from devices import DEVICES, requires_cuda
 from pillar_reference import random_cloud
 from polarstream import ops
+from polarstream.models.heads.segmentation import point_cells, point_logits
 from polarstream.ops import CartesianGrid, PolarGrid
 
 SMALL_POLAR = PolarGrid(range_bounds=(0.5, 40.5), azimuth_bounds=(-math.pi, math.pi),
@@ -25,24 +26,9 @@ GRIDS = {"polar": SMALL_POLAR, "cartesian": SMALL_CARTESIAN,
 
 
 def torch_sequence(points, index, logits, grid, batch=None):
-    """The labels as the torch operations spelled them (the code the op replaced)."""
-    rows, cols = grid.shape
-    xy = torch.nan_to_num(points[:, :2].double(), nan=0.0, posinf=0.0, neginf=0.0)
-    if grid.polar:
-        dr, dtheta = grid.cell_size
-        u = (torch.atan2(xy[:, 1], xy[:, 0]) - grid.azimuth_offset - grid.azimuth_bounds[0]) / dtheta
-        v = (torch.hypot(xy[:, 0], xy[:, 1]) - grid.range_bounds[0]) / dr
-    else:
-        dx, dy = grid.cell_size
-        u = (xy[:, 1] - grid.y_bounds[0]) / dy
-        v = (xy[:, 0] - grid.x_bounds[0]) / dx
-    cells = torch.stack((u.floor().clamp(0, rows - 1), v.floor().clamp(0, cols - 1)), 1).long()
-    if index.coords.shape[0] > 0:
-        inverse = index.inverse
-        pillar_cells = index.coords.index_select(0, inverse.clamp(min=0))[:, 1:].long()
-        cells = torch.where((inverse >= 0).unsqueeze(1), pillar_cells, cells)
-    b = torch.zeros_like(cells[:, 0]) if batch is None else batch.long()
-    return logits[b, :, cells[:, 0], cells[:, 1]].argmax(1) + 1
+    """The labels as the torch operations give them: the training side's ``point_cells`` and
+    ``point_logits`` (the code the op replaced at inference), then the argmax."""
+    return point_logits(logits, point_cells(points, index, grid), batch).argmax(1) + 1
 
 
 def numpy_labels(points, index, logits, grid, batch=None):
