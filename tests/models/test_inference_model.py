@@ -424,3 +424,27 @@ def test_relu_written_into_the_padded_input_equals_padding_a_copy(rng, channels_
             if isinstance(direct, CircularPadding):
                 for a, b in zip(direct.record.maps, copied.record.maps):
                     assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_bias_in_the_relu_pass_equals_the_conv_adding_it(rng, dtype):
+    """The GPU's form of the backbone (each block conv and deblock without its bias, added in the
+    ReLU pass that writes the next input or the concatenated features), run on the CPU: the
+    same features as the convs adding their own bias, up to the rounding of where it is added."""
+    from polarstream.models.backbone.padding import CircularPadding, ZeroPadding
+    from polarstream.models.backbone.rpn_inference import _conv_relu
+    network = inference_model(random_eval_model(small_config(1)), dtype)
+    canvas = torch.from_numpy(rng.normal(size=(1, network.pillar_net.out_channels, 256, 32)))
+    canvas = canvas.to(dtype).relu()
+    backbone = network.backbone
+    assert all(_conv_relu(deblock) for deblock in backbone.deblocks)  # the fused path is taken
+    tolerance = {torch.float64: 1e-12, torch.float32: 1e-5}[dtype]
+    with torch.no_grad():
+        for padding in (ZeroPadding, CircularPadding):
+            backbone.separate_bias = False
+            want = backbone(canvas, padding())
+            backbone.separate_bias = True
+            got = backbone(canvas, padding())
+            assert got.shape == want.shape and got.is_contiguous(memory_format=torch.channels_last)
+            torch.testing.assert_close(got, want, rtol=tolerance, atol=tolerance)
+    backbone.separate_bias = None

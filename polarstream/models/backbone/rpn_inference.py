@@ -1,11 +1,12 @@
 """Inference form of the RPN backbone: every conv carries its folded batch norm, channels_last."""
 
-from typing import Any, Tuple
+from typing import Any, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from polarstream import ops
 from polarstream.models.backbone.conv_block import PaddedConvBlock
 from polarstream.models.backbone.padding import Padding, padded_relu
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
@@ -20,7 +21,9 @@ class InferenceBackbone(nn.Module):
     each ReLU writes straight into the next conv's padded input when the padding allows it
     (``padded_relu``), on a GPU with the conv's bias: cuDNN's conv leaves the bias to a separate
     add over the whole output, which the ReLU's pass then does (the same rounding, bit for bit).
-    On a CPU the conv adds its own bias, as before. The canvas is cast to the weights' dtype and
+    On a GPU the deblocks' bias and ReLU are likewise one pass that writes each deblock's output
+    into its channels of the concatenated features (no add, ReLU or cat of their own). On a CPU
+    the convs add their own bias, as before. ``separate_bias`` (None: on a GPU) chooses. The canvas is cast to the weights' dtype and
     ``memory_format`` on entry.
     """
 
@@ -54,29 +57,66 @@ class InferenceBackbone(nn.Module):
         self.out_channels = backbone.out_channels
         self.conv_strides: Tuple[int, ...] = tuple(backbone.conv_strides)
         self.memory_format = memory_format
+        # the bias added in the ReLU's pass: None on a GPU only (cuDNN adds it in a pass of its
+        # own there), True / False always / never
+        self.separate_bias: Optional[bool] = None
 
     def forward(self, canvas: torch.Tensor, padding: Padding, state: Any = None) -> torch.Tensor:
         """``state`` is accepted for :class:`RPNBackbone`'s signature; without a memory fusion
         there is nothing to read or write."""
         x = canvas.to(parameter_dtype(self), memory_format=self.memory_format)
+        separate_bias = x.is_cuda if self.separate_bias is None else self.separate_bias
         layer, outputs = 0, []
         for block in self.blocks:
             padded = padding(layer, x)
             for i, (conv, relu) in enumerate(block):
                 if i + 1 < len(block):  # the ReLU writes into the next conv's padded input
-                    padded = _conv_into_next_input(padding, layer + 1, conv, padded)
+                    padded = _conv_into_next_input(padding, layer + 1, conv, padded,
+                                                   separate_bias)
                 else:
                     x = relu(conv(padded))
                 layer += 1
             outputs.append(x)
-        return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)
+        if not separate_bias or not all(_conv_relu(d) for d in self.deblocks):
+            return torch.cat([deblock(y) for deblock, y in zip(self.deblocks, outputs)], dim=1)
+        return _deblocks_into_one(self.deblocks, outputs, self.memory_format)
 
 
-def _conv_into_next_input(padding: Padding, layer: int, conv: nn.Conv2d,
-                          padded: torch.Tensor) -> torch.Tensor:
-    """``padded_relu(padding, layer, conv(padded))``; on a GPU the conv runs without its bias and
-    the ReLU's pass adds it."""
-    if not padded.is_cuda or conv.bias is None:
+def _conv_into_next_input(padding: Padding, layer: int, conv: nn.Conv2d, padded: torch.Tensor,
+                          separate_bias: bool) -> torch.Tensor:
+    """``padded_relu(padding, layer, conv(padded))``; with ``separate_bias`` the conv runs without
+    its bias and the ReLU's pass adds it."""
+    if not separate_bias or conv.bias is None:
         return padded_relu(padding, layer, conv(padded))
     y = F.conv2d(padded, conv.weight, None, conv.stride, conv.padding, conv.dilation, conv.groups)
     return padded_relu(padding, layer, y, conv.bias)
+
+
+def _conv_relu(chain: nn.Sequential) -> bool:
+    """Whether a folded deblock is (conv or transposed conv with a bias, ReLU)."""
+    return (len(chain) == 2 and type(chain[0]) in (nn.Conv2d, nn.ConvTranspose2d)
+            and chain[0].bias is not None and type(chain[1]) is nn.ReLU)
+
+
+def _deblocks_into_one(deblocks: nn.ModuleList, inputs, memory_format) -> torch.Tensor:
+    """``cat([deblock(x) for ...], dim=1)`` on a GPU: each (conv, ReLU) deblock's conv without
+    its bias, then ``fill_context_halo_`` with no halo writes ``relu(y + bias)`` into the
+    deblock's channels of the output."""
+    outputs = []
+    for chain, x in zip(deblocks, inputs):
+        conv = chain[0]
+        if type(conv) is nn.ConvTranspose2d:
+            outputs.append(F.conv_transpose2d(x, conv.weight, None, conv.stride, conv.padding,
+                                              conv.output_padding, conv.groups, conv.dilation))
+        else:
+            outputs.append(F.conv2d(x, conv.weight, None, conv.stride, conv.padding,
+                                    conv.dilation, conv.groups))
+    b, _, h, w = outputs[0].shape
+    features = torch.empty(b, sum(y.shape[1] for y in outputs), h, w, dtype=outputs[0].dtype,
+                           device=outputs[0].device, memory_format=memory_format)
+    start = 0
+    for chain, y in zip(deblocks, outputs):
+        ops.fill_context_halo_(features[:, start:start + y.shape[1]], None, None, 0, 0,
+                               relu_input=y, relu_bias=chain[0].bias)
+        start += y.shape[1]
+    return features
