@@ -5,6 +5,7 @@ from typing import NamedTuple, Optional
 import numpy as np
 import torch
 
+from plain_pytorch.decode import plain_decode_detections
 from plain_pytorch.heads import PlainDetectionHead, plain_segmentation
 from plain_pytorch.nms import PlainSweepNMS
 from plain_pytorch.padding import PlainStreamContext
@@ -13,7 +14,7 @@ from polarstream.data.sectors import rotate_xy, sector_angle
 from polarstream.models import PolarStreamModel
 from polarstream.models.geometry import grid_at_stride
 from polarstream.models.heads import DetectionMaps
-from polarstream.models.postprocess import Detections, decode_detections
+from polarstream.models.postprocess import Detections
 from polarstream.streaming.runtime import ego_motion
 from polarstream.streaming.timing import SectorTiming, StageTimer
 
@@ -79,8 +80,8 @@ class PlainPolarStream:
         maps = self.detection_head(features)
         seg_logits = plain_segmentation(features, pillars.canvas, self.model.segmentation_head)
         self.timer.mark()
-        candidates = decode_detections(maps, self.head_grid, self.config.postprocess,
-                                       self.config.detection.rotation_invariant)[0]
+        candidates = plain_decode_detections(maps, self.head_grid, self.config.postprocess,
+                                             self.config.detection.rotation_invariant)[0]
         added = self.nms.update(candidates.rotated(angle))
         cells = pillars.cells
         labels = seg_logits[0, :, cells[:, 0], cells[:, 1]].argmax(0) + 1

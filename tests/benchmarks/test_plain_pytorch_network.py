@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
@@ -107,3 +108,27 @@ def test_plain_warped_row_matches_native(rng):
     for row in (0, 5, grid.shape[0] - 1, grid.shape[0], -1):
         expected = ops.warped_rows(prev, [row], ego, grid)
         torch.testing.assert_close(plain_warped_row(prev, row, ego, grid), expected, **TOL)
+
+
+class _OpNames(TorchDispatchMode):
+    """The namespaces of the operators dispatched while it is active."""
+
+    def __init__(self):
+        super().__init__()
+        self.namespaces = set()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.namespaces.add(func.namespace)
+        return func(*args, **(kwargs or {}))
+
+
+def test_plain_network_runs_no_native_op(rng, one_thread):
+    """The baseline is plain PyTorch: no polarstream operator in a whole stream of sectors."""
+    config = small_config(4, ContextMode.BIDIRECTIONAL)
+    plain = PlainPolarStream(random_eval_model(config, torch.float32))
+    cloud = lidar_points(rng, 2000)
+    with _OpNames() as dispatched, torch.no_grad():
+        for part in slice_points(cloud, 4):
+            plain.process_sector(cloud[part.indices], part.sector, pose(0.0, 0.0, 0.0))
+        plain.end_sweep()
+    assert "aten" in dispatched.namespaces and "polarstream" not in dispatched.namespaces
