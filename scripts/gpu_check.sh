@@ -16,8 +16,8 @@
 #      still lists failures;
 #   3. the benchmarks, one at a time on the then idle GPU (BENCHMARKS, empty: none; default all
 #      of: scatter context_pad range_norm nms canvas_memory model sector_step profile
-#      sector_step_cudnn train_profile sector_host parity cpp_stream band_conv; context_pad
-#      contiguous and channels_last, band_conv bf16 channels_last,
+#      sector_step_cudnn train_profile sector_host parity cpp_stream band_conv readout;
+#      context_pad contiguous and channels_last, band_conv bf16 channels_last,
 #      sector_step at n = 32, 4 and 1, profile at n = 4 and 32, both and sector_step_cudnn
 #      with the shipped weights (polarstream/weights/polarstream_paper_n4.pt; model and
 #      sector_host time random ones), train_profile without and with cuDNN's benchmark mode,
@@ -43,7 +43,7 @@ python=${PYTHON:-python3}
 tests=${TESTS:-gpu}
 sanitizers=${SANITIZERS-memcheck racecheck initcheck}
 benchmarks=${BENCHMARKS-scatter context_pad range_norm nms canvas_memory model sector_step
-  profile sector_step_cudnn train_profile sector_host parity cpp_stream band_conv}
+  profile sector_step_cudnn train_profile sector_host parity cpp_stream band_conv readout}
 cuda_arch=${TORCH_CUDA_ARCH_LIST:-9.0}
 limit=${BENCH_TIMEOUT:-240}
 sanitizer_limit=${SANITIZER_TIMEOUT:-1200}
@@ -152,6 +152,7 @@ for name in $benchmarks; do
       bench model bench_model.py --device cuda --sweeps 10 --plain-sweeps 5 \
         --json "$out/json/model.json" ;;
     band_conv) bench band_conv bench_band_conv.py --device cuda --channels-last ;;
+    readout) bench readout bench_readout.py --device cuda ;;
     sector_step)
       for n in 32 4 1; do
         bench "sector_step_n$n" bench_sector_step.py --device cuda --sectors "$n" \

@@ -30,7 +30,7 @@ def test_the_dry_run_names_existing_tests_and_benchmarks(tmp_path):
                  "bench_nms.py", "bench_canvas_memory.py", "bench_model.py",
                  "bench_sector_step.py", "profile_sector_step.py", "profile_train_step.py",
                  "bench_sector_host.py", "bench_cpp_stream.py", "bench_band_conv.py",
-                 "results_markdown.py",
+                 "bench_readout.py", "results_markdown.py",
                  "../experiments/precision_parity.py"):
         assert name in scripts
     pads = [line for line in lines if "bench_context_pad.py" in line]
