@@ -306,3 +306,25 @@ def test_cuda_matches_cpu(rows, cols, classes, count, rotation_invariant, turned
                                rtol=8 * eps, atol=8 * eps)
     yaw = yaw_difference(boxes[:, 6].numpy(), reference[:, 6].numpy())
     assert np.all(yaw <= 32 * eps * 2 * np.pi)
+
+
+@settings(max_examples=40, deadline=None)
+@given(rows=st.integers(1, 9), cols=st.integers(1, 9), classes=st.integers(1, 4),
+       count=st.integers(0, 40), rotation_invariant=st.booleans(), turned=st.booleans(),
+       dtype=st.sampled_from([torch.float32, torch.float64, torch.float16, torch.bfloat16]),
+       layout=st.sampled_from(["contiguous", "slices", "channels_last"]),
+       seed=st.integers(0, 2**31 - 1))
+def test_any_shape_matches_numpy(rows, cols, classes, count, rotation_invariant, turned, dtype,
+                                 layout, seed):
+    """Random grids, classes, candidate counts, dtypes and layouts on every device against the
+    independent NumPy decoding."""
+    gen = torch.Generator().manual_seed(seed)
+    for device in DEVICES:
+        maps = random_maps(gen, 2, rows, cols, dtype, device, layout)
+        centres = random_centres(gen, rows * cols, device)
+        flat = random_flat(gen, min(count, classes * rows * cols), classes, rows * cols, device)
+        frame = random_frame(gen, device) if turned else None
+        got = ops.decode_boxes(flat, *maps.values(), centres, num_classes=classes, sample=1,
+                               rotation_invariant=rotation_invariant, frame=frame)
+        assert_near_numpy(got, numpy_decoding(flat, maps, centres, 1, rotation_invariant, frame),
+                          dtype)

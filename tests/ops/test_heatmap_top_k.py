@@ -140,3 +140,18 @@ def test_cuda_kernel_matches_the_reference(batch, classes, rows, cols, ties, spe
                              special=special)
     entries = classes * rows * cols
     check(heatmap, min(2048, int(round(fraction * entries))), exact_ties=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(batch=st.integers(1, 3), classes=st.integers(1, 6), rows=st.integers(1, 12),
+       cols=st.integers(1, 40), ties=st.booleans(), special=st.booleans(),
+       seed=st.integers(0, 2**31 - 1), fraction=st.floats(0.0, 1.0))
+def test_any_map_matches_the_reference(batch, classes, rows, cols, ties, special, seed, fraction):
+    """Random shapes, ties and special values on every device: the reference's scores, and on a
+    GPU its indices too (on the CPU, torch.topk's order of equal scores)."""
+    gen = torch.Generator().manual_seed(seed)
+    for device in DEVICES:
+        heatmap = random_heatmap(gen, (batch, classes, rows, cols), device, ties=ties,
+                                 special=special)
+        k = int(round(fraction * classes * rows * cols))
+        check(heatmap, k, exact_ties=device == "cuda" or not (ties or special))

@@ -250,3 +250,20 @@ def test_cuda_matches_cpu(n, grid_name, classes, capacity, seed):
     moved = type(index)(*(t.cuda() if isinstance(t, torch.Tensor) else t for t in index))
     cuda = ops.point_labels(points.cuda(), moved, logits.cuda(), grid)
     torch.testing.assert_close(cuda.cpu(), cpu, rtol=0, atol=0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(0, 300), grid_name=st.sampled_from(list(GRIDS)), classes=st.integers(1, 6),
+       capacity=st.integers(0, 80), seed=st.integers(0, 2**31 - 1))
+def test_any_cloud_matches_numpy(n, grid_name, classes, capacity, seed):
+    """Random clouds, capacities (dropping pillars) and class counts on every device against
+    the independent NumPy labelling."""
+    grid = GRIDS[grid_name]
+    rng = np.random.default_rng(seed)
+    for device in DEVICES:
+        points = cloud(rng, n, grid, device)
+        index = ops.pillar_index_bounded(points, grid, 1, capacity)
+        logits = random_logits(torch.Generator().manual_seed(seed), 1, classes, grid, device,
+                               ties=bool(seed % 2))
+        got = ops.point_labels(points, index, logits, grid)
+        np.testing.assert_array_equal(got.cpu().numpy(), numpy_labels(points, index, logits, grid))
