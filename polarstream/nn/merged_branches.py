@@ -1,9 +1,12 @@
 """Sibling conv branches that read the same input, run as two convs instead of two each."""
 
-from typing import List, Sequence
+from typing import List, Optional, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+from polarstream import ops
 
 
 def mergeable(chain: nn.Sequential) -> bool:
@@ -45,6 +48,9 @@ class MergedConvBranches(nn.Module):
         self.out_channels: List[int] = [s.out_channels for s in seconds]
         self.first = self._side_by_side(firsts)
         self.second = self._block_diagonal(firsts, seconds)
+        # the first conv's bias added in the ReLU's pass (fill_context_halo_): None on a GPU
+        # only (cuDNN adds a conv's bias in a pass of its own there, with the same rounding)
+        self.separate_bias: Optional[bool] = None
 
     @staticmethod
     @torch.no_grad()
@@ -74,7 +80,14 @@ class MergedConvBranches(nn.Module):
         return conv
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.second(torch.relu_(self.first(x)))
+        separate_bias = x.is_cuda if self.separate_bias is None else self.separate_bias
+        if not separate_bias:
+            return self.second(torch.relu_(self.first(x)))
+        first = self.first  # its bias added in the ReLU's pass
+        hidden = F.conv2d(x, first.weight, None, first.stride, first.padding)
+        activated = ops.fill_context_halo_(torch.empty_like(hidden), None, None, 0, 0,
+                                           relu_input=hidden, relu_bias=first.bias)
+        return self.second(activated)
 
     def split(self, maps: torch.Tensor) -> List[torch.Tensor]:
         """The branches' maps, channel slices (views) of ``forward``'s output."""

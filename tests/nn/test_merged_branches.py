@@ -16,13 +16,17 @@ def branch(cin, hidden, cout, k1=3, k2=3, bias=True):
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("memory_format", [torch.contiguous_format, torch.channels_last])
 @pytest.mark.parametrize("kernels", [(3, 3), (1, 3), (5, 1)])
-def test_merged_maps_equal_each_branch(seed, device, memory_format, kernels):
+@pytest.mark.parametrize("separate_bias", [None, True, False])
+def test_merged_maps_equal_each_branch(seed, device, memory_format, kernels, separate_bias):
+    """Whether the first conv's bias is added by the conv or in the ReLU's pass (the GPU's
+    default), every device."""
     gen = torch.Generator().manual_seed(seed)
     outs = torch.randint(1, 5, (int(torch.randint(1, 5, (1,), generator=gen)),), generator=gen)
     hidden = [int(h) for h in torch.randint(1, 7, (len(outs),), generator=gen)]
     branches = [branch(4, h, int(o), *kernels, bias=bool(i % 2)).double().to(device)
                 for i, (h, o) in enumerate(zip(hidden, outs))]
     merged = MergedConvBranches(branches).to(memory_format=memory_format)
+    merged.separate_bias = separate_bias
     x = torch.randn(2, 4, 5, 7, dtype=torch.float64, generator=gen).to(device)
     x = x.contiguous(memory_format=memory_format)
     with torch.no_grad():
