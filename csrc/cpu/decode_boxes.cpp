@@ -59,7 +59,8 @@ void decode_boxes_cpu(const at::Tensor& flat_in, const DecodeMaps& maps, const a
     const at::Tensor f = frame.to(boxes.scalar_type());
     const at::Tensor cos = f.select(0, 0), sin = f.select(0, 1), angle = f.select(0, 2);
     at::Tensor rotated = boxes.clone();
-    rotated.index_put_({Slice(), Slice(0, 2)}, rotate_xy(boxes.index({Slice(), Slice(0, 2)}), cos, sin));
+    rotated.index_put_({Slice(), Slice(0, 2)},
+                       rotate_xy(boxes.index({Slice(), Slice(0, 2)}), cos, sin));
     rotated.select(1, 6).copy_(wrap_yaw(boxes.select(1, 6) + angle));
     boxes = rotated;
     velocity = rotate_xy(velocity, cos, sin);

@@ -4,8 +4,9 @@
 // launch). A unit is 16 bytes of consecutive channels where channels are innermost and every
 // tensor allows aligned vectors, else one element (a bias is read per element). 32-bit index
 // arithmetic where it fits, with the interior's (b, c, row, col) from multiply-shift dividers
-// (FastIndex4) instead of division (on an H200 the fused ReLU + halo fill of n <= 4 sectors became 24-32 % faster, still one
-// element a thread). Without a ReLU input the interior is not touched.
+// (FastIndex4) instead of division (on an H200 the fused ReLU + halo fill of n <= 4 sectors
+// became 24-32 % faster, still one element a thread). Without a ReLU input the interior is not
+// touched.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 

@@ -27,7 +27,8 @@ __device__ __forceinline__ double finite_or_zero(double v) { return isfinite(v) 
 // floor(value) clamped into [0, last], as floor().clamp(0, last).long().
 __device__ __forceinline__ int64_t clamped_cell(double value, int64_t last) {
   const double f = floor(value);
-  return static_cast<int64_t>(f < 0.0 ? 0.0 : (f > static_cast<double>(last) ? static_cast<double>(last) : f));
+  const double high = static_cast<double>(last);
+  return static_cast<int64_t>(f < 0.0 ? 0.0 : (f > high ? high : f));
 }
 
 template <typename point_t, typename coord_t, typename logit_t>
@@ -80,11 +81,12 @@ void point_labels_cuda(const at::Tensor& points, const at::Tensor& inverse,
   const int64_t count = points.size(0);
   // ATen divides by a host scalar as the product with its reciprocal on the GPU
   const double inv_u = 1.0 / g.cell[0], inv_v = 1.0 / g.cell[1];
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(), "point_labels", [&] {
+  const auto points_type = points.scalar_type(), logits_type = logits.scalar_type();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points_type, "point_labels", [&] {
     using point_t = scalar_t;
     AT_DISPATCH_INDEX_TYPES(coords.scalar_type(), "point_labels", [&] {
       using coord_t = index_t;
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, logits.scalar_type(), "point_labels", [&] {
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, logits_type, "point_labels", [&] {
         const LogitsAt<scalar_t> view{logits.data_ptr<scalar_t>(), logits.size(0), logits.size(1),
                                       logits.stride(0), logits.stride(1), logits.stride(2),
                                       logits.stride(3)};

@@ -50,8 +50,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> decode_boxes(
   check_dim(centres, 2, "centres");
   check_dtype(centres, at::kDouble, "centres");
   check_same_device(centres, "centres", offset, "offset");
-  TORCH_CHECK_VALUE(centres.size(0) == cells && centres.size(1) == 2, "centres must be [H * W, 2] = [",
-                    cells, ", 2], got ", centres.sizes());
+  TORCH_CHECK_VALUE(centres.size(0) == cells && centres.size(1) == 2,
+                    "centres must be [H * W, 2] = [", cells, ", 2], got ", centres.sizes());
   at::Tensor frame_table;
   if (frame.has_value()) {
     check_floating(*frame, "frame");

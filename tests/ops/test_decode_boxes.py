@@ -113,7 +113,8 @@ def numpy_decoding(flat, maps, centres, sample, rotation_invariant, frame=None):
 
 def decode(flat, maps, centres, sample, rotation_invariant, frame=None, classes=None,
            check=True):
-    classes = classes if classes is not None else int(flat.max()) // maps["offset"][0, 0].numel() + 1
+    if classes is None:
+        classes = int(flat.max()) // maps["offset"][0, 0].numel() + 1
     return ops.decode_boxes(flat, *maps.values(), centres, num_classes=classes, sample=sample,
                             rotation_invariant=rotation_invariant, frame=frame, check=check)
 

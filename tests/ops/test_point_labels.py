@@ -153,7 +153,8 @@ def test_points_on_cell_edges_fall_where_the_torch_sequence_puts_them(seed, devi
         logits = random_logits(gen, 1, rows * cols, grid, device)
         # logit k is highest at cell k: the label names the cell
         cell_ids = torch.arange(rows * cols, device=device).reshape(rows, cols)
-        logits = logits + 100 * torch.nn.functional.one_hot(cell_ids, rows * cols).permute(2, 0, 1)[None]
+        one_hot = torch.nn.functional.one_hot(cell_ids, rows * cols).permute(2, 0, 1)[None]
+        logits = logits + 100 * one_hot
         got = ops.point_labels(p, idx, logits, grid)
         torch.testing.assert_close(got, torch_sequence(p, idx, logits, grid), rtol=0, atol=0)
 

@@ -23,8 +23,8 @@ class InferenceBackbone(nn.Module):
     add over the whole output, which the ReLU's pass then does (the same rounding, bit for bit).
     On a GPU the deblocks' bias and ReLU are likewise one pass that writes each deblock's output
     into its channels of the concatenated features (no add, ReLU or cat of their own). On a CPU
-    the convs add their own bias, as before. ``separate_bias`` (None: on a GPU) chooses. The canvas is cast to the weights' dtype and
-    ``memory_format`` on entry.
+    the convs add their own bias, as before. ``separate_bias`` (None: on a GPU) chooses. The
+    canvas is cast to the weights' dtype and ``memory_format`` on entry.
     """
 
     def __init__(self, backbone: nn.Module, memory_format: torch.memory_format):

@@ -37,10 +37,11 @@ class SectorStepOutput(NamedTuple):
     """Outputs of :class:`SectorStep` for N points, K = ``top_k`` candidates and L convs.
 
     boxes [K, 7], velocities [K, 2], scores [K], labels [K] int64: the candidates in the
-    canonical frame, or in the step's ``frame`` when it was given (rank order, every one of them, including those under the score threshold);
-    point_labels [N] int64 in 1..16; pillar_stats [4] int64: (pillars kept, points kept, pillars
-    dropped for lack of capacity, points dropped with them); conv_inputs: L tensors
-    ``[1, C_l, h_l, W_l]``. ``SectorStep.forward`` returns them flattened in this order.
+    canonical frame, or in the step's ``frame`` when it was given (rank order, every one of
+    them, including those under the score threshold); point_labels [N] int64 in 1..16;
+    pillar_stats [4] int64: (pillars kept, points kept, pillars dropped for lack of capacity,
+    points dropped with them); conv_inputs: L tensors ``[1, C_l, h_l, W_l]``.
+    ``SectorStep.forward`` returns them flattened in this order.
     """
 
     boxes: torch.Tensor

@@ -5,11 +5,11 @@ from typing import List, NamedTuple, Optional
 
 import torch
 
+from polarstream import ops
 from polarstream.data.sectors import rotate_xy_by
 from polarstream.models.config import PostprocessConfig
 from polarstream.models.geometry import cell_centres
 from polarstream.models.heads.detection_maps import DetectionMaps
-from polarstream import ops
 from polarstream.ops import Grid
 
 
@@ -45,7 +45,9 @@ def decode_detections(maps: DetectionMaps, head_grid: Grid, config: PostprocessC
     """Per sample, the top ``config.top_k`` cells with sigmoid score > ``score_threshold``.
 
     Centre = cell centre + offset; yaw = atan2(sin, cos) (+ azimuth of the centre when
-    ``rotation_invariant``), velocity likewise rotated; sizes from (log w, log l, log h).
+    ``rotation_invariant``), velocity likewise rotated; sizes from (log w, log l, log h). The
+    cells come from :func:`~polarstream.ops.heatmap_top_k`, the boxes from
+    :func:`~polarstream.ops.decode_boxes`.
     """
     top_scores, top_index = _top_cells(maps, config)
     out = []
