@@ -17,8 +17,9 @@ def plain_top_cells(heatmap: torch.Tensor, k: int):
 
 def plain_decode_cells(maps: DetectionMaps, b: int, flat: torch.Tensor, centres: torch.Tensor,
                        rotation_invariant: bool):
-    """(boxes [K, 7], velocities [K, 2], labels [K]) of sample ``b``'s cells ``flat [K]``."""
-    _, _, rows, cols = maps.heatmap.shape
+    """(boxes [K, 7], velocities [K, 2], labels [K]) of sample ``b``'s cells ``flat [K]``
+    (``maps``: the regression maps are read, the heat map is not)."""
+    _, _, rows, cols = maps.offset.shape
     labels, cell = flat // (rows * cols), flat % (rows * cols)
 
     def at(t: torch.Tensor) -> torch.Tensor:

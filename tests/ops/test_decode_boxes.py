@@ -1,8 +1,12 @@
 """decode_boxes against an independent float64 NumPy decoding and against the torch-op sequence
-it replaced (equal bit for bit on the CPU, and in float32 / float64 on a GPU), with
-non-contiguous maps, special values, clamped candidates and bad arguments."""
+it replaced (the plain-PyTorch baseline's decoding and Detections.rotated_by: equal bit for bit
+on the CPU, and in float32 / float64 on a GPU), with non-contiguous maps, special values,
+clamped candidates and bad arguments."""
 
 import math
+import os
+import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,6 +15,10 @@ from hypothesis import given, settings, strategies as st
 
 from devices import DEVICES, requires_cuda
 from polarstream import ops
+from polarstream.models.postprocess import Detections
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks"))
+from plain_pytorch.decode import plain_decode_cells  # noqa: E402
 
 MAP_CHANNELS = {"offset": 2, "height": 1, "size": 3, "rotation": 2, "velocity": 2}
 REDUCED = (torch.float16, torch.bfloat16)
@@ -48,36 +56,14 @@ def random_frame(gen, device):
 
 
 def torch_sequence(flat, maps, centres, sample, rotation_invariant, frame=None):
-    """The decoding as the torch operations spell it (the code the op replaced)."""
-    _, _, rows, cols = maps["offset"].shape
-    labels, cell = flat // (rows * cols), flat % (rows * cols)
-
-    def at(t):
-        return t[sample].reshape(t.shape[1], -1)[:, cell].transpose(0, 1)
-
-    offset, height, size = at(maps["offset"]), at(maps["height"]), at(maps["size"])
-    rotation, velocity = at(maps["rotation"]), at(maps["velocity"])
-    centre = centres[cell].to(offset.dtype)
-    cx, cy = centre[:, 0] + offset[:, 0], centre[:, 1] + offset[:, 1]
-    yaw = torch.atan2(rotation[:, 0], rotation[:, 1])
-    if rotation_invariant:
-        azimuth = torch.atan2(cy, cx)
-        yaw = yaw + azimuth
-        cos, sin = torch.cos(azimuth), torch.sin(azimuth)
-        velocity = torch.stack((cos * velocity[:, 0] - sin * velocity[:, 1],
-                                sin * velocity[:, 0] + cos * velocity[:, 1]), 1)
-    yaw = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
-    dims = torch.exp(size.clamp(max=6.0))
-    boxes = torch.stack((cx, cy, height[:, 0], dims[:, 1], dims[:, 0], dims[:, 2], yaw), 1)
+    """The decoding as torch operations spell it (the plain-PyTorch baseline's, the code the op
+    replaced), then ``Detections.rotated_by``'s turn into ``frame``."""
+    boxes, velocity, labels = plain_decode_cells(SimpleNamespace(**maps), sample, flat, centres,
+                                                 rotation_invariant)
     if frame is not None:
         cos, sin, angle = frame.to(boxes.dtype).unbind()
-        turned = boxes.clone()
-        x, y = boxes[:, 0], boxes[:, 1]
-        turned[:, :2] = torch.stack((cos * x - sin * y, sin * x + cos * y), -1)
-        turned[:, 6] = torch.remainder(boxes[:, 6] + angle + torch.pi, 2 * torch.pi) - torch.pi
-        boxes = turned
-        vx, vy = velocity[:, 0], velocity[:, 1]
-        velocity = torch.stack((cos * vx - sin * vy, sin * vx + cos * vy), -1)
+        turned = Detections(boxes, velocity, boxes[:, 0], labels).rotated_by(cos, sin, angle)
+        boxes, velocity = turned.boxes, turned.velocities
     return boxes, velocity, labels
 
 
