@@ -50,6 +50,24 @@ void check_segments(const at::Tensor& order, const at::Tensor& offsets) {
   check_same_device(order, "order", offsets, "offsets");
 }
 
+void check_points_and_index(const at::Tensor& points, int64_t columns, const char* names,
+                            const at::Tensor& inverse, const at::Tensor& coords) {
+  check_dim(points, 2, "points");
+  TORCH_CHECK(points.size(1) >= columns, "points must have at least ", columns, " columns ",
+              names, ", got ", points.size(1));
+  check_floating(points, "points");
+  check_dim(inverse, 1, "inverse");
+  check_integral(inverse, "inverse");
+  check_dim(coords, 2, "coords");
+  check_integral(coords, "coords");
+  check_same_device(points, "points", inverse, "inverse");
+  check_same_device(points, "points", coords, "coords");
+  TORCH_CHECK(coords.size(1) == 3, "coords must be [M, 3] (batch, row, col), got ",
+              coords.sizes());
+  TORCH_CHECK(inverse.size(0) == points.size(0), "inverse must have one entry per point: ",
+              inverse.size(0), " for ", points.size(0), " points");
+}
+
 void check_segment_values(const at::Tensor& order, const at::Tensor& offsets, int64_t num_points,
                           const at::Tensor& inverse) {
   const int64_t m = offsets.size(0) - 1, total = order.size(0);

@@ -23,6 +23,12 @@ void check_same_device(const at::Tensor& a, const char* a_name, const at::Tensor
 // Shapes and dtypes of the CSR pillar segments (order [P], offsets [M + 1], int64).
 void check_segments(const at::Tensor& order, const at::Tensor& offsets);
 
+// Points [N, >= columns] (floating; `names` lists the leading columns for the message, e.g.
+// "(x, y, z)") and their pillar index on the same device: inverse [N] and coords [M, 3], both
+// int32 / int64.
+void check_points_and_index(const at::Tensor& points, int64_t columns, const char* names,
+                            const at::Tensor& inverse, const at::Tensor& coords);
+
 // Values of the segments, checked on any device with one read-back: offsets start at 0, end at
 // most at order.size(0) and never decrease; the order entries inside the segments (positions
 // before offsets[M]) are point indices in [0, num_points), the entries after them are not read;

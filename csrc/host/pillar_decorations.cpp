@@ -14,20 +14,9 @@ namespace {
 void check_decoration_args(const at::Tensor& points, const at::Tensor& inverse,
                            const at::Tensor& coords, const at::Tensor& order,
                            const at::Tensor& offsets, bool polar, double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK(points.size(1) >= 3, "points must have at least 3 columns (x, y, z), got ",
-              points.size(1));
-  check_floating(points, "points");
-  check_dim(inverse, 1, "inverse");
-  check_integral(inverse, "inverse");
-  check_dim(coords, 2, "coords");
-  check_integral(coords, "coords");
+  check_points_and_index(points, 3, "(x, y, z)", inverse, coords);
   check_segments(order, offsets);
-  check_same_device(points, "points", inverse, "inverse");
-  check_same_device(points, "points", coords, "coords");
   check_same_device(points, "points", order, "order");
-  TORCH_CHECK(coords.size(1) == 3, "coords must be [M, 3], got ", coords.sizes());
-  TORCH_CHECK(inverse.size(0) == points.size(0), "inverse must have one entry per point");
   TORCH_CHECK(coords.size(0) == offsets.size(0) - 1,
               "coords and offsets disagree on the number of pillars");
   TORCH_CHECK(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");

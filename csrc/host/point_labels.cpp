@@ -16,23 +16,10 @@ at::Tensor point_labels(PointLabelsKernel kernel, const at::Tensor& points,
                         const at::Tensor& logits, const std::optional<at::Tensor>& batch,
                         bool polar, c10::ArrayRef<double> low, c10::ArrayRef<double> high,
                         c10::IntArrayRef shape, double azimuth_offset) {
-  check_dim(points, 2, "points");
-  TORCH_CHECK_VALUE(points.size(1) >= 2, "points must have at least 2 columns (x, y), got ",
-                    points.size(1));
-  check_floating(points, "points");
-  check_dim(inverse, 1, "inverse");
-  check_integral(inverse, "inverse");
-  check_dim(coords, 2, "coords");
-  check_integral(coords, "coords");
+  check_points_and_index(points, 2, "(x, y)", inverse, coords);
   check_dim(logits, 4, "logits");
   check_floating(logits, "logits");
-  check_same_device(points, "points", inverse, "inverse");
-  check_same_device(points, "points", coords, "coords");
   check_same_device(points, "points", logits, "logits");
-  TORCH_CHECK_VALUE(inverse.size(0) == points.size(0), "inverse must have one entry per point: ",
-                    inverse.size(0), " for ", points.size(0), " points");
-  TORCH_CHECK_VALUE(coords.size(1) == 3, "coords must be [P, 3] (batch, row, col), got ",
-                    coords.sizes());
   TORCH_CHECK_VALUE(polar || azimuth_offset == 0.0, "azimuth_offset applies to polar grids only");
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   TORCH_CHECK_VALUE(logits.size(0) >= 1 && logits.size(1) >= 1, "logits must be [B, K, H, W] with "

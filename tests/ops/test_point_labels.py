@@ -212,7 +212,7 @@ def test_bad_arguments_raise_clear_errors(rng, device):
         (dict(lg=logits[:, :0]), r"K >= 1 classes"),
         (dict(lg=logits[0]), "logits"),
         (dict(inverse=index.inverse[:5]), "inverse must have one entry per point"),
-        (dict(coords=index.coords[:, :2]), r"coords must be \[P, 3\]"),
+        (dict(coords=index.coords[:, :2]), r"coords must be \[M, 3\]"),
         (dict(p=points[:, :1]), "at least 2 columns"),
         (dict(p=points.long()), "points"),
         (dict(batch=torch.zeros(3, dtype=torch.long, device=device)), "one entry per point"),
