@@ -16,6 +16,8 @@
 #include <cub/block/block_scan.cuh>
 
 #include <cstdint>
+#include <mutex>
+#include <unordered_map>
 
 #include "../host/heatmap_top_k.h"
 #include "cuda_utils.cuh"
@@ -150,13 +152,25 @@ __global__ void __launch_bounds__(kTopKThreads)
   }
 }
 
-// The shared memory the kernel may take for its keys on this device, in bytes.
+// The shared memory the kernel may take for its keys on the current device, in bytes; the
+// kernel's dynamic shared memory limit is raised to it once per device (not on every launch,
+// which runs every sector).
 int64_t key_capacity_bytes() {
+  static std::mutex mutex;
+  static std::unordered_map<int, int64_t> capacity;
+  const int device = c10::cuda::current_device();
+  const std::lock_guard<std::mutex> lock(mutex);
+  const auto known = capacity.find(device);
+  if (known != capacity.end()) return known->second;
   int optin = 0;
-  C10_CUDA_CHECK(cudaDeviceGetAttribute(&optin, cudaDevAttrMaxSharedMemoryPerBlockOptin,
-                                        c10::cuda::current_device()));
+  C10_CUDA_CHECK(cudaDeviceGetAttribute(&optin, cudaDevAttrMaxSharedMemoryPerBlockOptin, device));
   const int64_t fixed = kBins * 4 + kMaxK * 8 + 8192;  // histogram, pairs, scan and counters
-  return static_cast<int64_t>(optin) - fixed;
+  const int64_t bytes = static_cast<int64_t>(optin) - fixed;
+  C10_CUDA_CHECK(cudaFuncSetAttribute(heatmap_top_k_kernel,
+                                      cudaFuncAttributeMaxDynamicSharedMemorySize,
+                                      static_cast<int>(bytes)));
+  capacity.emplace(device, bytes);
+  return bytes;
 }
 
 void heatmap_top_k_cuda(const at::Tensor& heatmap, int64_t k, at::Tensor& scores,
@@ -170,9 +184,6 @@ void heatmap_top_k_cuda(const at::Tensor& heatmap, int64_t k, at::Tensor& scores
     return;
   }
   const at::Tensor map = heatmap.contiguous();
-  C10_CUDA_CHECK(cudaFuncSetAttribute(heatmap_top_k_kernel,
-                                      cudaFuncAttributeMaxDynamicSharedMemorySize,
-                                      static_cast<int>(key_bytes)));
   heatmap_top_k_kernel<<<static_cast<unsigned int>(batch), kTopKThreads, key_bytes,
                          c10::cuda::getCurrentCUDAStream()>>>(
       map.data_ptr<float>(), entries, static_cast<int>(k), scores.data_ptr<float>(),

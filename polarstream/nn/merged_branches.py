@@ -3,10 +3,10 @@
 from typing import List, Optional, Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from polarstream import ops
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_without_bias
 
 
 def mergeable(chain: nn.Sequential) -> bool:
@@ -48,8 +48,8 @@ class MergedConvBranches(nn.Module):
         self.out_channels: List[int] = [s.out_channels for s in seconds]
         self.first = self._side_by_side(firsts)
         self.second = self._block_diagonal(firsts, seconds)
-        # the first conv's bias added in the ReLU's pass (fill_context_halo_): None on a GPU
-        # only (cuDNN adds a conv's bias in a pass of its own there, with the same rounding)
+        # the first conv's bias added in the ReLU's pass (polarstream.nn.separate_bias): None on
+        # a GPU only, True / False always / never
         self.separate_bias: Optional[bool] = None
 
     @staticmethod
@@ -80,13 +80,11 @@ class MergedConvBranches(nn.Module):
         return conv
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        separate_bias = x.is_cuda if self.separate_bias is None else self.separate_bias
-        if not separate_bias:
+        if not bias_in_relu_pass(x, self.separate_bias):
             return self.second(torch.relu_(self.first(x)))
-        first = self.first  # its bias added in the ReLU's pass
-        hidden = F.conv2d(x, first.weight, None, first.stride, first.padding)
+        hidden = conv_without_bias(self.first, x)
         activated = ops.fill_context_halo_(torch.empty_like(hidden), None, None, 0, 0,
-                                           relu_input=hidden, relu_bias=first.bias)
+                                           relu_input=hidden, relu_bias=self.first.bias)
         return self.second(activated)
 
     def split(self, maps: torch.Tensor) -> List[torch.Tensor]:

@@ -3,13 +3,13 @@
 from typing import Any, Optional, Tuple
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from polarstream import ops
 from polarstream.models.backbone.conv_block import PaddedConvBlock
 from polarstream.models.backbone.padding import Padding, padded_relu
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_without_bias
 
 
 class InferenceBackbone(nn.Module):
@@ -57,15 +57,15 @@ class InferenceBackbone(nn.Module):
         self.out_channels = backbone.out_channels
         self.conv_strides: Tuple[int, ...] = tuple(backbone.conv_strides)
         self.memory_format = memory_format
-        # the bias added in the ReLU's pass: None on a GPU only (cuDNN adds it in a pass of its
-        # own there), True / False always / never
+        # the convs' bias added in the ReLU's pass (polarstream.nn.separate_bias): None on a GPU
+        # only, True / False always / never
         self.separate_bias: Optional[bool] = None
 
     def forward(self, canvas: torch.Tensor, padding: Padding, state: Any = None) -> torch.Tensor:
         """``state`` is accepted for :class:`RPNBackbone`'s signature; without a memory fusion
         there is nothing to read or write."""
         x = canvas.to(parameter_dtype(self), memory_format=self.memory_format)
-        separate_bias = x.is_cuda if self.separate_bias is None else self.separate_bias
+        separate_bias = bias_in_relu_pass(x, self.separate_bias)
         layer, outputs = 0, []
         for block in self.blocks:
             padded = padding(layer, x)
@@ -88,8 +88,7 @@ def _conv_into_next_input(padding: Padding, layer: int, conv: nn.Conv2d, padded:
     its bias and the ReLU's pass adds it."""
     if not separate_bias or conv.bias is None:
         return padded_relu(padding, layer, conv(padded))
-    y = F.conv2d(padded, conv.weight, None, conv.stride, conv.padding, conv.dilation, conv.groups)
-    return padded_relu(padding, layer, y, conv.bias)
+    return padded_relu(padding, layer, conv_without_bias(conv, padded), conv.bias)
 
 
 def _conv_relu(chain: nn.Sequential) -> bool:
@@ -102,15 +101,7 @@ def _deblocks_into_one(deblocks: nn.ModuleList, inputs, memory_format) -> torch.
     """``cat([deblock(x) for ...], dim=1)`` on a GPU: each (conv, ReLU) deblock's conv without
     its bias, then ``fill_context_halo_`` with no halo writes ``relu(y + bias)`` into the
     deblock's channels of the output."""
-    outputs = []
-    for chain, x in zip(deblocks, inputs):
-        conv = chain[0]
-        if type(conv) is nn.ConvTranspose2d:
-            outputs.append(F.conv_transpose2d(x, conv.weight, None, conv.stride, conv.padding,
-                                              conv.output_padding, conv.groups, conv.dilation))
-        else:
-            outputs.append(F.conv2d(x, conv.weight, None, conv.stride, conv.padding,
-                                    conv.dilation, conv.groups))
+    outputs = [conv_without_bias(chain[0], x) for chain, x in zip(deblocks, inputs)]
     b, _, h, w = outputs[0].shape
     features = torch.empty(b, sum(y.shape[1] for y in outputs), h, w, dtype=outputs[0].dtype,
                            device=outputs[0].device, memory_format=memory_format)

@@ -1,0 +1,30 @@
+"""A conv's bias added in the pass that applies its ReLU instead of by the conv.
+
+cuDNN's convs leave the bias to a separate add over the whole output (PyTorch adds it with
+``add_``), so on a GPU the inference form runs such a conv without its bias and lets
+``ops.fill_context_halo_(..., relu_input=y, relu_bias=bias)`` write ``relu(y + bias)`` where the
+ReLU's output goes: the same rounding, one pass over the output less. On a CPU the conv adds its
+bias itself, with other rounding, so the convs keep it there.
+"""
+
+from typing import Optional, Union
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+Conv = Union[nn.Conv2d, nn.ConvTranspose2d]
+
+
+def bias_in_relu_pass(x: torch.Tensor, choice: Optional[bool]) -> bool:
+    """Whether a conv of ``x`` leaves its bias to the ReLU's pass: ``choice``, or when it is None
+    on a GPU only."""
+    return x.is_cuda if choice is None else choice
+
+
+def conv_without_bias(conv: Conv, x: torch.Tensor) -> torch.Tensor:
+    """``conv(x)`` without ``conv.bias`` (a plain or transposed 2-D conv with zero padding)."""
+    if type(conv) is nn.ConvTranspose2d:
+        return F.conv_transpose2d(x, conv.weight, None, conv.stride, conv.padding,
+                                  conv.output_padding, conv.groups, conv.dilation)
+    return F.conv2d(x, conv.weight, None, conv.stride, conv.padding, conv.dilation, conv.groups)
