@@ -5,6 +5,7 @@
 // with the reciprocal), so a point on a cell boundary falls where the ATen sequence puts it.
 // The argmax keeps the first maximum, and a NaN wins, as torch.argmax.
 #include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
 #include <torch/library.h>
 
 #include <cmath>
