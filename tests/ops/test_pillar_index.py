@@ -137,9 +137,19 @@ def test_sector_offset_equals_rotated_points(rng):
     rotated[:, 1] = s * points[:, 0] + c * points[:, 1]
     a = ops.pillar_index(torch.from_numpy(points), grid.sector(num_sectors, sector))
     b = ops.pillar_index(torch.from_numpy(rotated), grid.sector(num_sectors, 0))
-    # Rotation in float32 moves points by ~1e-7 rad; only points that near a boundary may differ.
-    agree = (a.inverse >= 0) == (b.inverse >= 0)
-    assert agree.float().mean() > 0.999 and (a.inverse >= 0).sum() > 1000
+    # The grid's azimuth bounds reach 0.0072 rad past -pi; in the rotated frame atan2 wraps such
+    # points to +pi (outside), while the offset form keeps them: leave that band out.
+    theta = np.arctan2(points[:, 1].astype(np.float64), points[:, 0]) - offset
+    comparable = torch.from_numpy(theta > -math.pi + 1e-5)
+    inside_a, inside_b = a.inverse >= 0, b.inverse >= 0
+    # Rotation in float32 moves points by ~1e-7 rad: only points that near a cell edge may differ.
+    same_cell = ((a.coords[a.inverse.clamp(min=0)] == b.coords[b.inverse.clamp(min=0)]).all(1)
+                 | ~inside_a)
+    agree = (inside_a == inside_b) & same_cell
+    assert (~agree & comparable).sum() <= 4 and inside_a[comparable].sum() > 1000
+    # the band itself (clear of -pi): inside with the offset, outside after the rotation
+    band = torch.from_numpy(theta < -math.pi - 1e-5) & inside_a
+    assert not inside_b[band].any()
 
 
 def test_bad_input_raises_clear_errors():
