@@ -95,13 +95,19 @@ class SweepResult(NamedTuple):
     dropped: Tuple[int, int] = (0, 0)
 
 
+def _rows_tensor(rows: Union[torch.Tensor, range]) -> torch.Tensor:
+    """``[N]`` int64 rows of a sector's points from a tensor or a ``range`` of them."""
+    return torch.arange(rows.start, rows.stop) if isinstance(rows, range) else rows
+
+
 class _SectorPoints(NamedTuple):
     """A sector's key-frame points: rows, labels, x and y, panoptic ids (stateful fusion). With
     deferred results the labels come from the sector's ``pending`` result (its host copy) and,
-    with a ``keyframe`` mask, labels and xy are those of all the sector's points (None: every
-    point is a key-frame point)."""
+    with a ``keyframe`` mask, rows, labels and xy are those of all the sector's points (None:
+    every point is a key-frame point). The default rows (consecutive over the sectors fed) are
+    a ``range``, made a tensor only when the sweep ends."""
 
-    indices: torch.Tensor
+    indices: Union[torch.Tensor, range]
     labels: Optional[torch.Tensor]
     xy: torch.Tensor
     panoptic: Optional[torch.Tensor]
@@ -111,10 +117,14 @@ class _SectorPoints(NamedTuple):
     def nbytes(self) -> int:
         """Bytes it holds: its tensors and its pending result's host copy; with deferred results
         ``xy`` are rows of the static mode's sweep buffer, counted with the context."""
-        own = (self.indices, self.labels, self.panoptic, self.keyframe,
-               self.xy if self.pending is None else None)
+        own = (self.indices if isinstance(self.indices, torch.Tensor) else None, self.labels,
+               self.panoptic, self.keyframe, self.xy if self.pending is None else None)
         pending = 0 if self.pending is None else self.pending.nbytes()
         return pending + sum(t.numel() * t.element_size() for t in own if t is not None)
+
+    def keyframe_indices(self) -> torch.Tensor:
+        rows = _rows_tensor(self.indices)
+        return rows if self.keyframe is None else rows[self.keyframe]
 
     def keyframe_labels(self) -> torch.Tensor:
         labels = self.labels if self.pending is None else self.pending.point_labels()
@@ -355,11 +365,11 @@ class StreamingRuntime:
     def _run_sector(self, points: torch.Tensor, sector: int, pose: np.ndarray, indices,
                     keyframe) -> SectorResult:
         n = points.shape[0]
-        indices = (torch.arange(self.next_index, self.next_index + n) if indices is None
+        indices = (range(self.next_index, self.next_index + n) if indices is None
                    else torch.as_tensor(indices, dtype=torch.long).reshape(-1))
         keyframe = (None if keyframe is None
                     else torch.as_tensor(keyframe, dtype=torch.bool).reshape(-1))
-        if indices.shape[0] != n or (keyframe is not None and keyframe.shape[0] != n):
+        if len(indices) != n or (keyframe is not None and keyframe.shape[0] != n):
             raise ValueError("indices and keyframe must have one entry per point")
         if self.pose is None:
             self.pose = pose
@@ -368,6 +378,7 @@ class StreamingRuntime:
         self.timer.start()
         if self.deferred:
             return self._run_deferred_sector(points, sector, indices, keyframe)
+        rows = indices if keyframe is None else _rows_tensor(indices)[keyframe]
         if keyframe is None:
             keyframe = torch.ones(n, dtype=torch.bool)
         angle = sector_angle(sector, self.num_sectors)
@@ -388,8 +399,8 @@ class StreamingRuntime:
         added = Detections(*(t.cpu() for t in update.added))
         self.timer.mark()
         timing = self.timer.finish()
-        self.sector_points.append(_SectorPoints(indices[keyframe], result_labels[keyframe],
-                                                points[key, :2], panoptic))
+        self.sector_points.append(_SectorPoints(rows, result_labels[keyframe], points[key, :2],
+                                                panoptic))
         self.sectors.append(sector)
         self.timings.append(timing)
         if stats is not None:
@@ -400,8 +411,9 @@ class StreamingRuntime:
         return SectorResult(sector, added, update.added_ids.cpu(), update.removed_ids.cpu(),
                             result_labels, timing)
 
-    def _run_deferred_sector(self, points: torch.Tensor, sector: int, indices: torch.Tensor,
-                             keyframe: torch.Tensor) -> PendingSectorResult:
+    def _run_deferred_sector(self, points: torch.Tensor, sector: int,
+                             indices: Union[torch.Tensor, range],
+                             keyframe: Optional[torch.Tensor]) -> PendingSectorResult:
         """The static mode's sector with nothing read back: pinned upload, the step with its
         rotations and the bounded NMS (a graph replay on a GPU), and a result resolved when
         asked for. Its time is reported as the backbone's; the other stages' are 0."""
@@ -413,8 +425,7 @@ class StreamingRuntime:
         self.timer.skip(2)  # the heads and the postprocess ran inside the step
         timing = self.timer.finish_later()
         pending = PendingSectorResult(sector, candidates, update, labels, stats, timing, host)
-        kept = indices if keyframe is None else indices[keyframe]
-        self.sector_points.append(_SectorPoints(kept, None, xy, None, keyframe, pending))
+        self.sector_points.append(_SectorPoints(indices, None, xy, None, keyframe, pending))
         self.sectors.append(sector)
         self.timings.append(timing)
         self.pillar_stats.append(pending.pillar_stats)
@@ -487,7 +498,7 @@ class StreamingRuntime:
             raise RuntimeError("end_sweep() without any sector: a dropped sweep is simply not fed")
         kept = self.detections.kept()
         box_ids = self.detections.kept_ids()
-        indices = torch.cat([p.indices for p in self.sector_points])
+        indices = torch.cat([p.keyframe_indices() for p in self.sector_points])
         labels = torch.cat([p.keyframe_labels() for p in self.sector_points])
         if self.config.postprocess.panoptic_fusion == PanopticFusion.STATEFUL:
             panoptic = torch.cat([p.panoptic for p in self.sector_points])
@@ -498,9 +509,12 @@ class StreamingRuntime:
             instance = torch.arange(1, usable.shape[0] + 1, device=kept.boxes.device)
             panoptic = panoptic_ids(xy, labels.to(xy.device), kept.select(usable), instance,
                                     self.fusion_table, self.config.postprocess.panoptic_score).cpu()
-        order = torch.argsort(indices)
-        result = SweepResult(Detections(*(t.cpu() for t in kept)), box_ids.cpu(), indices[order],
-                             labels[order], panoptic[order], list(self.sectors),
+        # the default rows ascend over the sweep: a sort (and three gathers) only when they do not
+        if indices.numel() > 1 and not bool((indices[1:] > indices[:-1]).all()):
+            order = torch.argsort(indices)
+            indices, labels, panoptic = indices[order], labels[order], panoptic[order]
+        result = SweepResult(Detections(*(t.cpu() for t in kept)), box_ids.cpu(), indices,
+                             labels, panoptic, list(self.sectors),
                              [t if isinstance(t, SectorTiming) else t() for t in self.timings],
                              None if self.ego is None else self.ego.cpu(), self._dropped())
         self.context.end_sweep()

@@ -230,3 +230,38 @@ def test_a_pending_result_reads_the_same_fields_from_its_packed_host_copy(rng):
     for got, want in zip(host.added, own.added, strict=True):
         assert torch.equal(got, want)
     assert host.timing == timing
+
+
+@pytest.mark.parametrize("static", [False, True])
+def test_default_explicit_and_shuffled_rows_give_the_same_sweep(rng, static):
+    """The default rows (consecutive over the sectors fed, kept lazily), the same rows given
+    explicitly, and each sector's points in a shuffled order with their rows beside them: the
+    sweep lists the same key-frame points in ascending row order with the same labels."""
+    num_sectors = 4
+    model = PolarStreamModel(small_config(num_sectors)).eval()
+    points = lidar_points(rng, 3000)
+    sectors = slice_points(points, num_sectors)
+    order = np.concatenate([s.indices for s in sectors])
+    keyframe_count = 2000
+    sweeps = []
+    for how in ("default", "explicit", "shuffled"):
+        runtime = StreamingRuntime(model, max_points=2000 if static else None)
+        fed = 0
+        for s in sectors:
+            rows = np.arange(fed, fed + len(s.indices))  # the rows as the default numbers them
+            fed += len(rows)
+            if how == "shuffled":
+                rows = rng.permutation(rows)
+            cloud = points[order][rows]
+            keyframe = rows < keyframe_count
+            if how == "default":
+                runtime.process_sector(cloud, s.sector, np.eye(4), keyframe=keyframe)
+            else:
+                runtime.process_sector(cloud, s.sector, np.eye(4), indices=rows, keyframe=keyframe)
+        sweeps.append(runtime.end_sweep())
+    for sweep in sweeps:
+        assert torch.equal(sweep.point_indices, torch.arange(keyframe_count))
+    assert torch.equal(sweeps[0].labels, sweeps[1].labels)
+    assert torch.equal(sweeps[0].panoptic, sweeps[1].panoptic)
+    # shuffled points within a sector may change pillar float sums, not which rows come out
+    assert (sweeps[2].labels == sweeps[0].labels).float().mean() > 0.99
