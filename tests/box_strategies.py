@@ -37,7 +37,11 @@ def box_rows(draw, max_size=16, size=SIZE):
             continue
         row = list(draw(st.sampled_from(rows)))
         if kind == "nudged":
-            row[draw(st.integers(0, 4))] += draw(st.floats(-0.3, 0.3))
+            field = draw(st.integers(0, 4))
+            if field in (2, 3):  # a side scales: a nudge never makes a needle of a zero side
+                row[field] *= draw(st.floats(0.7, 1.3))
+            else:
+                row[field] += draw(st.floats(-0.3, 0.3))
         rows.append(row)
     return np.array(rows, np.float64).reshape(-1, 5)
 
