@@ -8,8 +8,11 @@ Paths, forward only, for a polar grid (paper config):
   torch_rows  integer (batch, row, col) rows + torch.unique(dim=0) + scatter_reduce(amax), the
               approach of the released research code
 plus each of our ops alone, the max + canvas write as two ops (max_canvas) against
-segment_max_to_canvas (fused_canvas), and the memory-bandwidth floors of index + max with and
-without the argmax (bytes that must be read and written / measured copy bandwidth).
+segment_max_to_canvas (fused_canvas), each kept point's row beside its pillar's max for rows in
+pillar order as the pillar net's first layer needs it: the max, a gather and a cat
+(max_gather_cat; torch_gather_cat with scatter_reduce for the max) against segment_max_concat
+(concat), and the memory-bandwidth floors of index + max with and without the argmax (bytes that
+must be read and written / measured copy bandwidth).
 
 Usage: python benchmarks/bench_scatter.py [--device cuda] [--points 30000 250000 500000]
        [--channels 64 128] [--repeats 50]
@@ -110,6 +113,27 @@ def main():
                                                  check=False)
 
             torch.testing.assert_close(fused_canvas(), max_canvas(), rtol=0, atol=0)
+            # the kept points' rows in pillar order, as the pillar net's first layer has them
+            sorted_feats = feats.index_select(0, index.order)
+            row_segments = ops.PillarSegments(torch.arange(valid, device=device), index.offsets)
+            pillar_of_row = index.inverse.index_select(0, index.order)
+
+            def max_gather_cat():
+                pooled = ops.dynamic_scatter(sorted_feats, pillar_of_row, m, "max", row_segments,
+                                             check=False, argmax=False)
+                return torch.cat((sorted_feats, pooled.index_select(0, pillar_of_row)), 1)
+
+            def torch_gather_cat():
+                pooled = sorted_feats.new_zeros((m, c)).scatter_reduce(
+                    0, pillar_of_row.unsqueeze(1).expand_as(sorted_feats), sorted_feats, "amax",
+                    include_self=False)
+                return torch.cat((sorted_feats, pooled.index_select(0, pillar_of_row)), 1)
+
+            def concat():
+                return ops.segment_max_concat(sorted_feats, index.offsets, check=False)
+
+            torch.testing.assert_close(concat(), max_gather_cat(), rtol=0, atol=0)
+            torch.testing.assert_close(torch_gather_cat(), max_gather_cat(), rtol=0, atol=0)
             pillar_feats = torch.randn(m, c, device=device)
             timings = {
                 "ours": measure(lambda: ours(points, feats), device, repeats=args.repeats),
@@ -128,6 +152,9 @@ def main():
                                   device, repeats=args.repeats),
                 "max_canvas": measure(max_canvas, device, repeats=args.repeats),
                 "fused_canvas": measure(fused_canvas, device, repeats=args.repeats),
+                "max_gather_cat": measure(max_gather_cat, device, repeats=args.repeats),
+                "torch_gather_cat": measure(torch_gather_cat, device, repeats=args.repeats),
+                "concat": measure(concat, device, repeats=args.repeats),
             }
             floor_ms = floor_bytes(n, m, c, valid) / bandwidth * 1e3
             inference_floor_ms = floor_bytes(n, m, c, valid, argmax=False) / bandwidth * 1e3
@@ -143,13 +170,17 @@ def main():
                    "inference_ratio_to_floor": round(
                        timings["ours_inference"][0] / inference_floor_ms, 2),
                    "fused_speedup": round(timings["max_canvas"][0] / timings["fused_canvas"][0],
-                                          2)}
+                                          2),
+                   "concat_speedup": round(timings["max_gather_cat"][0] / timings["concat"][0], 2),
+                   "concat_speedup_vs_torch": round(
+                       timings["torch_gather_cat"][0] / timings["concat"][0], 2)}
             rows.append(row)
     columns = ["points", "pillars", "C", "ours_ms", "torch_key_ms", "torch_rows_ms",
                "speedup_vs_best_torch", "floor_ms", "ratio_to_floor", "ours_inference_ms",
                "inference_speedup_vs_best_torch", "inference_ratio_to_floor", "index_ms",
                "max_ms", "mean_ms", "decorations_ms", "canvas_ms", "max_canvas_ms",
-               "fused_canvas_ms", "fused_speedup"]
+               "fused_canvas_ms", "fused_speedup", "max_gather_cat_ms", "torch_gather_cat_ms",
+               "concat_ms", "concat_speedup", "concat_speedup_vs_torch"]
     print_table(rows, columns)
     write_json("scatter", device, rows, {"copy_bandwidth_GBps": round(bandwidth / 1e9, 1),
                                          "command": "python benchmarks/bench_scatter.py " +

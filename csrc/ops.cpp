@@ -24,6 +24,7 @@ TORCH_LIBRARY(polarstream, m) {
       "SymInt batch_size, SymInt height, SymInt width, bool channels_last, bool check=True) -> "
       "Tensor");
   m.def("segment_sum(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> Tensor");
+  m.def("segment_max_concat(Tensor feats, Tensor offsets, bool check=True) -> Tensor");
   m.def(
       "pillar_decorations(Tensor points, Tensor inverse, Tensor coords, Tensor order, "
       "Tensor offsets, bool polar, float[] low, float[] high, int[] shape, "

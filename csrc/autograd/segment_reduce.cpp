@@ -1,5 +1,6 @@
 // Autograd of polarstream::segment_max and polarstream::segment_sum, in C++ so that an eager call
-// never enters Python (and the refusal of segment_max_to_canvas, which has no gradient). max: each output's gradient goes to its argmax point; sum: each pillar's
+// never enters Python (and the refusals of segment_max_to_canvas and segment_max_concat, which
+// have no gradient). max: each output's gradient goes to its argmax point; sum: each pillar's
 // gradient goes to every point of its segment. Both backward formulas are ATen ops (static
 // shapes, no synchronisation), so they are differentiable again.
 #include <torch/autograd.h>
@@ -41,6 +42,13 @@ at::Tensor segment_max_to_canvas_below_autograd(const at::Tensor& feats, const a
       "polarstream::segment_max_to_canvas");
   return call_below_autograd(op, feats, order, offsets, coords, std::move(batch_size),
                              std::move(height), std::move(width), channels_last, check);
+}
+
+at::Tensor segment_max_concat_below_autograd(const at::Tensor& feats, const at::Tensor& offsets,
+                                             bool check) {
+  static const auto op = op_handle<decltype(segment_max_concat_below_autograd)>(
+      "polarstream::segment_max_concat");
+  return call_below_autograd(op, feats, offsets, check);
 }
 
 at::Tensor segment_sum_below_autograd(const at::Tensor& feats, const at::Tensor& order,
@@ -147,6 +155,15 @@ at::Tensor segment_max_to_canvas_autograd(const at::Tensor& feats, const at::Ten
                                               std::move(width), channels_last, check);
 }
 
+// segment_max_concat too: inference only, refused under autograd.
+at::Tensor segment_max_concat_autograd(const at::Tensor& feats, const at::Tensor& offsets,
+                                       bool check) {
+  TORCH_CHECK(!(at::GradMode::is_enabled() && feats.requires_grad()),
+              "segment_max_concat has no gradient (it is for inference); under autograd use "
+              "segment_max, then index_select and cat");
+  return segment_max_concat_below_autograd(feats, offsets, check);
+}
+
 at::Tensor segment_sum_autograd(const at::Tensor& feats, const at::Tensor& order,
                                 const at::Tensor& offsets, bool check) {
   return SegmentSumFunction::apply(feats, order, offsets, check);
@@ -158,6 +175,7 @@ TORCH_LIBRARY_IMPL(polarstream, Autograd, m) {
   m.impl("segment_max", segment_max_autograd);
   m.impl("segment_max_values", segment_max_values_autograd);
   m.impl("segment_max_to_canvas", segment_max_to_canvas_autograd);
+  m.impl("segment_max_concat", segment_max_concat_autograd);
   m.impl("segment_sum", segment_sum_autograd);
 }
 

@@ -2,7 +2,8 @@
 
 Every op has CPU and CUDA kernels and fake kernels for ``torch.compile`` / ``torch.export``.
 The differentiable ones (dynamic scatter, decorations, canvas, context padding, stratified norm)
-have autograd formulas; box decoding, point labels, box IoU and the NMS ops have no gradient.
+have autograd formulas; box decoding, point labels, box IoU, the NMS ops and the inference-only
+segment ops (segment_max_to_canvas, segment_max_concat) have no gradient.
 """
 
 from polarstream.ops._library import cuda_kernels_built
@@ -11,7 +12,8 @@ from polarstream.ops.context_pad import (context_pad, fill_context_halo_, padded
                                          padded_interior, sector_context_rows,
                                          store_sector_rows_, warped_rows)
 from polarstream.ops.decode_boxes import DecodedBoxes, decode_boxes
-from polarstream.ops.dynamic_scatter import PillarSegments, dynamic_scatter, pillar_segments
+from polarstream.ops.dynamic_scatter import (PillarSegments, dynamic_scatter, pillar_segments,
+                                             segment_max_concat)
 from polarstream.ops.grids import (PAPER_CARTESIAN_GRID, PAPER_POLAR_GRID, CartesianGrid, Grid,
                                    PolarGrid)
 from polarstream.ops.heatmap_top_k import TopCells, heatmap_top_k
@@ -34,7 +36,8 @@ __all__ = [
     "BoundedPillarIndex", "CartesianGrid", "Grid", "PAPER_CARTESIAN_GRID", "PAPER_POLAR_GRID",
     "PillarIndex", "PillarSegments", "PolarGrid", "RAW_CHANNELS", "RELATIVE_CHANNELS",
     "dynamic_scatter", "pillar_decorations", "pillar_index", "pillar_index_bounded",
-    "pillar_segments", "point_labels", "scatter_to_canvas", "segment_max_to_canvas",
+    "pillar_segments", "point_labels", "scatter_to_canvas", "segment_max_concat",
+    "segment_max_to_canvas",
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",

@@ -71,6 +71,24 @@ def dynamic_scatter(
     return (out / counts.unsqueeze(1)).to(feats.dtype)
 
 
+def segment_max_concat(feats: torch.Tensor, offsets: torch.Tensor,
+                       check: bool = True) -> torch.Tensor:
+    """Each row of ``feats [N, C]`` with its pillar's max beside it: ``[N, 2C]``, for rows grouped
+    by pillar (pillar p's rows are ``offsets[p]:offsets[p + 1]``, ``offsets [M + 1]`` int64, as the
+    kept points of :func:`pillar_index` or :func:`pillar_index_bounded` are in ``order``).
+
+    Row i is ``feats[i]``, then the channel maxima over the rows of i's pillar (NaN wins), or
+    zeros for a row of no pillar (from ``offsets[-1]`` on). Equal to ``cat((feats,
+    dynamic_scatter(feats, pillar_of_row, M, "max")[0][pillar_of_row]), 1)`` for the rows of a
+    pillar, in one pass with no ``[M, C]`` tensor and no gather. Offsets that do not start at 0,
+    decrease or end after N raise an error (a read-back on CUDA); ``check=False`` skips that
+    check, and malformed offsets then never read or write out of bounds but leave the covered
+    rows unspecified. For inference: it has no gradient, and raises if ``feats`` requires one
+    under autograd. fp16, bf16, fp32 and fp64.
+    """
+    return ops.segment_max_concat(feats, offsets, check)
+
+
 @torch.library.register_fake("polarstream::pillar_segments")
 def _(inverse, num_pillars):
     num_valid = torch.library.get_ctx().new_dynamic_size()
@@ -87,6 +105,11 @@ def _(feats, order, offsets, check=True):
 @torch.library.register_fake("polarstream::segment_max_values")
 def _(feats, order, offsets, check=True):
     return feats.new_empty((offsets.shape[0] - 1, feats.shape[1]))
+
+
+@torch.library.register_fake("polarstream::segment_max_concat")
+def _(feats, offsets, check=True):
+    return feats.new_empty((feats.shape[0], 2 * feats.shape[1]))
 
 
 @torch.library.register_fake("polarstream::segment_sum")

@@ -263,6 +263,21 @@ def case_segment_max_to_canvas(device, gen):
     return tuple(expect(t, (2, 33, 8, 10), torch.float32) for t in (contiguous, last, unchecked))
 
 
+def case_segment_max_concat(device, gen):
+    """The rows of a bounded index in pillar order (padding rows of no pillar after them, a NaN
+    among them) in a misaligned tensor, and 8 channels (one vector a row) aligned; unchecked."""
+    points = cloud(gen).to(device)
+    bounded = ops.pillar_index_bounded(points, POLAR, 1, 40)
+    feats = torch.randn(len(points), 33, generator=gen)
+    feats[5, 3] = math.nan
+    rows = misaligned(feats, device)
+    narrow = feats[:, :8].contiguous().to(device)
+    return (expect(ops.segment_max_concat(rows, bounded.offsets), (len(points), 66),
+                   torch.float32, finite=False),
+            expect(ops.segment_max_concat(narrow, bounded.offsets, check=False),
+                   (len(points), 16), torch.float32, finite=False))
+
+
 def case_pillar_decorations(device, gen):
     """Polar and Cartesian decorations of a strided cloud with edge points (NaN, r = 0), and of
     a bounded index that dropped pillars (unchecked); backpropagated (through segment_sum)."""
@@ -567,6 +582,7 @@ CASES = {
     "segment_max_values": case_segment_reductions,
     "segment_sum": case_segment_reductions,
     "segment_max_to_canvas": case_segment_max_to_canvas,
+    "segment_max_concat": case_segment_max_concat,
     "pillar_decorations": case_pillar_decorations,
     "scatter_to_canvas": case_scatter_to_canvas,
     "context_pad": case_context_pad,

@@ -76,6 +76,7 @@ CPP_AUTOGRAD = {"context_pad": "context_pad", "fill_context_halo_": "context_pad
                 "warped_rows": "warped_rows",
                 "scatter_to_canvas": "scatter_to_canvas", "segment_max": "segment_reduce",
                 "segment_max_values": "segment_reduce", "segment_max_to_canvas": "segment_reduce",
+                "segment_max_concat": "segment_reduce",
                 "segment_sum": "segment_reduce"}
 
 

@@ -49,27 +49,30 @@ def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, g
     """The two layers on ``points[rows]`` (``rows [K]``: the kept points in pillar order, so that
     pillar p's segment is ``[offsets[p], offsets[p + 1])`` of them). The index comes from our own
     pillar index, so its segments and coords are well formed by construction: the ops skip their
-    value checks (``check=False``) and with them every read-back. With no gradient to flow, no
-    argmax is computed and the last max writes straight into the canvas
-    (:func:`~polarstream.ops.segment_max_to_canvas`)."""
+    value checks (``check=False``) and with them every read-back. With no gradient to flow, the
+    first max is written beside each row (:func:`~polarstream.ops.segment_max_concat`) and the
+    last one straight into the canvas (:func:`~polarstream.ops.segment_max_to_canvas`): no
+    argmax, no ``[M, C]`` features and no gather in between."""
     segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
-    inverse = index.inverse.index_select(0, rows).clamp(min=0)
     decorated = ops.pillar_decorations(points, index, grid, check=False).index_select(0, rows)
     if dtype is not None:
         decorated = decorated.to(dtype)
     hidden = layer0(decorated)
+    height, width = grid.shape
+    if not (torch.is_grad_enabled() and hidden.requires_grad):
+        # each row beside its pillar's max in one pass: no [M, C] maxima, no gather, no cat
+        hidden = layer1(ops.segment_max_concat(hidden, index.offsets, check=False))
+        canvas = ops.segment_max_to_canvas(hidden, segments, index.coords, batch_size, height,
+                                           width, channels_last, check=False)
+        return Pillars(canvas, index)
+    inverse = index.inverse.index_select(0, rows).clamp(min=0)
     pooled = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False,
                                  argmax=False)
     hidden = layer1(torch.cat((hidden, pooled.index_select(0, inverse)), dim=1))
-    height, width = grid.shape
-    if torch.is_grad_enabled() and hidden.requires_grad:
-        features = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments,
-                                       check=False, argmax=False)
-        canvas = ops.scatter_to_canvas(features, index.coords, batch_size, height, width,
-                                       channels_last, check=False)
-    else:
-        canvas = ops.segment_max_to_canvas(hidden, segments, index.coords, batch_size, height,
-                                           width, channels_last, check=False)
+    features = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False,
+                                   argmax=False)
+    canvas = ops.scatter_to_canvas(features, index.coords, batch_size, height, width,
+                                   channels_last, check=False)
     return Pillars(canvas, index)
 
 
