@@ -9,7 +9,7 @@ segmentation logits [1, 16, 512 / n, 512], 250k / n lidar-like points), times:
 checked equal first, each timed eagerly and, on CUDA, replayed from a CUDA graph (the static
 mode's form). The ratios are torch / ours.
 
-Usage: python benchmarks/bench_readout.py [--device cuda] [--sectors 1 4 32] [--repeats 50]
+Usage: python benchmarks/bench_readout.py [--device cuda] [--sectors 1 4 8 16 32] [--repeats 50]
 """
 
 import argparse
@@ -76,7 +76,7 @@ def check(name, ours, theirs):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--sectors", type=int, nargs="+", default=[1, 4, 32])
+    parser.add_argument("--sectors", type=int, nargs="+", default=[1, 4, 8, 16, 32])
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
     device = torch.device(args.device)

@@ -7,8 +7,9 @@
 // torch.topk ranks it), selects the k-th largest key by four 8-bit radix passes over the keys
 // (warp-aggregated histogram counts), gathers the keys above it and the first equal ones by
 // index, and sorts the k (key, index) pairs by a bitonic sort in shared memory: descending
-// scores, equal scores by ascending index. Heat maps whose keys do not fit one block's shared
-// memory, k above kMaxK, and dtypes other than float32 run torch.sigmoid + torch.topk instead.
+// scores, equal scores by ascending index. Heat maps of more than kMaxKernelEntries entries a
+// sample (where torch.topk's many blocks a sample win) or whose keys do not fit one block's
+// shared memory, k above kMaxK, and dtypes other than float32 run torch.sigmoid + torch.topk.
 #include <ATen/ATen.h>
 #include <c10/cuda/CUDAFunctions.h>
 #include <torch/library.h>
@@ -27,6 +28,10 @@ namespace {
 
 constexpr int kTopKThreads = 1024;
 constexpr int kMaxK = 2048;  // the selected pairs, sorted in shared memory
+// Entries a sample above which torch.topk (many blocks a sample) is faster than the one block
+// of this kernel: on an H200 (benchmarks/bench_readout.py) 5120 entries took 0.037 ms here
+// against 0.048 ms, 40960 entries 0.119 ms against 0.067 ms.
+constexpr int64_t kMaxKernelEntries = 8192;
 constexpr int kBins = 256;   // one 8-bit digit of a key per pass
 
 __device__ __forceinline__ float sigmoid_of(float x) { return 1.0f / (1.0f + ::expf(-x)); }
@@ -177,7 +182,8 @@ void heatmap_top_k_cuda(const at::Tensor& heatmap, int64_t k, at::Tensor& scores
                         at::Tensor& index) {
   const int64_t batch = heatmap.size(0), entries = heatmap.numel() / batch;
   const int64_t key_bytes = entries * static_cast<int64_t>(sizeof(uint32_t));
-  if (heatmap.scalar_type() != at::kFloat || k > kMaxK || key_bytes > key_capacity_bytes()) {
+  if (heatmap.scalar_type() != at::kFloat || k > kMaxK || entries > kMaxKernelEntries ||
+      key_bytes > key_capacity_bytes()) {
     const auto [values, indices] = at::sigmoid(heatmap).reshape({batch, -1}).topk(k, 1);
     scores.copy_(values);
     index.copy_(indices);

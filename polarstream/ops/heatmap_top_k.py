@@ -20,11 +20,12 @@ def heatmap_top_k(heatmap: torch.Tensor, k: int) -> TopCells:
     (logits, any floating dtype) over its flattened ``C * H * W`` entries, ``0 <= k <= C * H *
     W``: what ``torch.sigmoid(heatmap).reshape(B, -1).topk(k, dim=1)`` returns.
 
-    On a GPU a float32 map whose scores fit one block's shared memory (on an H100, up to about
-    50k entries a sample: a sector of n >= 4 on the paper's grid) and k <= 2048 take one launch;
-    equal scores then come by ascending index and NaN ranks above every number, as in
-    torch.topk. Larger maps, larger k and the other dtypes, and the CPU, run torch.sigmoid and
-    torch.topk themselves (the order of equal scores is theirs).
+    On a GPU a float32 map of at most 8192 entries a sample (a sector of n >= 32 on the paper's
+    grid) and k <= 2048 takes one launch of one block a sample; equal scores then come by
+    ascending index and NaN ranks above every number, as in torch.topk. Larger maps (where
+    torch.topk's many blocks a sample are faster: benchmarks/RESULTS.md), larger k and the other
+    dtypes, and the CPU, run torch.sigmoid and torch.topk themselves (the order of equal scores
+    is theirs).
     """
     return TopCells(*ops.heatmap_top_k(heatmap, int(k)))
 

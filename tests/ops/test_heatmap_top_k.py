@@ -10,6 +10,8 @@ from hypothesis import given, settings, strategies as st
 from devices import DEVICES, requires_cuda
 from polarstream import ops
 
+MAX_KERNEL_ENTRIES = 8192  # entries a sample the CUDA kernel takes (more run torch.topk)
+
 
 def reference(heatmap, k):
     """(scores [B, k], index [B, k]) by a stable NumPy sort of the sigmoid scores, computed by
@@ -126,13 +128,19 @@ def test_large_maps_and_k_take_the_torch_path(seed):
     torch.testing.assert_close(got.scores, torch.sigmoid(big).reshape(1, -1).topk(1000).values,
                                rtol=0, atol=0)
     check(random_heatmap(gen, (1, 10, 32, 32), "cuda"), 3000, exact_ties=False)
+    # just past the kernel's limit (kMaxKernelEntries, csrc/cuda/heatmap_top_k.cu), and a sector
+    # of n = 4 on the paper's grid: torch's order of equal scores
+    for shape in ((2, 1, 1, MAX_KERNEL_ENTRIES + 1), (1, 10, 32, 128)):
+        check(random_heatmap(gen, shape, "cuda", ties=True), 1000, exact_ties=False)
+    check(random_heatmap(gen, (2, 1, 1, MAX_KERNEL_ENTRIES), "cuda", ties=True), 1000,
+          exact_ties=True)
 
 
 @requires_cuda
 @settings(max_examples=60, deadline=None)
-@given(batch=st.integers(1, 3), classes=st.integers(1, 10), rows=st.integers(1, 32),
-       cols=st.integers(1, 120), ties=st.booleans(), special=st.booleans(),
-       seed=st.integers(0, 2**31 - 1), fraction=st.floats(0.0, 1.0))
+@given(batch=st.integers(1, 3), classes=st.integers(1, 10), rows=st.integers(1, 16),
+       cols=st.integers(1, MAX_KERNEL_ENTRIES // 160), ties=st.booleans(),
+       special=st.booleans(), seed=st.integers(0, 2**31 - 1), fraction=st.floats(0.0, 1.0))
 def test_cuda_kernel_matches_the_reference(batch, classes, rows, cols, ties, special, seed,
                                            fraction):
     gen = torch.Generator().manual_seed(seed)
