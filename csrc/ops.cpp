@@ -28,7 +28,7 @@ TORCH_LIBRARY(polarstream, m) {
   m.def(
       "pillar_decorations(Tensor points, Tensor inverse, Tensor coords, Tensor order, "
       "Tensor offsets, bool polar, float[] low, float[] high, int[] shape, "
-      "float azimuth_offset, bool check=True) -> Tensor");
+      "float azimuth_offset, bool check=True, Tensor? rows=None) -> Tensor");
   m.def(
       "scatter_to_canvas(Tensor pillar_feats, Tensor coords, SymInt batch_size, SymInt height, "
       "SymInt width, bool channels_last, bool check=True) -> Tensor");

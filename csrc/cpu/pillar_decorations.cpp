@@ -1,4 +1,5 @@
-// CPU kernel of polarstream::pillar_decorations: fused pillar means + per-point decorations.
+// CPU kernel of polarstream::pillar_decorations: fused pillar means + per-point decorations (of
+// the points `rows` lists, in its order, when it is given).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -16,7 +17,7 @@ namespace {
 template <typename scalar_t>
 void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::Tensor& inverse,
                         const at::Tensor& coords, const at::Tensor& order,
-                        const at::Tensor& offsets, at::Tensor& out) {
+                        const at::Tensor& offsets, const at::Tensor& rows, at::Tensor& out) {
   const int64_t n = points.size(0);
   const int64_t m = offsets.size(0) - 1;
   const int64_t num_extra = points.size(1) - 3;
@@ -52,9 +53,11 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
 
   const int64_t width = out.size(1);
   scalar_t* o = out.data_ptr<scalar_t>();
-  at::parallel_for(0, n, 2048, [&](int64_t begin, int64_t end) {
-    for (int64_t i = begin; i < end; ++i) {
-      scalar_t* row = o + i * width;
+  const int64_t* point_of_row = rows.defined() ? rows.data_ptr<int64_t>() : nullptr;
+  at::parallel_for(0, out.size(0), 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t k = begin; k < end; ++k) {
+      const int64_t i = point_of_row != nullptr ? clamp_to(point_of_row[k], 0, n - 1) : k;
+      scalar_t* row = o + k * width;
       for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[i][3 + e];
       const int64_t q = inv[i];
       const bool valid = is_pillar(q, m);
@@ -68,11 +71,12 @@ void decorations_kernel(const GridSpec& g, const at::Tensor& points, const at::T
 
 void pillar_decorations_cpu(const GridSpec& g, const at::Tensor& points,
                             const at::Tensor& inverse, const at::Tensor& coords,
-                            const at::Tensor& order, const at::Tensor& offsets, at::Tensor& out) {
+                            const at::Tensor& order, const at::Tensor& offsets,
+                            const at::Tensor& rows, at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_decorations", [&] {
                                     decorations_kernel<scalar_t>(g, points, inverse, coords, order,
-                                                                 offsets, out);
+                                                                 offsets, rows, out);
                                   });
 }
 

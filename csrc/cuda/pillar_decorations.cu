@@ -47,11 +47,13 @@ __global__ void point_decorations_kernel(const scalar_t* __restrict__ points, in
                                          const int64_t* __restrict__ inverse, int64_t m,
                                          const int32_t* __restrict__ coords,
                                          const double* __restrict__ mean, GridSpec g,
+                                         const int64_t* __restrict__ rows, int64_t num_rows,
                                          scalar_t* __restrict__ out) {
   const int64_t width = num_extra + 14;
-  PS_CUDA_LOOP(i, n) {
+  PS_CUDA_LOOP(k, num_rows) {
+    const int64_t i = rows != nullptr ? clamp_to(rows[k], 0, n - 1) : k;
     const scalar_t* p = points + i * stride0;
-    scalar_t* row = out + i * width;
+    scalar_t* row = out + k * width;
     for (int64_t e = 0; e < num_extra; ++e) row[5 + e] = p[(3 + e) * stride1];
     const int64_t q = inverse[i];
     const bool valid = is_pillar(q, m);
@@ -66,11 +68,12 @@ __global__ void point_decorations_kernel(const scalar_t* __restrict__ points, in
 void pillar_decorations_cuda(const GridSpec& g, const at::Tensor& points,
                              const at::Tensor& inverse, const at::Tensor& coords,
                              const at::Tensor& order, const at::Tensor& offsets,
-                             at::Tensor& out) {
+                             const at::Tensor& rows, at::Tensor& out) {
   cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
   const int64_t n = points.size(0);
   const int64_t m = coords.size(0);
-  if (n == 0) return;
+  const int64_t num_rows = out.size(0);
+  if (n == 0 || num_rows == 0) return;
   at::Tensor mean = at::empty({m, kPillarStats}, points.options().dtype(at::kDouble));
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_decorations", [&] {
@@ -81,10 +84,10 @@ void pillar_decorations_cuda(const GridSpec& g, const at::Tensor& points,
           mean.data_ptr<double>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
     }
-    point_decorations_kernel<scalar_t><<<blocks_for(n), kThreads, 0, stream>>>(
+    point_decorations_kernel<scalar_t><<<blocks_for(num_rows), kThreads, 0, stream>>>(
         points.data_ptr<scalar_t>(), points.stride(0), points.stride(1), n, points.size(1) - 3,
         inverse.data_ptr<int64_t>(), m, coords.data_ptr<int32_t>(), mean.data_ptr<double>(), g,
-        out.data_ptr<scalar_t>());
+        rows.defined() ? rows.data_ptr<int64_t>() : nullptr, num_rows, out.data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
 }

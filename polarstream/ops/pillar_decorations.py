@@ -1,6 +1,6 @@
 """``pillar_decorations``: the pillar feature net's per-point inputs in one fused call."""
 
-from typing import Union
+from typing import Optional, Union
 
 import torch
 
@@ -16,8 +16,12 @@ RELATIVE_CHANNELS = ("x-mean_x", "y-mean_y", "z-mean_z", "x-centre_x", "y-centre
 
 
 def pillar_decorations(points: torch.Tensor, index: Union[PillarIndex, BoundedPillarIndex],
-                       grid: Grid, check: bool = True) -> torch.Tensor:
-    """Decorated point features ``[N, 14 + E]`` for ``points [N, 3 + E]`` (x, y, z, extra...).
+                       grid: Grid, check: bool = True,
+                       rows: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Decorated point features ``[N, 14 + E]`` for ``points [N, 3 + E]`` (x, y, z, extra...),
+    or with ``rows [R]`` (int64 point indices, any order, repeats allowed) those of the points
+    it lists, ``[R, 14 + E]``: ``pillar_decorations(points, index, grid)[rows]`` in one pass (no
+    gather of the decorated rows, e.g. the kept points in pillar order for the pillar net).
 
     Channels: ``RAW_CHANNELS``, the E extra columns, then ``RELATIVE_CHANNELS`` (DESIGN.md §2.5):
     offsets from the pillar means of (x, y, z) and (r, theta) and from the pillar centre in
@@ -26,30 +30,37 @@ def pillar_decorations(points: torch.Tensor, index: Union[PillarIndex, BoundedPi
     means of a pillar whose segment lists no point are 0 (on every backend).
     With the sector features (x, y, z, intensity, time_lag) this gives the paper's 16 channels.
     ``index`` comes from :func:`pillar_index` or :func:`pillar_index_bounded` on the same points
-    and grid. Its segments are checked as in :func:`dynamic_scatter` (one read-back on CUDA);
-    ``check=False`` skips that, with the same in-bounds guarantee.
+    and grid. Its segments (and ``rows``, which must be indices of points) are checked as in
+    :func:`dynamic_scatter` (one read-back on CUDA); ``check=False`` skips that, with the same
+    in-bounds guarantee (a ``rows`` entry is clamped into ``[0, N)``).
     Differentiable with respect to ``points`` (the gradient at r = 0 treats r and theta as
     constant).
     """
     polar, low, high, shape, offset = grid.schema_args()
     return ops.pillar_decorations(points, index.inverse, index.coords, index.order, index.offsets,
-                                  polar, low, high, shape, offset, check)
+                                  polar, low, high, shape, offset, check, rows)
 
 
 @torch.library.register_fake("polarstream::pillar_decorations")
 def _(points, inverse, coords, order, offsets, polar, low, high, shape, azimuth_offset,
-      check=True):
-    return points.new_empty((points.shape[0], points.shape[1] + 11))
+      check=True, rows=None):
+    count = points.shape[0] if rows is None else rows.shape[0]
+    return points.new_empty((count, points.shape[1] + 11))
 
 
 def _setup(ctx, inputs, output):
     points, inverse, coords, order, offsets = inputs[:5]
     ctx.check = inputs[10]
-    ctx.save_for_backward(points, inverse, order, offsets)
+    rows = inputs[11] if len(inputs) > 11 else None
+    ctx.has_rows = rows is not None
+    ctx.save_for_backward(points, inverse, order, offsets, rows)
 
 
 def _backward(ctx, grad):
-    points, inverse, order, offsets = ctx.saved_tensors
+    points, inverse, order, offsets, rows = ctx.saved_tensors
+    if ctx.has_rows:  # each listed row's gradient goes to its point (summed over repeats)
+        point_of_row = rows.clamp(0, max(points.shape[0] - 1, 0))
+        grad = grad.new_zeros((points.shape[0], grad.shape[1])).index_add_(0, point_of_row, grad)
     num_extra = points.shape[1] - 3
     base = 5 + num_extra
     num_pillars = offsets.shape[0] - 1
@@ -81,7 +92,7 @@ def _backward(ctx, grad):
         g_z.unsqueeze(1),
         grad[:, 5:base],
     ], dim=1).to(points.dtype)
-    return (grad_points,) + (None,) * 10
+    return (grad_points,) + (None,) * 11
 
 
 torch.library.register_autograd("polarstream::pillar_decorations", _backward, setup_context=_setup)

@@ -48,6 +48,66 @@ def test_decorations_gradcheck(rng, grid):
     assert torch.autograd.gradcheck(lambda p: ops.pillar_decorations(p, index, grid), (points,))
 
 
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=25, deadline=None, database=None)
+@given(n=st.integers(0, 400), num_rows=st.integers(0, 500), bounded=st.booleans(),
+       dtype=st.sampled_from([torch.float64, torch.float32, torch.float16, torch.bfloat16]),
+       seed=st.integers(0, 2**32 - 1))
+def test_rows_equal_the_gathered_rows(device, n, num_rows, bounded, dtype, seed):
+    """``rows`` (any point indices, repeats and any order) gives the full output's rows, bit for
+    bit, for the exact and the bounded index (whose rows in pillar order the pillar net passes)."""
+    rng = np.random.default_rng(seed)
+    grid = ops.PAPER_POLAR_GRID.sector(4, 1)
+    points = torch.from_numpy(random_cloud(rng, n, 2)).to(device=device, dtype=dtype)
+    index = (ops.pillar_index_bounded(points, grid, 1, max(n // 2, 1)) if bounded
+             else ops.pillar_index(points, grid))
+    rows = torch.from_numpy(rng.integers(0, max(n, 1), num_rows if n else 0)).to(device)
+    want = ops.pillar_decorations(points, index, grid).index_select(0, rows)
+    got = ops.pillar_decorations(points, index, grid, rows=rows)
+    assert got.shape == want.shape and got.dtype == dtype
+    torch.testing.assert_close(got, want, rtol=0, atol=0, equal_nan=True)
+    if bounded:  # the pillar net's rows: the kept points in pillar order, then padding rows
+        order = index.order.clamp(min=0)
+        torch.testing.assert_close(
+            ops.pillar_decorations(points, index, grid, check=False, rows=order),
+            ops.pillar_decorations(points, index, grid).index_select(0, order), rtol=0, atol=0,
+            equal_nan=True)
+
+
+def test_rows_gradient_and_bad_rows(rng):
+    centres = rng.uniform(-30, 30, (4, 3)) * [1, 1, 0.05]
+    points = np.concatenate([c + rng.normal(0, 0.02, (5, 3)) for c in centres])
+    points = torch.from_numpy(np.column_stack([points, rng.random((len(points), 2))]))
+    grid = ops.PAPER_POLAR_GRID
+    index = ops.pillar_index(points, grid)
+    rows = torch.from_numpy(rng.integers(0, len(points), 30))  # repeats: their gradients add
+    leaf = points.clone().requires_grad_()
+    assert torch.autograd.gradcheck(
+        lambda p: ops.pillar_decorations(p, index, grid, rows=rows), (leaf,))
+    weights = torch.from_numpy(rng.standard_normal((30, 16)))
+    grads = []
+    for fused in (True, False):
+        x = points.clone().requires_grad_()
+        out = (ops.pillar_decorations(x, index, grid, rows=rows) if fused
+               else ops.pillar_decorations(x, index, grid).index_select(0, rows))
+        out.mul(weights).sum().backward()
+        grads.append(x.grad)
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-12, atol=1e-12)
+    for bad, message in ((rows.int(), "rows must be Long"), (rows[None], "rows must have 1"),
+                         (torch.tensor([0, len(points)]), r"rows must be point indices in \[0, 20\)"),
+                         (torch.tensor([-1]), "got -1")):
+        with pytest.raises(RuntimeError, match=message):
+            ops.pillar_decorations(points, index, grid, rows=bad)
+    # unchecked, an entry outside is clamped (never read out of bounds)
+    clamped = ops.pillar_decorations(points, index, grid, check=False,
+                                     rows=torch.tensor([-5, 3, 99]))
+    full = ops.pillar_decorations(points, index, grid)
+    torch.testing.assert_close(clamped, full[[0, 3, len(points) - 1]], rtol=0, atol=0)
+    torch.library.opcheck(torch.ops.polarstream.pillar_decorations.default,
+                          (leaf, index.inverse, index.coords, index.order, index.offsets,
+                           *grid.schema_args(), True, rows))
+
+
 def test_decorations_bad_input():
     points = torch.zeros(3, 5)
     index = ops.pillar_index(points, ops.PAPER_POLAR_GRID)

@@ -280,14 +280,15 @@ def case_segment_max_concat(device, gen):
 
 def case_pillar_decorations(device, gen):
     """Polar and Cartesian decorations of a strided cloud with edge points (NaN, r = 0), and of
-    a bounded index that dropped pillars (unchecked); backpropagated (through segment_sum)."""
+    a bounded index that dropped pillars (unchecked) for its rows in pillar order (the -1 of
+    its padding clamped); backpropagated (through segment_sum)."""
     points = strided(cloud(gen), device).requires_grad_()
     n = len(points)
     detached = points.detach()
     polar = ops.pillar_decorations(points, ops.pillar_index(detached, POLAR), POLAR)
     cartesian = ops.pillar_decorations(points, ops.pillar_index(detached, CARTESIAN), CARTESIAN)
-    bounded = ops.pillar_decorations(points, ops.pillar_index_bounded(detached, POLAR, 1, 20),
-                                     POLAR, check=False)
+    index = ops.pillar_index_bounded(detached, POLAR, 1, 20)
+    bounded = ops.pillar_decorations(points, index, POLAR, check=False, rows=index.order)
     backward(gen, polar, cartesian, bounded)
     return (*(expect(t, (n, 16), torch.float32, finite=False) for t in (polar, cartesian, bounded)),
             expect(points.grad, (n, 5), torch.float32, finite=False))

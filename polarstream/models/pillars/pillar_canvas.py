@@ -54,7 +54,7 @@ def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, g
     last one straight into the canvas (:func:`~polarstream.ops.segment_max_to_canvas`): no
     argmax, no ``[M, C]`` features and no gather in between."""
     segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
-    decorated = ops.pillar_decorations(points, index, grid, check=False).index_select(0, rows)
+    decorated = ops.pillar_decorations(points, index, grid, check=False, rows=rows)
     if dtype is not None:
         decorated = decorated.to(dtype)
     hidden = layer0(decorated)
