@@ -53,6 +53,11 @@ TORCH_LIBRARY(polarstream, m) {
   m.def(
       "store_sector_rows_(Tensor(a!)[] trailing, Tensor(b!)[] maps, Tensor[] inputs, "
       "Tensor sector) -> ()");
+  // A sector's point buffer, staged for the step: its x, y in the sweep frame, and its points in
+  // the sector's canonical frame with the rows past its count and the non-finite ones dropped.
+  m.def(
+      "sector_points(Tensor points, Tensor count, Tensor sector, Tensor rotations) -> "
+      "(Tensor canonical, Tensor xy)");
   m.def(
       "range_stratified_norm_train(Tensor x, Tensor? weight, Tensor? bias, int num_strata, "
       "int num_groups, bool per_sample, float eps, bool relu) -> (Tensor out, Tensor mean, "

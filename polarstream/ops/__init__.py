@@ -25,6 +25,7 @@ from polarstream.ops.pillar_index_bounded import BoundedPillarIndex, pillar_inde
 from polarstream.ops.point_labels import point_labels
 from polarstream.ops.range_stratified_norm import range_stratified_norm
 from polarstream.ops.scatter_to_canvas import scatter_to_canvas, segment_max_to_canvas
+from polarstream.ops.sector_points import SectorPoints, sector_points
 from polarstream.ops.stateful_nms import (StatefulNMS, StatefulNMSResult, StatefulNMSStep,
                                          stateful_nms)
 from polarstream.ops.stateful_nms_bounded import (BoundedNMSState, BoundedNMSStep,
@@ -41,6 +42,8 @@ __all__ = [
     # context padding and range-stratified normalisation
     "context_pad", "fill_context_halo_", "padded_buffer", "padded_interior",
     "range_stratified_norm", "sector_context_rows", "store_sector_rows_", "warped_rows",
+    # the sector step's points
+    "SectorPoints", "sector_points",
     # decoding, rotated IoU and NMS
     "DecodedBoxes", "TopCells", "decode_boxes", "heatmap_top_k",
     "BoundedNMSState", "BoundedNMSStep", "BoundedStatefulNMS", "BoundedUpdate", "StatefulNMS",

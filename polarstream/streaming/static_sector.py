@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from polarstream import ops
-from polarstream.data.sectors import rotate_xy_by, sector_angle
+from polarstream.data.sectors import sector_angle
 from polarstream.models.config import ContextMode
 from polarstream.models.inference.model import InferencePolarStream
 from polarstream.models.inference.sector_step import SectorStep, SectorStepOutput
@@ -322,12 +322,14 @@ class StaticSector:
         with stage("points"):
             # rows past the sector's points hold an earlier sector's: NaN, dropped like any
             # non-finite point
-            points = torch.where(self._point_rows < self.point_count, self.points, float("nan"))
-            if self.nms is not None:  # sweep frame -> the sector's canonical frame
-                self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), points[None, :, :2])
+            if self.nms is None:
+                points = torch.where(self._point_rows < self.point_count, self.points,
+                                     float("nan"))
+            else:  # sweep frame -> the sector's canonical frame, the sweep-frame x, y kept
+                points, xy = ops.sector_points(self.points, self.point_count, self.sector_index,
+                                               self._rotations)
+                self.sweep_xy.index_copy_(0, self.sector_index.reshape(1), xy[None])
                 rotation = self._rotations.index_select(0, self.sector_index.reshape(1))[0]
-                cos, sin = rotation[:2].to(points.dtype).unbind()
-                points = torch.cat((rotate_xy_by(points[:, :2], cos, sin), points[:, 2:]), 1)
         previous = self.maps[parity] if self.maps else []
         # with an NMS the candidates come in the sweep frame (canonical -> sweep: rotation[2:])
         frame = rotation[2:] if self.nms is not None else None

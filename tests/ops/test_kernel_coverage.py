@@ -278,6 +278,23 @@ def case_segment_max_concat(device, gen):
                    (len(points), 16), torch.float32, finite=False))
 
 
+def case_sector_points(device, gen):
+    """A strided cloud with edge points (NaN, on the bounds) as the static step's buffer: a count
+    inside it and one past it, a sector past the table (clamped), float64 too."""
+    points = strided(cloud(gen), device)
+    n = len(points)
+    angles = [2 * math.pi * s / 4 for s in range(4)]
+    rotations = torch.tensor([[math.cos(-a), math.sin(-a)] for a in angles],
+                             dtype=torch.float64).to(device)
+    outputs = []
+    for count, sector, dtype in ((n - 3, 2, torch.float32), (n + 5, 9, torch.float64)):
+        staged = ops.sector_points(points.to(dtype), torch.tensor(count).to(device),
+                                   torch.tensor(sector).to(device), rotations)
+        outputs += [expect(staged.canonical, (n, 5), dtype, finite=False),
+                    expect(staged.xy, (n, 2), dtype, finite=False)]
+    return tuple(outputs)
+
+
 def case_pillar_decorations(device, gen):
     """Polar and Cartesian decorations of a strided cloud with edge points (NaN, r = 0), and of
     a bounded index that dropped pillars (unchecked) for its rows in pillar order (the -1 of
@@ -584,6 +601,7 @@ CASES = {
     "segment_sum": case_segment_reductions,
     "segment_max_to_canvas": case_segment_max_to_canvas,
     "segment_max_concat": case_segment_max_concat,
+    "sector_points": case_sector_points,
     "pillar_decorations": case_pillar_decorations,
     "scatter_to_canvas": case_scatter_to_canvas,
     "context_pad": case_context_pad,
