@@ -3,10 +3,10 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
-#include <cmath>
 #include <limits>
 
 #include "../host/sector_points.h"
+#include "../sector_points.h"
 #include "../segments.h"
 
 namespace polarstream {
@@ -27,27 +27,7 @@ void sector_points_kernel(const at::Tensor& points, const at::Tensor& count_t,
   scalar_t* sweep = xy.data_ptr<scalar_t>();
   at::parallel_for(0, n, 4096, [&](int64_t begin, int64_t end) {
     for (int64_t k = begin; k < end; ++k) {
-      const scalar_t* row = p + k * f;
-      scalar_t* dst = out + k * f;
-      if (k >= count) {
-        sweep[2 * k] = sweep[2 * k + 1] = nan;
-        for (int64_t j = 0; j < f; ++j) dst[j] = nan;
-        continue;
-      }
-      const scalar_t x = row[0], y = row[1];
-      sweep[2 * k] = x;
-      sweep[2 * k + 1] = y;
-      const scalar_t cx = c * x, sy = s * y, sx = s * x, cy = c * y;  // torch's four products
-      dst[0] = cx - sy;
-      dst[1] = sx + cy;
-      bool finite = std::isfinite(dst[0]) && std::isfinite(dst[1]);
-      for (int64_t j = 2; j < f; ++j) {
-        dst[j] = row[j];
-        finite = finite && std::isfinite(row[j]);
-      }
-      if (!finite) {
-        for (int64_t j = 0; j < f; ++j) dst[j] = nan;
-      }
+      stage_point_row(p + k * f, f, k < count, c, s, nan, sweep + 2 * k, out + k * f);
     }
   });
 }

@@ -1,12 +1,12 @@
 // CUDA kernel of polarstream::sector_points: one thread per row, the count, sector and rotation
-// read on the device (the host reads nothing back); products and sums rounded as torch's ops
-// round them (no contraction: the extension builds with --fmad=false).
+// read on the device (the host reads nothing back); the row itself is csrc/sector_points.h's.
 #include <ATen/Dispatch.h>
 #include <torch/library.h>
 
 #include <limits>
 
 #include "../host/sector_points.h"
+#include "../sector_points.h"
 #include "../segments.h"
 #include "cuda_utils.cuh"
 
@@ -26,23 +26,7 @@ __global__ void sector_points_kernel(const scalar_t* __restrict__ points, int64_
   const scalar_t s = static_cast<scalar_t>(rotations[sector * rotation_stride + 1]);
   const scalar_t nan = std::numeric_limits<scalar_t>::quiet_NaN();
   PS_CUDA_LOOP(k, n) {
-    const scalar_t* row = points + k * f;
-    scalar_t* dst = canonical + k * f;
-    if (k >= count) {
-      xy[2 * k] = xy[2 * k + 1] = nan;
-      for (int64_t j = 0; j < f; ++j) dst[j] = nan;
-      continue;
-    }
-    const scalar_t x = row[0], y = row[1];
-    xy[2 * k] = x;
-    xy[2 * k + 1] = y;
-    const scalar_t cx = c * x, sy = s * y, sx = s * x, cy = c * y;  // torch's four products
-    const scalar_t rx = cx - sy, ry = sx + cy;
-    bool finite = isfinite(rx) && isfinite(ry);
-    for (int64_t j = 2; j < f; ++j) finite = finite && isfinite(row[j]);
-    dst[0] = finite ? rx : nan;
-    dst[1] = finite ? ry : nan;
-    for (int64_t j = 2; j < f; ++j) dst[j] = finite ? row[j] : nan;
+    stage_point_row(points + k * f, f, k < count, c, s, nan, xy + 2 * k, canonical + k * f);
   }
 }
 
