@@ -29,8 +29,10 @@ def test_the_count_names_each_operator_and_where_it_is_called(one_thread):
     assert not [op for op in by_op if op.startswith("profiler::")]  # the stage ranges launch nothing
     assert summary["operators_per_sector"] == pytest.approx(
         sum(r["calls_per_sector"] for r in rows), abs=0.05)
-    # the staging and the bookkeeping around the step: a few, the network's many inside
-    assert 0 < summary["outside_step_per_sector"] < 0.2 * summary["operators_per_sector"]
+    # the staging and the bookkeeping around the step: a fixed few (21.5 a sector here since
+    # 2026-12-24), whatever the step's own count
+    assert 0 < summary["outside_step_per_sector"] <= 24
+    assert summary["outside_step_per_sector"] < summary["operators_per_sector"] / 2
     counts = [r["calls_per_sector"] for r in rows]
     assert counts == sorted(counts, reverse=True)
 
