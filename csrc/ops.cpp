@@ -54,7 +54,7 @@ TORCH_LIBRARY(polarstream, m) {
       "store_sector_rows_(Tensor(a!)[] trailing, Tensor(b!)[] maps, Tensor[] inputs, "
       "Tensor sector) -> ()");
   // A sector's point buffer, staged for the step: its x, y in the sweep frame, and its points in
-  // the sector's canonical frame with the rows past its count and the non-finite ones dropped.
+  // the sector's canonical frame, the rows past its count NaN.
   m.def(
       "sector_points(Tensor points, Tensor count, Tensor sector, Tensor rotations) -> "
       "(Tensor canonical, Tensor xy)");

@@ -19,8 +19,8 @@ using SectorPointsKernel = void (*)(const at::Tensor& points, const at::Tensor& 
 // (canonical [P, F], xy [P, 2]) of a sector's point buffer: rows from count on are NaN in both;
 // xy holds the other rows' x, y as given (the sweep frame), canonical their x, y rotated by
 // (c, s) = rotations[sector, 0:2] cast to the points' dtype (c x - s y, s x + c y: the products
-// and sums of torch's ops, rounded alike) and their other columns, a row with any non-finite
-// value NaN throughout (dropped by the pillar index). No read-back.
+// and sums of torch's ops, rounded alike) and their other columns as given (non-finite values
+// stay: the pillar net drops their rows, and their points still get labels). No read-back.
 std::tuple<at::Tensor, at::Tensor> sector_points(SectorPointsKernel kernel,
                                                  const at::Tensor& points,
                                                  const at::Tensor& count,

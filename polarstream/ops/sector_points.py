@@ -8,8 +8,8 @@ from polarstream.ops._library import ops
 
 
 class SectorPoints(NamedTuple):
-    """canonical [P, F]: the points in the sector's canonical frame, dropped rows NaN; xy [P, 2]:
-    their x, y as given (the sweep frame), NaN past the count."""
+    """canonical [P, F]: the points in the sector's canonical frame; xy [P, 2]: their x, y as
+    given (the sweep frame); both NaN past the count."""
 
     canonical: torch.Tensor
     xy: torch.Tensor
@@ -24,8 +24,9 @@ def sector_points(points: torch.Tensor, count: torch.Tensor, sector: torch.Tenso
     - ``canonical``: those rows with x, y rotated by ``(c, s) = rotations[sector, :2]`` (cast to
       the points' dtype; ``rotations [S, >= 2]`` float64, ``sector`` an int64 tensor of one
       value) as ``torch.stack((c * x - s * y, s * x + c * y))`` computes it, bit for bit, and
-      their other columns; a row past ``count`` or with any non-finite value is NaN throughout
-      (what the pillar index drops).
+      their other columns as given; the rows from ``count`` on are NaN throughout (what the
+      pillar index drops). Non-finite values stay where they are: the pillar net drops such
+      rows itself, and the point labels read the coordinates.
 
     ``count`` and ``sector`` stay on the device and are clamped into ``[0, P]`` and ``[0, S)``:
     nothing is read back, so the step that calls it can be a CUDA graph. No gradient.

@@ -1,7 +1,7 @@
 """sector_points against the torch sequence it replaces in the static step (mask past the
-count, the rotation by a device table's cos / sin, the drop of non-finite rows) bit for bit, and
-against a float64 NumPy reference: random counts and sectors, NaN / inf in every column, clamped
-count and sector, bad arguments, opcheck, CUDA against CPU with nothing read back."""
+count, the rotation by a device table's cos / sin) bit for bit, and against a float64 NumPy
+reference: random counts and sectors, NaN / inf in every column, clamped count and sector, bad
+arguments, opcheck, CUDA against CPU with nothing read back."""
 
 import math
 
@@ -13,7 +13,6 @@ from hypothesis import given, settings, strategies as st
 from devices import DEVICES, requires_cuda
 from polarstream import ops
 from polarstream.data.sectors import rotate_xy_by, sector_angle
-from polarstream.models.pillars.pillar_canvas import drop_non_finite_points
 
 
 def rotation_table(num_sectors):
@@ -24,13 +23,13 @@ def rotation_table(num_sectors):
 
 
 def torch_sequence(points, count, sector, rotations):
-    """The operations the op replaced (streaming/static_sector.py and the pillar net's drop)."""
+    """The operations the op replaced (streaming/static_sector.py)."""
     rows = torch.arange(points.shape[0], device=points.device).unsqueeze(1)
     masked = torch.where(rows < count, points, float("nan"))
     rotation = rotations.index_select(0, sector.reshape(1))[0]
     cos, sin = rotation[:2].to(points.dtype).unbind()
     canonical = torch.cat((rotate_xy_by(masked[:, :2], cos, sin), masked[:, 2:]), 1)
-    return drop_non_finite_points(canonical), masked[:, :2]
+    return canonical, masked[:, :2]
 
 
 def random_points(rng, n, columns, dtype, special):
@@ -78,12 +77,13 @@ def test_matches_a_float64_reference(rng):
     with np.errstate(invalid="ignore"):  # inf - inf
         rotated = np.column_stack((c * values[:, 0] - s * values[:, 1],
                                    s * values[:, 0] + c * values[:, 1], values[:, 2:]))
-    keep = np.isfinite(rotated).all(1) & (np.arange(500) < 400)
-    want = np.where(keep[:, None], rotated, np.nan)
+    want = np.where((np.arange(500) < 400)[:, None], rotated, np.nan)
     np.testing.assert_allclose(got.canonical.numpy(), want, rtol=1e-15, atol=1e-12)
     assert np.isnan(got.xy.numpy()[400:]).all()
     np.testing.assert_array_equal(got.xy.numpy()[:400], values[:400, :2])
-    assert keep.sum() > 100 and (~keep[:400]).sum() > 50  # both kinds of row are present
+    # a non-finite intensity keeps its row's finite coordinates (the point labels read them)
+    row = np.flatnonzero(np.isfinite(values[:400, :2]).all(1) & ~np.isfinite(values[:400, 2:]).all(1))[0]
+    assert np.isfinite(got.canonical.numpy()[row, :2]).all()
 
 
 def test_non_contiguous_points(rng):

@@ -170,3 +170,32 @@ def test_later_sectors_of_a_sweep_must_bring_the_sweeps_pose(rng):
     assert runtime.sectors == [0, 1]
     runtime.process_sector(points[parts[2].indices], 2, matrix.copy())
     assert runtime.sectors == [0, 1, 2]
+
+
+@pytest.mark.parametrize("static", [False, True])
+def test_a_poisoned_point_with_finite_xy_gets_the_label_of_its_cell(rng, static):
+    """The documented label of a dropped point with finite x, y: its cell's, in the staged and the
+    static mode alike (the static step's staging keeps its coordinates for the point labels)."""
+    num_sectors = 4
+    points = lidar_points(rng, 3000)
+    twins = points[rng.choice(len(points), 40, replace=False)].copy()
+    poisoned = twins.copy()
+    poisoned[:, 3] = np.nan
+    poisoned[::2, 4] = np.inf
+    cloud = np.concatenate((points, twins, poisoned))
+    torch.manual_seed(0)
+    model = PolarStreamModel(small_config(num_sectors)).eval()
+    if static:
+        from polarstream.models.inference import inference_model
+        runtime = StreamingRuntime(inference_model(model, torch.float32), max_points=2000)
+    else:
+        runtime = StreamingRuntime(model)
+    sweep = _feed(runtime, cloud, num_sectors, np.eye(4))
+    labels = torch.empty(len(cloud), dtype=torch.long)
+    labels[sweep.point_indices] = sweep.labels
+    order = np.concatenate([part.indices for part in slice_points(cloud, num_sectors)])
+    by_row = torch.empty_like(labels)
+    by_row[torch.from_numpy(order)] = labels  # the default rows number the points as fed
+    n, k = len(points), len(twins)
+    assert torch.equal(by_row[n + k:], by_row[n:n + k])
+    assert len(set(by_row[n:n + k].tolist())) > 1  # the twins do not all share one label
