@@ -20,7 +20,7 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor argmax)");
   m.def("segment_max_values(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> Tensor");
   m.def(
-      "segment_max_to_canvas(Tensor feats, Tensor order, Tensor offsets, Tensor coords, "
+      "segment_max_to_canvas(Tensor feats, Tensor? order, Tensor offsets, Tensor coords, "
       "SymInt batch_size, SymInt height, SymInt width, bool channels_last, bool check=True) -> "
       "Tensor");
   m.def("segment_sum(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> Tensor");

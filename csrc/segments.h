@@ -29,9 +29,10 @@ PS_HOST_DEVICE inline SegmentRange segment_range(const int64_t* offsets, int64_t
   return {begin, clamp_to(offsets[p + 1], begin, total)};
 }
 
-// The point at position j of a segment.
+// The point at position j of a segment; with no order (nullptr) the points are the positions
+// themselves (rows already grouped by segment), which segment_range keeps inside the points.
 PS_HOST_DEVICE inline int64_t segment_point(const int64_t* order, int64_t j, int64_t num_points) {
-  return clamp_to(order[j], 0, num_points - 1);
+  return order == nullptr ? j : clamp_to(order[j], 0, num_points - 1);
 }
 
 // Whether a pillar index (an entry of inverse) names one of the m pillars.

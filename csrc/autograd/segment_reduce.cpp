@@ -33,7 +33,8 @@ at::Tensor segment_max_values_below_autograd(const at::Tensor& feats, const at::
   return call_below_autograd(op, feats, order, offsets, check);
 }
 
-at::Tensor segment_max_to_canvas_below_autograd(const at::Tensor& feats, const at::Tensor& order,
+at::Tensor segment_max_to_canvas_below_autograd(const at::Tensor& feats,
+                                                const c10::optional<at::Tensor>& order,
                                                 const at::Tensor& offsets,
                                                 const at::Tensor& coords, c10::SymInt batch_size,
                                                 c10::SymInt height, c10::SymInt width,
@@ -143,7 +144,8 @@ at::Tensor segment_max_values_autograd(const at::Tensor& feats, const at::Tensor
 
 // segment_max_to_canvas is for inference: it has no gradient, and says so rather than return a
 // canvas that silently cuts the graph.
-at::Tensor segment_max_to_canvas_autograd(const at::Tensor& feats, const at::Tensor& order,
+at::Tensor segment_max_to_canvas_autograd(const at::Tensor& feats,
+                                          const c10::optional<at::Tensor>& order,
                                           const at::Tensor& offsets, const at::Tensor& coords,
                                           c10::SymInt batch_size, c10::SymInt height,
                                           c10::SymInt width, bool channels_last, bool check) {

@@ -31,10 +31,10 @@ void segment_max_kernel(const at::Tensor& feats, const at::Tensor& order,
   using pos_t = position_t<acc_t>;
   const int64_t m = offsets.size(0) - 1;
   const int64_t c = feats.size(1);
-  const int64_t n = feats.size(0), total = order.size(0);
+  const int64_t n = feats.size(0), total = order.defined() ? order.size(0) : n;
   const int64_t stride = dest.channel_stride();
   const scalar_t* f = feats.data_ptr<scalar_t>();
-  const int64_t* ord = order.data_ptr<int64_t>();
+  const int64_t* ord = order.defined() ? order.data_ptr<int64_t>() : nullptr;
   const int64_t* off = offsets.data_ptr<int64_t>();
   scalar_t* o = out.data_ptr<scalar_t>();
   int64_t* a = with_argmax ? argmax.data_ptr<int64_t>() : nullptr;

@@ -1,78 +1,45 @@
 // CUDA kernel of polarstream::segment_max_concat. Warp w takes pillar w: its lanes split into
-// groups of L lanes, each group reading one row at a time in 16-byte vectors (L = the vectors of
-// a row, at most 32; 32 / L rows in flight per warp), copying it to the output as it goes; the
-// groups' maxima meet through warp shuffles (NaN wins: the value is the same whatever the order),
-// and every row of the pillar then gets them beside its own values. The rows of no pillar are
-// shared out over all warps afterwards, in the same launch. The rows are consecutive (no order
-// to look up), so every load of a pillar's rows can be in flight at once.
+// groups that read the pillar's consecutive rows in 16-byte vectors, copying each row to the
+// output as it goes, and meet in the pillar's max (csrc/cuda/row_groups.cuh: the first of equal
+// values and the first NaN, as one pass in row order gives); every row of the pillar then gets
+// that max beside its own values. The rows of no pillar are shared out over all warps afterwards,
+// in the same launch.
 #include <ATen/Dispatch.h>
-#include <ATen/OpMathType.h>
 #include <torch/library.h>
 
 #include "../host/segment_max_concat.h"
-#include "../segments.h"
 #include "cuda_utils.cuh"
-#include "vec.cuh"
+#include "row_groups.cuh"
 
 namespace polarstream {
 namespace {
-
-template <typename acc_t>
-__device__ __forceinline__ acc_t max_or_nan(acc_t a, acc_t b) {
-  return isnan(a) ? a : (isnan(b) ? b : (b > a ? b : a));
-}
-
-// The lanes' split: `lanes` (a power of two <= 32) per row, each reading `VEC`-wide chunk
-// (lane % lanes) + k * lanes of a row of `chunks` chunks.
-struct RowSplit {
-  int64_t chunks;
-  int lanes;
-};
 
 template <typename scalar_t, int VEC>
 __global__ void segment_max_concat_kernel(const scalar_t* __restrict__ feats,
                                           const int64_t* __restrict__ offsets, int64_t m,
                                           int64_t n, int64_t c, int64_t warps, RowSplit split,
                                           scalar_t* __restrict__ out) {
-  using acc_t = at::opmath_type<scalar_t>;
   using V = Vec<scalar_t, VEC>;
   const int64_t warp = (static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x) / 32;
   const int lane = threadIdx.x % 32;
   const int group = lane / split.lanes, rows_in_flight = 32 / split.lanes;
   const int64_t width = 2 * c;
-  if (warp < m) {  // the whole warp takes the branch: the shuffles below see every lane
+  if (warp < m) {  // the whole warp takes the branch: the shuffles see every lane
     const SegmentRange seg = segment_range(offsets, warp, n, n);
     for (int64_t chunk0 = 0; chunk0 < split.chunks && seg.end > seg.begin;
          chunk0 += split.lanes) {
       const int64_t chunk = chunk0 + lane % split.lanes;
       const bool active = chunk < split.chunks;
-      acc_t best[VEC];
-      bool seen = false;
-      for (int64_t j = seg.begin + group; active && j < seg.end; j += rows_in_flight) {
-        const V v = *reinterpret_cast<const V*>(feats + j * c + chunk * VEC);
-        *reinterpret_cast<V*>(out + j * width + chunk * VEC) = v;
-#pragma unroll
-        for (int e = 0; e < VEC; ++e) {
-          const acc_t x = static_cast<acc_t>(v.v[e]);
-          best[e] = seen ? max_or_nan(best[e], x) : x;
-        }
-        seen = true;
-      }
-      for (int step = split.lanes; step < 32; step *= 2) {
-        const bool other_seen = __shfl_xor_sync(0xffffffffu, seen, step);
-#pragma unroll
-        for (int e = 0; e < VEC; ++e) {
-          const acc_t other = __shfl_xor_sync(0xffffffffu, seen ? best[e] : acc_t(0), step);
-          if (other_seen) best[e] = seen ? max_or_nan(best[e], other) : other;
-        }
-        seen = seen || other_seen;
-      }
+      const auto pooled = pillar_chunk_max<scalar_t, VEC>(
+          feats, c, seg, chunk, active, split, lane, [&](int64_t j, const V& v) {
+            *reinterpret_cast<V*>(out + j * width + chunk * VEC) = v;
+          });
       if (!active) continue;
-      V pooled;
+      V beside;
 #pragma unroll
-      for (int e = 0; e < VEC; ++e) pooled.v[e] = static_cast<scalar_t>(best[e]);
+      for (int e = 0; e < VEC; ++e) beside.v[e] = static_cast<scalar_t>(pooled.best[e]);
       for (int64_t j = seg.begin + group; j < seg.end; j += rows_in_flight) {
-        *reinterpret_cast<V*>(out + j * width + c + chunk * VEC) = pooled;
+        *reinterpret_cast<V*>(out + j * width + c + chunk * VEC) = beside;
       }
     }
   }
@@ -93,26 +60,12 @@ __global__ void segment_max_concat_kernel(const scalar_t* __restrict__ feats,
   }
 }
 
-// The widest vector (16 bytes at most) that divides the channels and fits the alignment of
-// feats and out; lanes per row: the row's vectors rounded up to a power of two, at most 32.
-template <typename scalar_t>
-int vector_width(const at::Tensor& feats, const at::Tensor& out, int64_t c) {
-  for (int width = vec_width<scalar_t>(); width > 1; width /= 2) {
-    const int bytes = width * static_cast<int>(sizeof(scalar_t));
-    if (c % width == 0 && is_aligned(feats.data_ptr(), bytes) && is_aligned(out.data_ptr(), bytes)) {
-      return width;
-    }
-  }
-  return 1;
-}
-
 template <typename scalar_t, int VEC>
 void launch(const at::Tensor& feats, const at::Tensor& offsets, const at::Tensor& out) {
   const int64_t n = feats.size(0), c = feats.size(1), m = offsets.size(0) - 1;
   const int64_t chunks = c / VEC;
-  int lanes = 1;
-  while (lanes < 32 && lanes < chunks) lanes *= 2;
-  const int64_t rows_in_flight = 32 / lanes;
+  const RowSplit split = row_split(chunks);
+  const int64_t rows_in_flight = split.groups();
   // one warp per pillar, and enough for the uncovered rows when there are fewer pillars
   const int64_t warps = std::max<int64_t>(m, std::min<int64_t>(
       (n + rows_in_flight - 1) / rows_in_flight, int64_t(1) << 20));
@@ -122,7 +75,7 @@ void launch(const at::Tensor& feats, const at::Tensor& offsets, const at::Tensor
   segment_max_concat_kernel<scalar_t, VEC>
       <<<static_cast<unsigned int>(blocks), kThreads, 0, c10::cuda::getCurrentCUDAStream()>>>(
           feats.data_ptr<scalar_t>(), offsets.data_ptr<int64_t>(), m, n, c,
-          blocks * warps_per_block, RowSplit{chunks, lanes}, out.data_ptr<scalar_t>());
+          blocks * warps_per_block, split, out.data_ptr<scalar_t>());
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
@@ -130,7 +83,7 @@ void segment_max_concat_cuda(const at::Tensor& feats, const at::Tensor& offsets,
                              const at::Tensor& out) {
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, feats.scalar_type(),
                                   "segment_max_concat", [&] {
-    switch (vector_width<scalar_t>(feats, out, feats.size(1))) {
+    switch (row_vector_width<scalar_t>(feats.data_ptr(), out.data_ptr(), feats.size(1))) {
       case 8: launch<scalar_t, 8>(feats, offsets, out); break;
       case 4: launch<scalar_t, 4>(feats, offsets, out); break;
       case 2: launch<scalar_t, 2>(feats, offsets, out); break;

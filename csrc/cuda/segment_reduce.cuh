@@ -84,10 +84,13 @@ void launch_segment_reduce(const scalar_t* feats, int64_t num_points, const at::
   if (num_pillars == 0 || channels == 0) return;
   const int64_t blocks = (num_pillars + kWarpsPerBlock - 1) / kWarpsPerBlock;
   TORCH_CHECK(blocks < (int64_t(1) << 31), "too many pillars");
+  // an undefined order: the rows are grouped by pillar already (csrc/segments.h)
+  const int64_t* order_ptr = order.defined() ? order.data_ptr<int64_t>() : nullptr;
+  const int64_t total = order.defined() ? order.size(0) : num_points;
   const auto launch = [&](auto kernel) {
     kernel<<<static_cast<unsigned int>(blocks), kThreads, 0, c10::cuda::getCurrentCUDAStream()>>>(
-        feats, order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), num_pillars,
-        order.size(0), num_points, channels, reducer);
+        feats, order_ptr, offsets.data_ptr<int64_t>(), num_pillars, total, num_points, channels,
+        reducer);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   };
   switch (segment_vector_width(feats, channels)) {

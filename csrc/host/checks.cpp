@@ -117,6 +117,27 @@ void check_segment_reduce_args(const at::Tensor& feats, const at::Tensor& order,
   check_same_device(feats, "feats", order, "order");
 }
 
+void check_row_segment_args(const at::Tensor& feats, const at::Tensor& offsets) {
+  check_dim(feats, 2, "feats");
+  check_floating(feats, "feats");
+  check_dim(offsets, 1, "offsets");
+  check_dtype(offsets, at::kLong, "offsets");
+  TORCH_CHECK(offsets.size(0) >= 1, "offsets must have num_pillars + 1 >= 1 entries");
+  check_same_device(feats, "feats", offsets, "offsets");
+}
+
+void check_row_segment_values(const at::Tensor& offsets, int64_t num_rows) {
+  const int64_t m = offsets.size(0) - 1;
+  const at::Tensor smallest_step =
+      m > 0 ? offsets.slice(0, 1).sub(offsets.slice(0, 0, m)).min() : at::zeros({}, offsets.options());
+  const at::Tensor host = at::stack({offsets[0], offsets[m], smallest_step}).cpu();
+  const int64_t* v = host.data_ptr<int64_t>();
+  TORCH_CHECK(v[0] == 0 && v[1] <= num_rows,
+              "offsets must start at 0 and end at most at feats.size(0) = ", num_rows, ", got ",
+              v[0], " and ", v[1]);
+  TORCH_CHECK(v[2] >= 0, "offsets must be non-decreasing");
+}
+
 void check_boxes(const at::Tensor& boxes, const char* name) {
   check_dim(boxes, 2, name);
   TORCH_CHECK(boxes.size(1) == 5 || boxes.size(1) == 7, name,

@@ -40,6 +40,15 @@ void check_segment_values(const at::Tensor& order, const at::Tensor& offsets, in
 void check_segment_reduce_args(const at::Tensor& feats, const at::Tensor& order,
                                const at::Tensor& offsets);
 
+// Arguments of the segment ops over rows already grouped by segment (no order): feats [N, C]
+// (floating) and offsets [M + 1] (int64) on its device; pillar p owns rows [offsets[p],
+// offsets[p + 1]).
+void check_row_segment_args(const at::Tensor& feats, const at::Tensor& offsets);
+
+// Values of such offsets, with one read-back: they start at 0, never decrease and end at most at
+// num_rows.
+void check_row_segment_values(const at::Tensor& offsets, int64_t num_rows);
+
 // Box tensors [N, 5] (x, y, l, w, yaw) or [N, 7] (x, y, z, l, w, h, yaw) of a floating dtype.
 void check_boxes(const at::Tensor& boxes, const char* name);
 // Scores [N] of the dtype and device of their boxes.

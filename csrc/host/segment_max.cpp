@@ -45,15 +45,24 @@ at::Tensor segment_max_values(SegmentMaxKernel kernel, const at::Tensor& feats,
 }
 
 at::Tensor segment_max_to_canvas(SegmentMaxKernel kernel, const at::Tensor& feats_in,
-                                 const at::Tensor& order, const at::Tensor& offsets,
+                                 const c10::optional<at::Tensor>& order, const at::Tensor& offsets,
                                  const at::Tensor& coords, int64_t batch_size, int64_t height,
                                  int64_t width, bool channels_last, bool check) {
-  check_segment_reduce_args(feats_in, order, offsets);
+  const bool grouped = !order.has_value();
+  if (grouped) {
+    check_row_segment_args(feats_in, offsets);
+  } else {
+    check_segment_reduce_args(feats_in, *order, offsets);
+  }
   check_canvas_coords(coords, offsets.size(0) - 1, "offsets", feats_in, "feats", batch_size,
                       height, width);
   const c10::DeviceGuard guard(feats_in.device());
   if (check) {
-    check_segment_values(order, offsets, feats_in.size(0));
+    if (grouped) {
+      check_row_segment_values(offsets, feats_in.size(0));
+    } else {
+      check_segment_values(*order, offsets, feats_in.size(0));
+    }
     check_coords_inside(coords, batch_size, height, width);
   }
   const at::Tensor feats = feats_in.contiguous();
@@ -62,7 +71,8 @@ at::Tensor segment_max_to_canvas(SegmentMaxKernel kernel, const at::Tensor& feat
   const PillarDestination dest{cells.data_ptr<int32_t>(), feats.size(1), batch_size, height,
                                width, canvas.stride(0), canvas.stride(1), canvas.stride(2),
                                canvas.stride(3)};
-  kernel(feats, order.contiguous(), offsets.contiguous(), canvas, dest, at::Tensor());
+  kernel(feats, grouped ? at::Tensor() : order->contiguous(), offsets.contiguous(), canvas, dest,
+         at::Tensor());
   return canvas;
 }
 

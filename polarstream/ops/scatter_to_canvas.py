@@ -1,6 +1,8 @@
 """``scatter_to_canvas``: pillar features -> dense bird's-eye-view canvas, and
 ``segment_max_to_canvas``: the pillar max and the scatter in one pass, for inference."""
 
+from typing import Union
+
 import torch
 
 from polarstream.ops._library import ops
@@ -25,20 +27,28 @@ def scatter_to_canvas(pillar_feats: torch.Tensor, coords: torch.Tensor, batch_si
                                  check)
 
 
-def segment_max_to_canvas(feats: torch.Tensor, segments: PillarSegments, coords: torch.Tensor,
-                          batch_size: int, height: int, width: int, channels_last: bool = False,
-                          check: bool = True) -> torch.Tensor:
+def segment_max_to_canvas(feats: torch.Tensor, segments: Union[PillarSegments, torch.Tensor],
+                          coords: torch.Tensor, batch_size: int, height: int, width: int,
+                          channels_last: bool = False, check: bool = True) -> torch.Tensor:
     """``scatter_to_canvas(dynamic_scatter(feats, ..., "max", segments)[0], coords, ...)`` in one
     pass: the max of ``feats [N, C]`` over each pillar's segment goes straight to its cell, with
     no ``[M, C]`` features and no argmax in between. Same values bit for bit, same rules for the
-    segments and coords (``segments.offsets [M + 1]``, ``coords [M, 3]``) and for ``check``.
+    segments and coords (``coords [M, 3]``) and for ``check``.
+
+    ``segments``: a :class:`~polarstream.ops.PillarSegments` (``offsets [M + 1]`` into its
+    ``order``), or ``offsets [M + 1]`` alone when the rows of ``feats`` are grouped by pillar
+    already (pillar p owns rows ``offsets[p]:offsets[p + 1]``, as
+    :func:`~polarstream.ops.segment_max_concat` takes them; with ``check`` they must start at 0,
+    never decrease and end at most at N).
 
     For inference: it has no gradient, and raises if ``feats`` requires one under autograd. On
-    CUDA a channels_last canvas is written a pillar's C contiguous values at a time; a
-    contiguous one through a shared-memory tile of 32 pillars x 32 channels.
+    CUDA a channels_last canvas is written a pillar's C contiguous values at a time (from grouped
+    rows by lane groups that keep several of a pillar's rows in flight); a contiguous one through
+    a shared-memory tile of 32 pillars x 32 channels.
     """
-    return ops.segment_max_to_canvas(feats, segments.order, segments.offsets, coords, batch_size,
-                                     height, width, channels_last, check)
+    order, offsets = (None, segments) if isinstance(segments, torch.Tensor) else segments
+    return ops.segment_max_to_canvas(feats, order, offsets, coords, batch_size, height, width,
+                                     channels_last, check)
 
 
 def _empty_canvas(like: torch.Tensor, batch_size, channels, height, width, channels_last):

@@ -248,7 +248,8 @@ def case_segment_reductions(device, gen):
 
 def case_segment_max_to_canvas(device, gen):
     """Both canvas layouts for a two-sample index (more pillars and channels than one 32 x 32
-    tile), and the unchecked fixed-size segments and -1 coords of a bounded index."""
+    tile), the unchecked fixed-size segments and -1 coords of a bounded index, and its rows
+    grouped by pillar (offsets alone), misaligned and aligned."""
     points = strided(cloud(gen), device)
     batch = sample_ids(gen, len(points), 2, device)
     index = ops.pillar_index(points, POLAR, batch)
@@ -259,8 +260,14 @@ def case_segment_max_to_canvas(device, gen):
     contiguous = ops.segment_max_to_canvas(feats, segments, index.coords, 2, 8, 10)
     last = ops.segment_max_to_canvas(feats, segments, index.coords, 2, 8, 10, channels_last=True)
     unchecked = ops.segment_max_to_canvas(feats, fixed, bounded.coords, 2, 8, 10, check=False)
+    # the bounded index's rows in pillar order (padding rows after them), 32 channels aligned
+    rows = misaligned(feats[:, :32].index_select(0, bounded.order.clamp(min=0)), device)
+    grouped = [ops.segment_max_to_canvas(r, bounded.offsets, bounded.coords, 2, 8, 10,
+                                         channels_last=True, check=False)
+               for r in (rows, rows.contiguous().clone())]
     assert last.is_contiguous(memory_format=CHANNELS_LAST)
-    return tuple(expect(t, (2, 33, 8, 10), torch.float32) for t in (contiguous, last, unchecked))
+    return (tuple(expect(t, (2, 33, 8, 10), torch.float32) for t in (contiguous, last, unchecked))
+            + tuple(expect(t, (2, 32, 8, 10), torch.float32) for t in grouped))
 
 
 def case_segment_max_concat(device, gen):

@@ -39,6 +39,39 @@ def reference(feats, offsets):
     return np.concatenate((values, pooled), 1)
 
 
+INT_VIEW = {torch.float64: torch.int64, torch.float32: torch.int32, torch.float16: torch.int16,
+            torch.bfloat16: torch.int16}
+TIES = np.array([0.0, -0.0, 1.0, -1.0, np.nan, 2.0])  # signed zeros, repeats and NaN
+
+
+def tied_rows(rng, n, m, channels, dtype):
+    """Rows of TIES values in random segments: equal maxima in most pillars."""
+    _, offsets = random_rows(rng, n, m, channels, dtype)
+    feats = torch.from_numpy(TIES[rng.integers(0, len(TIES), (n, channels))]).to(dtype)
+    return feats, offsets
+
+
+def first_wins(feats, offsets):
+    """The reference in the feats' dtype from one pass over each pillar's rows in order (float64
+    NumPy, which keeps the sign of zero): the first of equal values and the first NaN stay."""
+    values = feats.double().numpy()
+    pooled = np.zeros_like(values)
+    for begin, end in zip(offsets[:-1].tolist(), offsets[1:].tolist()):
+        if end > begin:
+            best = values[begin].copy()
+            for v in values[begin + 1:end]:
+                best = np.where(~np.isnan(best) & (np.isnan(v) | (v > best)), v, best)
+            pooled[begin:end] = best
+    return torch.cat((feats, torch.from_numpy(pooled).to(feats.dtype)), 1)
+
+
+def bits(t):
+    """``t`` as its raw bits, so that +0 and -0 differ; every NaN made the same one first (a
+    conversion through float32 need not keep a NaN's payload)."""
+    t = t.cpu()
+    return t.masked_fill(t.isnan(), float("nan")).contiguous().view(INT_VIEW[t.dtype])
+
+
 def check_equal(got, feats, offsets):
     assert got.dtype == feats.dtype and got.shape == (feats.shape[0], 2 * feats.shape[1])
     assert got.is_contiguous()
@@ -62,6 +95,15 @@ def test_matches_the_reference(rng, device, dtype):
 def test_property_equals_the_reference(n, m, channels, dtype, seed):
     feats, offsets = random_rows(np.random.default_rng(seed), n, m, channels, dtype)
     check_equal(ops.segment_max_concat(feats, offsets), feats, offsets)
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(n=st.integers(0, 200), m=st.integers(0, 40), channels=st.integers(1, 40),
+       dtype=st.sampled_from(DTYPES), seed=st.integers(0, 2**32 - 1))
+def test_property_keeps_the_first_of_equal_maxima_bit_for_bit(n, m, channels, dtype, seed):
+    feats, offsets = tied_rows(np.random.default_rng(seed), n, m, channels, dtype)
+    got = ops.segment_max_concat(feats, offsets)
+    assert torch.equal(bits(got), bits(first_wins(feats, offsets)))
 
 
 def test_non_contiguous_features(rng):
@@ -180,3 +222,17 @@ def test_cuda_matches_cpu_and_reads_nothing_back(rng, dtype):
         odd.copy_(args[0])
         torch.testing.assert_close(ops.segment_max_concat(odd, args[1]).cpu(), want, rtol=0,
                                    atol=0, equal_nan=True)
+
+
+@requires_cuda
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_cuda_keeps_the_first_of_equal_maxima_bit_for_bit(rng, dtype):
+    """The lane groups meet lower group first: +0 before -0 stays +0 and the first NaN stays, as
+    on the CPU, at every vector width and lane split, in pillars long enough for every group."""
+    for n, m, channels in ((4000, 20, 8), (4000, 30, 32), (3000, 10, 128), (2000, 40, 3),
+                           (2000, 5, 264)):
+        feats, offsets = tied_rows(rng, n, m, channels, dtype)
+        want = ops.segment_max_concat(feats, offsets)
+        assert torch.equal(bits(want), bits(first_wins(feats, offsets)))
+        got = ops.segment_max_concat(feats.cuda(), offsets.cuda(), check=False)
+        assert torch.equal(bits(got.cpu()), bits(want)), channels

@@ -187,3 +187,159 @@ def test_cuda_matches_cpu_and_reads_nothing_back(rng, channels_last):
         finally:
             torch.cuda.set_sync_debug_mode("default")
         torch.testing.assert_close(got.cpu(), want, rtol=0, atol=0, equal_nan=True)
+
+
+# --- rows already grouped by pillar: segments given as offsets alone ---------------------------
+
+INT_VIEW = {torch.float64: torch.int64, torch.float32: torch.int32, torch.float16: torch.int16,
+            torch.bfloat16: torch.int16}
+
+
+def bits(t):
+    """``t`` as its raw bits, so that +0 and -0 differ; every NaN made the same one first (a
+    conversion through float32 need not keep a NaN's payload)."""
+    t = t.cpu()
+    return t.masked_fill(t.isnan(), float("nan")).contiguous().view(INT_VIEW[t.dtype])
+
+
+def grouped_rows(feats, segments, padding=0):
+    """The rows of ``feats`` in the order of ``segments`` (pillar p's rows at
+    ``offsets[p]:offsets[p + 1]``), then ``padding`` rows of no pillar."""
+    used = int(segments.offsets[-1])
+    rows = feats.index_select(0, segments.order[:used])
+    return torch.cat((rows, torch.randn(padding, feats.shape[1]).to(feats.dtype)))
+
+
+def first_wins_canvas(feats, offsets, coords, size, channels_last):
+    """The canvas of one pass over each pillar's grouped rows in order (float64 NumPy, which keeps
+    the sign of zero): the first of equal values and the first NaN stay, as the kernels must keep
+    them."""
+    values = feats.double().numpy()
+    canvas = torch.zeros(size[0], feats.shape[1], size[1], size[2], dtype=feats.dtype)
+    for p, (b, row, col) in enumerate(coords.tolist()):
+        begin, end = int(offsets[p]), int(offsets[p + 1])
+        if b < 0 or end <= begin:
+            continue
+        best = values[begin].copy()
+        for v in values[begin + 1:end]:
+            take = ~np.isnan(best) & (np.isnan(v) | (v > best))
+            best = np.where(take, v, best)
+        canvas[b, :, row, col] = torch.from_numpy(best).to(feats.dtype)
+    return canvas.contiguous(memory_format=torch.channels_last) if channels_last else canvas
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_grouped_rows_equal_the_ordered_form_bit_for_bit(rng, device, dtype, channels_last):
+    for n, m, channels in ((3000, 150, 64), (2000, 90, 128), (500, 40, 7), (200, 30, 33),
+                           (0, 10, 4), (50, 0, 8)):
+        feats, _, segments, coords, size = random_pillars(rng, n, m, channels, dtype)
+        want = fused(feats, segments, coords, size, channels_last, "cpu")
+        rows = grouped_rows(feats, segments, padding=int(rng.integers(0, 5)))
+        got = ops.segment_max_to_canvas(rows.to(device), segments.offsets.to(device),
+                                        coords.to(device), *size, channels_last=channels_last)
+        assert got.is_contiguous(memory_format=torch.channels_last if channels_last
+                                 else torch.contiguous_format)
+        assert torch.equal(bits(got.cpu()), bits(want))
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(n=st.integers(0, 300), m=st.integers(0, 60), channels=st.integers(1, 70),
+       channels_last=st.booleans(), dtype=st.sampled_from(DTYPES),
+       seed=st.integers(0, 2**32 - 1))
+def test_property_grouped_rows_keep_the_first_of_equal_values(n, m, channels, channels_last,
+                                                              dtype, seed):
+    """Signed zeros, NaN and repeated values in every pillar: the canvas holds the first of the
+    equal maxima (+0 before -0 stays +0) and the first NaN, bit for bit."""
+    rng = np.random.default_rng(seed)
+    _, _, segments, coords, size = random_pillars(rng, n, m, channels, dtype)
+    used = int(segments.offsets[-1])
+    choices = np.array([0.0, -0.0, 1.0, -1.0, np.nan, 2.0])
+    feats = torch.from_numpy(choices[rng.integers(0, len(choices), (used, channels))]).to(dtype)
+    got = ops.segment_max_to_canvas(feats, segments.offsets, coords, *size,
+                                    channels_last=channels_last)
+    want = first_wins_canvas(feats, segments.offsets, coords, size, channels_last)
+    assert torch.equal(bits(got), bits(want))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_grouped_rows_bad_offsets_raise_clear_errors(rng, device):
+    feats, _, segments, coords, size = random_pillars(rng, 100, 10, 3, torch.float32)
+    rows = grouped_rows(feats, segments).to(device)
+    offsets, coords = segments.offsets.to(device), coords.to(device)
+    call = lambda o, **kw: ops.segment_max_to_canvas(rows, o, coords, *size, **kw)  # noqa: E731
+    with pytest.raises(RuntimeError, match="offsets must start at 0"):
+        call(offsets + 1)
+    with pytest.raises(RuntimeError, match=r"end at most at feats.size\(0\)"):
+        call(offsets * 0 + offsets[-1] + 7 - torch.arange(len(offsets), device=device).flip(0))
+    broken = torch.zeros_like(offsets)
+    broken[1] = 2  # 0, 2, 0, ...: starts at 0 and ends inside the rows, but decreases
+    with pytest.raises(RuntimeError, match="offsets must be non-decreasing"):
+        call(broken)
+    with pytest.raises(RuntimeError, match="offsets must be Long, got Int"):
+        call(offsets.int())
+    with pytest.raises(RuntimeError, match="offsets"):
+        call(offsets[:, None])
+    with pytest.raises(RuntimeError, match="coords must have one row per pillar"):
+        call(offsets[:-1])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_grouped_rows_unchecked_malformed_offsets_stay_in_bounds_on_every_backend(seed):
+    """Unchecked offsets that start late, decrease and end past the rows: every backend clamps
+    them the same way (csrc/segments.h), so the canvases agree bit for bit."""
+    rng = np.random.default_rng(seed)
+    n, m, channels = 300, 40, 16
+    feats = torch.from_numpy(rng.standard_normal((n, channels))).float()
+    offsets = torch.from_numpy(np.sort(rng.integers(-20, n + 50, m + 1)))
+    offsets[[3, 7]] = offsets[[7, 3]]  # out of order
+    cells = rng.choice(2 * 9 * 11, m, replace=False)
+    coords = torch.from_numpy(np.stack((cells // 99, cells // 11 % 9, cells % 11), 1))
+    outs = [ops.segment_max_to_canvas(feats.to(d), offsets.to(d), coords.to(d), 2, 9, 11,
+                                      channels_last=last, check=False).cpu()
+            for d in DEVICES for last in (False, True)]
+    assert all(torch.isfinite(o).all() for o in outs)
+    assert all(torch.equal(bits(o), bits(outs[0])) for o in outs[1:])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_opcheck_grouped_rows(rng, device, channels_last):
+    feats, _, segments, coords, size = random_pillars(rng, 200, 20, 8, torch.float32)
+    rows = torch.nan_to_num(grouped_rows(feats, segments, padding=3))
+    torch.library.opcheck(torch.ops.polarstream.segment_max_to_canvas.default,
+                          (rows.to(device), None, segments.offsets.to(device),
+                           coords.to(device), *size, channels_last))
+
+
+@requires_cuda
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_cuda_grouped_rows_match_cpu_bit_for_bit_at_every_vector_width(rng, dtype,
+                                                                       channels_last):
+    """Every vector width and lane split (1 to 256 channels, aligned and misaligned rows), signed
+    zeros, NaN and pillars of up to a few hundred rows, with nothing read back."""
+    choices = np.array([0.0, -0.0, 1.0, np.nan, -np.inf])
+    for channels in (1, 2, 3, 4, 8, 16, 24, 33, 64, 128, 256):
+        feats, _, segments, coords, size = random_pillars(rng, 6000, 40, channels, dtype,
+                                                          height=16, width=16)
+        rows = grouped_rows(feats, segments, padding=2)
+        mixed = torch.from_numpy(choices[rng.integers(0, len(choices), rows.shape)]).to(dtype)
+        rows = torch.where(torch.from_numpy(rng.random(rows.shape) < 0.5), mixed, rows)
+        want = ops.segment_max_to_canvas(rows, segments.offsets, coords, *size,
+                                         channels_last=channels_last)
+        for shifted in (False, True):
+            on = rows.cuda()
+            if shifted:
+                storage = torch.zeros(on.numel() + 1, dtype=dtype, device="cuda")
+                on = storage[1:].view(rows.shape).copy_(on)
+            args = (on, segments.offsets.cuda(), coords.cuda())
+            torch.cuda.synchronize()
+            torch.cuda.set_sync_debug_mode("error")
+            try:
+                got = ops.segment_max_to_canvas(*args, *size, channels_last=channels_last,
+                                                check=False)
+            finally:
+                torch.cuda.set_sync_debug_mode("default")
+            assert torch.equal(bits(got.cpu()), bits(want)), (channels, shifted)

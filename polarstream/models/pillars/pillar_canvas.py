@@ -53,7 +53,6 @@ def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, g
     first max is written beside each row (:func:`~polarstream.ops.segment_max_concat`) and the
     last one straight into the canvas (:func:`~polarstream.ops.segment_max_to_canvas`): no
     argmax, no ``[M, C]`` features and no gather in between."""
-    segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
     decorated = ops.pillar_decorations(points, index, grid, check=False, rows=rows)
     if dtype is not None:
         decorated = decorated.to(dtype)
@@ -62,9 +61,10 @@ def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, g
     if not (torch.is_grad_enabled() and hidden.requires_grad):
         # each row beside its pillar's max in one pass: no [M, C] maxima, no gather, no cat
         hidden = layer1(ops.segment_max_concat(hidden, index.offsets, check=False))
-        canvas = ops.segment_max_to_canvas(hidden, segments, index.coords, batch_size, height,
-                                           width, channels_last, check=False)
+        canvas = ops.segment_max_to_canvas(hidden, index.offsets, index.coords, batch_size,
+                                           height, width, channels_last, check=False)
         return Pillars(canvas, index)
+    segments = PillarSegments(torch.arange(rows.shape[0], device=points.device), index.offsets)
     inverse = index.inverse.index_select(0, rows).clamp(min=0)
     pooled = ops.dynamic_scatter(hidden, inverse, num_pillars, "max", segments, check=False,
                                  argmax=False)
