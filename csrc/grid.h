@@ -63,6 +63,22 @@ struct GridSpec {
     return batch * rows * cols + cell;
   }
 
+  // pillar_key of a point row (x, y, z at row[0], row[stride], row[2 * stride]), or -1 also when
+  // drop_non_finite and any of its `columns` values is not finite.
+  template <typename scalar_t>
+  PS_HOST_DEVICE inline int64_t row_key(const scalar_t* row, int64_t stride, int64_t columns,
+                                        bool drop_non_finite, int64_t batch,
+                                        int64_t batch_size) const {
+    if (drop_non_finite) {
+      for (int64_t k = 3; k < columns; ++k) {
+        const double value = static_cast<double>(row[k * stride]);
+        if (!(value - value == 0.0)) return -1;  // NaN or +-inf (x, y, z: cell_of drops them)
+      }
+    }
+    return pillar_key(static_cast<double>(row[0]), static_cast<double>(row[stride]),
+                      static_cast<double>(row[2 * stride]), batch, batch_size);
+  }
+
   // Centre of a cell in the grid's own coordinates (u, v).
   PS_HOST_DEVICE inline void cell_centre(int64_t row, int64_t col, double* u, double* v) const {
     *u = low[0] + (static_cast<double>(col) + 0.5) * cell[0];

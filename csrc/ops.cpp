@@ -12,8 +12,9 @@ TORCH_LIBRARY(polarstream, m) {
       "Tensor order, Tensor offsets)");
   m.def(
       "pillar_index_bounded(Tensor points, Tensor? batch, bool polar, float[] low, float[] high, "
-      "int[] shape, float azimuth_offset, int batch_size, SymInt max_pillars) -> (Tensor coords, "
-      "Tensor inverse, Tensor counts, Tensor order, Tensor offsets, Tensor stats)");
+      "int[] shape, float azimuth_offset, int batch_size, SymInt max_pillars, "
+      "bool drop_non_finite=False) -> (Tensor coords, Tensor inverse, Tensor counts, "
+      "Tensor order, Tensor offsets, Tensor stats)");
   m.def("pillar_segments(Tensor inverse, SymInt num_pillars) -> (Tensor order, Tensor offsets)");
   m.def(
       "segment_max(Tensor feats, Tensor order, Tensor offsets, bool check=True) -> (Tensor out, "

@@ -15,19 +15,20 @@ namespace {
 
 template <typename scalar_t>
 void pillar_keys(const at::Tensor& points, const at::Tensor& batch, const GridSpec& g,
-                 int64_t batch_size, int64_t* keys) {
-  auto p = points.accessor<scalar_t, 2>();
+                 int64_t batch_size, bool drop_non_finite, int64_t* keys) {
+  const scalar_t* p = points.data_ptr<scalar_t>();
+  const int64_t stride0 = points.stride(0), stride1 = points.stride(1), columns = points.size(1);
   const int64_t* b = batch.defined() ? batch.data_ptr<int64_t>() : nullptr;
   at::parallel_for(0, points.size(0), 2048, [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) {
-      keys[i] = g.pillar_key(static_cast<double>(p[i][0]), static_cast<double>(p[i][1]),
-                             static_cast<double>(p[i][2]), b ? b[i] : 0, batch_size);
+      keys[i] = g.row_key(p + i * stride0, stride1, columns, drop_non_finite, b ? b[i] : 0,
+                          batch_size);
     }
   });
 }
 
 void pillar_index_bounded_cpu(const at::Tensor& points, const at::Tensor& batch,
-                              const GridSpec& g, int64_t batch_size,
+                              const GridSpec& g, int64_t batch_size, bool drop_non_finite,
                               const BoundedPillarIndexBuffers& out) {
   const int64_t n = points.size(0);
   const int64_t capacity = out.counts.size(0);
@@ -35,7 +36,8 @@ void pillar_index_bounded_cpu(const at::Tensor& points, const at::Tensor& batch,
   std::vector<int64_t> keys(n);
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_index_bounded", [&] {
-                                    pillar_keys<scalar_t>(points, batch, g, batch_size, keys.data());
+                                    pillar_keys<scalar_t>(points, batch, g, batch_size, drop_non_finite,
+                                                          keys.data());
                                   });
   // table[c]: the points of cell c, then the cell's pillar (-1: none, or beyond the capacity).
   std::vector<int32_t> table(batch_size * cells, 0);

@@ -20,14 +20,12 @@ namespace {
 
 template <typename scalar_t>
 __global__ void count_kernel(const scalar_t* __restrict__ points, int64_t n, int64_t stride0,
-                             int64_t stride1, const int64_t* __restrict__ batch, GridSpec g,
-                             int64_t batch_size, int64_t* __restrict__ keys,
-                             int32_t* __restrict__ table) {
+                             int64_t stride1, int64_t columns, bool drop_non_finite,
+                             const int64_t* __restrict__ batch, GridSpec g, int64_t batch_size,
+                             int64_t* __restrict__ keys, int32_t* __restrict__ table) {
   PS_CUDA_LOOP(i, n) {
-    const scalar_t* p = points + i * stride0;
-    const int64_t key = g.pillar_key(static_cast<double>(p[0]), static_cast<double>(p[stride1]),
-                                     static_cast<double>(p[2 * stride1]), batch ? batch[i] : 0,
-                                     batch_size);
+    const int64_t key = g.row_key(points + i * stride0, stride1, columns, drop_non_finite,
+                                  batch ? batch[i] : 0, batch_size);
     keys[i] = key;
     if (key >= 0) atomicAdd(table + key, 1);
   }
@@ -143,7 +141,7 @@ size_t scan_bytes(Input input, Output output, int64_t items, cudaStream_t stream
 }
 
 void pillar_index_bounded_cuda(const at::Tensor& points, const at::Tensor& batch,
-                               const GridSpec& g, int64_t batch_size,
+                               const GridSpec& g, int64_t batch_size, bool drop_non_finite,
                                const BoundedPillarIndexBuffers& out) {
   const int64_t n = points.size(0);
   const int64_t capacity = out.counts.size(0);
@@ -161,8 +159,8 @@ void pillar_index_bounded_cuda(const at::Tensor& points, const at::Tensor& batch
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, points.scalar_type(),
                                   "pillar_index_bounded", [&] {
     count_kernel<scalar_t><<<blocks_for(n), kThreads, 0, stream>>>(
-        points.data_ptr<scalar_t>(), n, points.stride(0), points.stride(1),
-        batch.defined() ? batch.data_ptr<int64_t>() : nullptr, g, batch_size,
+        points.data_ptr<scalar_t>(), n, points.stride(0), points.stride(1), points.size(1),
+        drop_non_finite, batch.defined() ? batch.data_ptr<int64_t>() : nullptr, g, batch_size,
         keys.data_ptr<int64_t>(), t);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });

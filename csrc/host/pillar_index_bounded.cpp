@@ -20,7 +20,7 @@ BoundedPillarIndexOutputs pillar_index_bounded(BoundedPillarIndexKernel kernel,
                                                bool polar, c10::ArrayRef<double> low,
                                                c10::ArrayRef<double> high, c10::IntArrayRef shape,
                                                double azimuth_offset, int64_t batch_size,
-                                               int64_t max_pillars) {
+                                               int64_t max_pillars, bool drop_non_finite) {
   check_pillar_index_args(points, batch_opt, polar, azimuth_offset);
   const GridSpec g = make_grid_spec(polar, low, high, shape, azimuth_offset);
   constexpr int64_t kInt32Max = std::numeric_limits<int32_t>::max();
@@ -51,7 +51,7 @@ BoundedPillarIndexOutputs pillar_index_bounded(BoundedPillarIndexKernel kernel,
   } else {
     const at::Tensor batch =
         batch_opt.has_value() ? batch_opt->to(at::kLong).contiguous() : at::Tensor();
-    kernel(points, batch, g, batch_size, out);
+    kernel(points, batch, g, batch_size, drop_non_finite, out);
   }
   return {out.coords, out.inverse, out.counts, out.order, out.offsets, out.stats};
 }

@@ -26,9 +26,12 @@ struct BoundedPillarIndexBuffers {
 
 // Assigns the points [N >= 1, 3+] to at most max_pillars (>= 1) pillars of grid g: batch is int64
 // and contiguous (entries outside [0, batch_size) drop their point), or undefined (one batch).
-// batch_size * rows * cols is at most 2^31 - 1, N at most 2^31 - 1. Reads nothing back to the host.
+// batch_size * rows * cols is at most 2^31 - 1, N at most 2^31 - 1. With drop_non_finite a point
+// with a non-finite value in any column is dropped too (GridSpec::row_key). Reads nothing back to
+// the host.
 using BoundedPillarIndexKernel = void (*)(const at::Tensor& points, const at::Tensor& batch,
                                           const GridSpec& g, int64_t batch_size,
+                                          bool drop_non_finite,
                                           const BoundedPillarIndexBuffers& out);
 
 BoundedPillarIndexOutputs pillar_index_bounded(BoundedPillarIndexKernel kernel,
@@ -37,6 +40,6 @@ BoundedPillarIndexOutputs pillar_index_bounded(BoundedPillarIndexKernel kernel,
                                                c10::ArrayRef<double> low,
                                                c10::ArrayRef<double> high, c10::IntArrayRef shape,
                                                double azimuth_offset, int64_t batch_size,
-                                               int64_t max_pillars);
+                                               int64_t max_pillars, bool drop_non_finite);
 
 }  // namespace polarstream

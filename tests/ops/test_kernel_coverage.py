@@ -197,11 +197,17 @@ def case_pillar_index(device, gen):
 
 def case_pillar_index_bounded(device, gen):
     """Room for every pillar, too little room (pillars dropped), none, and no points; sample
-    indices past the batch size."""
+    indices past the batch size; non-finite values past x, y, z dropped."""
     points = strided(cloud(gen), device)
     n = len(points)
     batch = sample_ids(gen, n, 3, device)  # sample 2 of a batch of 2: dropped
-    return (*expect_bounded_index(ops.pillar_index_bounded(points, POLAR, 2, 200, batch), n, 200),
+    extras = points.clone()
+    extras[::9, 3] = math.nan
+    extras[1::9, 4] = -math.inf
+    finite = ops.pillar_index_bounded(extras, POLAR, 1, 200, drop_non_finite=True)
+    assert (finite.inverse[::9] == -1).all() and (finite.inverse[1::9] == -1).all()
+    return (*expect_bounded_index(finite, n, 200),
+            *expect_bounded_index(ops.pillar_index_bounded(points, POLAR, 2, 200, batch), n, 200),
             *expect_bounded_index(ops.pillar_index_bounded(points, POLAR, 2, 20, batch), n, 20),
             *expect_bounded_index(ops.pillar_index_bounded(points, CARTESIAN, 1, 0), n, 0),
             *expect_bounded_index(ops.pillar_index_bounded(points[:0], POLAR, 1, 8), 0, 8))

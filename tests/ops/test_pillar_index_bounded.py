@@ -121,6 +121,53 @@ def test_property_matches_the_reference(n, capacity, batch_size, seed, rows, col
     check_bounded(points, grid, batch_size, capacity, batch)
 
 
+def with_non_finite_extras(rng, n, num_extra, dtype):
+    """A cloud [n, 3 + num_extra] in ``dtype`` with NaN, +inf and -inf scattered over every
+    column (a few rows with several), and the reference input: every row that holds one made
+    NaN (what dropping a non-finite point means)."""
+    points = random_cloud(rng, n, max_range=60.0, num_extra=num_extra)
+    for value in (np.nan, np.inf, -np.inf):
+        hits = rng.random(points.shape) < 0.02
+        points[hits] = value
+    cast = torch.from_numpy(points).to(dtype)
+    finite = torch.isfinite(cast).all(1, keepdim=True)
+    return cast, cast.where(finite, float("nan"))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("num_extra", [0, 2, 5])
+def test_drop_non_finite_drops_every_row_with_a_non_finite_value(rng, device, dtype, num_extra):
+    points, dropped = with_non_finite_extras(rng, 4000, num_extra, dtype)
+    strided = torch.cat((points, points), 1).to(device)[:, :points.shape[1]]
+    for capacity in (0, 300, 5000):
+        got = ops.pillar_index_bounded(strided, GRID, 1, capacity, drop_non_finite=True)
+        want = ops.pillar_index_bounded(dropped.to(device), GRID, 1, capacity)
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
+        # without the flag only x, y and z count
+        plain = ops.pillar_index_bounded(strided, GRID, 1, capacity)
+        xyz = ops.pillar_index_bounded(points[:, :3].to(device), GRID, 1, capacity)
+        assert all(torch.equal(a, b) for a, b in zip(plain, xyz))
+    if num_extra:  # rows whose only non-finite values lie past x, y, z are dropped too
+        extras_bad = ~torch.isfinite(points[:, 3:]).all(1) & torch.isfinite(points[:, :3]).all(1)
+        assert extras_bad.any() and (got.inverse.cpu()[extras_bad] == -1).all()
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(n=st.integers(0, 300), capacity=st.integers(0, 40), num_extra=st.integers(0, 4),
+       seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), cols=st.integers(1, 9))
+def test_property_drop_non_finite_equals_dropping_the_rows_first(n, capacity, num_extra, seed,
+                                                                 rows, cols):
+    rng = np.random.default_rng(seed)
+    grid = ops.PolarGrid(range_bounds=(0.0, 20.0), shape=(rows, cols))
+    points, dropped = with_non_finite_extras(rng, n, num_extra, torch.float32)
+    batch = torch.from_numpy(rng.integers(-1, 3, n))
+    got = ops.pillar_index_bounded(points, grid, 2, capacity, batch, drop_non_finite=True)
+    want = expected_bounded(dropped.numpy(), grid, 2, capacity, batch.numpy())
+    for name, g, w in zip(got._fields, got, want):
+        np.testing.assert_array_equal(g.numpy(), w, err_msg=name)
+
+
 def test_bad_input_raises_clear_errors():
     points = torch.zeros(4, 3)
     with pytest.raises(RuntimeError, match=r"max_pillars must be in \[0, 2\^31 - 1\]"):
@@ -141,7 +188,8 @@ def test_opcheck(rng, device):
     polar, low, high, shape, offset = GRID.schema_args()
     batch = torch.zeros(500, dtype=torch.long, device=device)
     for args in [(points, None, polar, low, high, shape, offset, 1, 300),
-                 (points, batch, polar, low, high, shape, offset, 2, 10_000)]:
+                 (points, batch, polar, low, high, shape, offset, 2, 10_000),
+                 (points, None, polar, low, high, shape, offset, 1, 300, True)]:
         torch.library.opcheck(torch.ops.polarstream.pillar_index_bounded.default, args)
 
 

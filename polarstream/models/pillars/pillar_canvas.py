@@ -34,12 +34,11 @@ def drop_non_finite_points(points: torch.Tensor) -> torch.Tensor:
 
 
 def _checked_points(points: torch.Tensor, point_dtype: Optional[torch.dtype]) -> torch.Tensor:
+    """``points`` after a check of their shape, in ``point_dtype`` (None: as they are)."""
     if points.dim() != 2 or points.shape[1] != NUM_POINT_FEATURES:
         raise ValueError(f"points must be [N, {NUM_POINT_FEATURES}] (x, y, z, intensity, "
                          f"time_lag), got {tuple(points.shape)}")
-    if point_dtype is not None:
-        points = points.to(point_dtype)
-    return drop_non_finite_points(points)
+    return points if point_dtype is None else points.to(point_dtype)
 
 
 def _pooled_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, grid: Grid,
@@ -87,7 +86,7 @@ def pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Tensor, gr
     ``[B, c1, H, W]``. ``point_dtype``: the points are cast to it before indexing; ``dtype``: the
     decorations are cast to it before ``layer0`` (None: no cast).
     """
-    points = _checked_points(points, point_dtype)
+    points = drop_non_finite_points(_checked_points(points, point_dtype))
     index = ops.pillar_index(points, grid, batch)
     # index.order lists the kept points grouped by pillar
     return _pooled_canvas(layer0, layer1, points, grid, index, index.order, index.num_pillars,
@@ -118,10 +117,13 @@ def bounded_pillar_canvas(layer0: nn.Module, layer1: nn.Module, points: torch.Te
     Pillars beyond the capacity are dropped with their points (``index.stats`` counts them on the
     device); with the default capacity the canvas equals :func:`pillar_canvas`'s. The N rows are
     the points in pillar order, then padding rows (copies of a point) that no segment reads.
-    ``channels_last``: the canvas in that memory order (the values do not change).
+    ``channels_last``: the canvas in that memory order (the values do not change). A point with a
+    non-finite value is dropped by the index itself (``drop_non_finite``), in the pass that
+    indexes it, as :func:`pillar_canvas` drops it before.
     """
     points = _checked_points(points, point_dtype)
     capacity = pillar_capacity(points.shape[0], grid, batch_size, max_pillars)
-    index = ops.pillar_index_bounded(points, grid, batch_size, capacity, batch)
+    index = ops.pillar_index_bounded(points, grid, batch_size, capacity, batch,
+                                     drop_non_finite=True)
     return _pooled_canvas(layer0, layer1, points, grid, index, index.order.clamp(min=0),
                           capacity, batch_size, dtype, channels_last)
