@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from polarstream import ops
-from polarstream.nn.separate_bias import bias_in_relu_pass, conv_without_bias
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_output, conv_without_bias
 
 
 def mergeable(chain: nn.Sequential) -> bool:
@@ -79,13 +79,20 @@ class MergedConvBranches(nn.Module):
                                    for c in seconds]))
         return conv
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not bias_in_relu_pass(x, self.separate_bias):
-            return self.second(torch.relu_(self.first(x)))
-        hidden = conv_without_bias(self.first, x)
-        activated = ops.fill_context_halo_(torch.empty_like(hidden), None, None, 0, 0,
-                                           relu_input=hidden, relu_bias=self.first.bias)
-        return self.second(activated)
+    def forward(self, x: torch.Tensor, dtype: Optional[torch.dtype] = None) -> torch.Tensor:
+        """The stacked maps; with ``dtype``, contiguous in that dtype (on a GPU the second conv's
+        bias is added in the pass that converts them: :func:`~polarstream.nn.separate_bias.
+        conv_output`)."""
+        separate = bias_in_relu_pass(x, self.separate_bias)
+        if not separate:
+            activated = torch.relu_(self.first(x))
+        else:
+            hidden = conv_without_bias(self.first, x)
+            activated = ops.fill_context_halo_(torch.empty_like(hidden), None, None, 0, 0,
+                                               relu_input=hidden, relu_bias=self.first.bias)
+        if dtype is None:
+            return self.second(activated)
+        return conv_output(self.second, activated, dtype, separate)
 
     def split(self, maps: torch.Tensor) -> List[torch.Tensor]:
         """The branches' maps, channel slices (views) of ``forward``'s output."""

@@ -448,3 +448,38 @@ def test_the_bias_in_the_relu_pass_equals_the_conv_adding_it(rng, dtype):
             assert got.shape == want.shape and got.is_contiguous(memory_format=torch.channels_last)
             torch.testing.assert_close(got, want, rtol=tolerance, atol=tolerance)
     backbone.separate_bias = None
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("make_config", [small_config, small_cartesian_config])
+def test_the_heads_bias_in_the_output_pass_equals_the_conv_adding_it(rng, dtype, make_config):
+    """The GPU's form of the heads (the heat map's last conv, the merged branches' second conv
+    and both segmentation convs without their bias, added in the pass that writes the map in its
+    output dtype and order), run on the CPU on the heads' inputs of a real cloud: the same maps
+    and logits, contiguous, up to the rounding of where the bias is added."""
+    network = inference_model(random_eval_model(make_config(), dtype), dtype)
+    detection, segmentation = network.detection_head, network.segmentation_head
+    inputs = {}
+    hooks = [head.register_forward_pre_hook(lambda m, args, name=name: inputs.setdefault(name, args))
+             for name, head in (("det", detection), ("seg", segmentation))]
+    with torch.no_grad():
+        network(torch.from_numpy(lidar_points(rng, 4000)).to(dtype))
+    for hook in hooks:
+        hook.remove()
+    assert detection.merged is not None and type(detection.heatmap[-1]) is nn.Conv2d
+    tolerance = {torch.float64: 1e-12, torch.float32: 1e-5}[dtype]
+    results = []
+    with torch.no_grad():
+        for separate in (False, True):
+            for module in (detection, segmentation, detection.merged):
+                module.separate_bias = separate
+            results.append((detection(*inputs["det"]), segmentation(*inputs["seg"])))
+    for module in (detection, segmentation, detection.merged):
+        module.separate_bias = None
+    (maps_want, logits_want), (maps_got, logits_got) = results
+    for name, got, want in zip(maps_want._fields, maps_got, maps_want):
+        assert got.dtype == want.dtype == dtype and got.shape == want.shape, name
+        assert got.is_contiguous(), name  # merged maps: channel slices of a batch of one
+        torch.testing.assert_close(got, want, rtol=tolerance, atol=tolerance, msg=name)
+    assert logits_got.is_contiguous() and logits_got.dtype == logits_want.dtype == dtype
+    torch.testing.assert_close(logits_got, logits_want, rtol=tolerance, atol=tolerance)

@@ -10,6 +10,7 @@ from polarstream.models.heads.detection_maps import DetectionMaps
 from polarstream.models.heads.undistortion import FeatureUndistortion
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
 from polarstream.nn.merged_branches import MergedConvBranches, mergeable
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_output
 
 
 class PrecomputedUndistortion(nn.Module):
@@ -60,18 +61,30 @@ class InferenceDetectionHead(nn.Module):
                 setattr(self, name, folded[name])
         self.output_dtype = output_dtype
         self.memory_format = memory_format
+        # the heat map's last conv adds its bias in the pass that converts the map
+        # (polarstream.nn.separate_bias): None on a GPU only, True / False always / never
+        self.separate_bias: Optional[bool] = None
 
     def _output(self, map_: torch.Tensor) -> torch.Tensor:
         return map_.to(self.output_dtype, memory_format=torch.contiguous_format)
+
+    def _heatmap(self, x: torch.Tensor) -> torch.Tensor:
+        """The heat map branch, its last conv (when a plain conv) written by ``conv_output``."""
+        *body, last = self.heatmap
+        for module in body:
+            x = module(x)
+        if type(last) is not nn.Conv2d:
+            return self._output(last(x))
+        return conv_output(last, x, self.output_dtype, bias_in_relu_pass(x, self.separate_bias))
 
     def forward(self, features: torch.Tensor) -> DetectionMaps:
         x = features.to(parameter_dtype(self.shared), memory_format=self.memory_format)
         shared = self.shared(x)
         undistorted = shared if self.undistortion is None else self.undistortion(shared)
-        maps = {"heatmap": self._output(self.heatmap(undistorted))}
+        maps = {"heatmap": self._heatmap(undistorted)}
         if self.merged is not None:
             maps.update(zip(self.merged_names,
-                            self.merged.split(self._output(self.merged(shared)))))
+                            self.merged.split(self.merged(shared, self.output_dtype))))
         for name in DetectionMaps._fields[1:]:
             if name not in maps:
                 maps[name] = self._output(getattr(self, name)(shared))

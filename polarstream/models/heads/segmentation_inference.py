@@ -1,12 +1,14 @@
 """Inference form of the linear segmentation head: float32 logits, channels_last convs."""
 
 import copy
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from polarstream.nn.fold_chain import parameter_dtype, require_children
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_output
 
 
 class InferenceSegmentationHead(nn.Module):
@@ -33,11 +35,17 @@ class InferenceSegmentationHead(nn.Module):
         self.stride = head.stride
         self.output_dtype = output_dtype
         self.memory_format = memory_format
+        # each conv's bias added in the pass that converts its output to output_dtype
+        # (polarstream.nn.separate_bias): None on a GPU only, True / False always / never
+        self.separate_bias: Optional[bool] = None
 
     def forward(self, features: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
         dtype = parameter_dtype(self)
-        coarse = self.from_features(features.to(dtype, memory_format=self.memory_format))
-        upsampled = F.interpolate(coarse.to(self.output_dtype), size=canvas.shape[2:],
-                                  mode="bilinear", align_corners=False)
-        fine = self.from_canvas(canvas.to(dtype, memory_format=self.memory_format))
-        return (upsampled + fine.to(self.output_dtype)).contiguous()
+        x = features.to(dtype, memory_format=self.memory_format)
+        separate = bias_in_relu_pass(x, self.separate_bias)
+        coarse = conv_output(self.from_features, x, self.output_dtype, separate)
+        upsampled = F.interpolate(coarse, size=canvas.shape[2:], mode="bilinear",
+                                  align_corners=False)
+        fine = conv_output(self.from_canvas, canvas.to(dtype, memory_format=self.memory_format),
+                           self.output_dtype, separate)
+        return upsampled + fine  # both contiguous
