@@ -170,6 +170,17 @@ def test_opcheck_without_argmax(rng, device):
                            segments.offsets.to(device)))
 
 
+def unchecked_without_sync(args, size, channels_last):
+    """``segment_max_to_canvas(*args, *size, check=False)`` on CUDA, failing on any host
+    synchronisation."""
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        return ops.segment_max_to_canvas(*args, *size, channels_last=channels_last, check=False)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+
+
 @requires_cuda
 @pytest.mark.parametrize("channels_last", [False, True])
 def test_cuda_matches_cpu_and_reads_nothing_back(rng, channels_last):
@@ -179,13 +190,7 @@ def test_cuda_matches_cpu_and_reads_nothing_back(rng, channels_last):
         want = fused(feats, segments, coords, size, channels_last, "cpu")
         args = (feats.cuda(), ops.PillarSegments(segments.order.cuda(), segments.offsets.cuda()),
                 coords.cuda())
-        torch.cuda.synchronize()
-        torch.cuda.set_sync_debug_mode("error")
-        try:
-            got = ops.segment_max_to_canvas(*args, *size, channels_last=channels_last,
-                                            check=False)
-        finally:
-            torch.cuda.set_sync_debug_mode("default")
+        got = unchecked_without_sync(args, size, channels_last)
         torch.testing.assert_close(got.cpu(), want, rtol=0, atol=0, equal_nan=True)
 
 
@@ -334,12 +339,6 @@ def test_cuda_grouped_rows_match_cpu_bit_for_bit_at_every_vector_width(rng, dtyp
             if shifted:
                 storage = torch.zeros(on.numel() + 1, dtype=dtype, device="cuda")
                 on = storage[1:].view(rows.shape).copy_(on)
-            args = (on, segments.offsets.cuda(), coords.cuda())
-            torch.cuda.synchronize()
-            torch.cuda.set_sync_debug_mode("error")
-            try:
-                got = ops.segment_max_to_canvas(*args, *size, channels_last=channels_last,
-                                                check=False)
-            finally:
-                torch.cuda.set_sync_debug_mode("default")
+            got = unchecked_without_sync((on, segments.offsets.cuda(), coords.cuda()), size,
+                                         channels_last)
             assert torch.equal(bits(got.cpu()), bits(want)), (channels, shifted)
