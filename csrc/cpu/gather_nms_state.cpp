@@ -15,11 +15,14 @@ template <typename scalar_t>
 void gather_kernel(const GatherNmsStateArgs& a) {
   const int64_t s = a.state.boxes.size(0), k = a.candidates.boxes.size(0);
   const int64_t d = a.state.boxes.size(1), e = a.state.extra.size(1);
-  const bool* valid = a.valid.data_ptr<bool>();
+  const scalar_t* candidate_scores = a.candidates.scores.data_ptr<scalar_t>();
   const int64_t first_id = a.num_candidates.item<int64_t>();
   std::vector<int64_t> new_ids(k);
   int64_t valid_so_far = 0;
-  for (int64_t j = 0; j < k; ++j) new_ids[j] = valid[j] ? first_id + valid_so_far++ : -1;
+  for (int64_t j = 0; j < k; ++j) {
+    const bool valid = static_cast<double>(candidate_scores[j]) > a.score_threshold;
+    new_ids[j] = valid ? first_id + valid_so_far++ : -1;
+  }
 
   const int64_t* keep = a.keep.data_ptr<int64_t>();
   const NmsRows* sets[2] = {&a.state, &a.candidates};

@@ -28,7 +28,7 @@ template <typename scalar_t>
 struct GatherPointers {
   const int64_t *keep, *removed, *added, *counts, *state_ids, *num_candidates;
   RowPointers<scalar_t> from[2];  // the state, the candidates
-  const bool* valid;
+  double score_threshold;  // rounded to the scores' dtype
   int64_t* new_ids;  // [K] workspace
   scalar_t *boxes, *extra, *scores;
   int64_t *labels, *ids, *next_count, *next_num_candidates, *added_ids, *removed_ids;
@@ -52,7 +52,8 @@ __global__ void __launch_bounds__(kGatherThreads)
   // 1. A valid candidate's id: the sweep's count so far plus the valid candidates before it.
   for (int64_t base = 0; base < k; base += kGatherThreads) {
     const int64_t j = base + threadIdx.x;
-    const bool is_valid = j < k && p.valid[j];
+    const bool is_valid =
+        j < k && static_cast<double>(p.from[1].scores[j]) > p.score_threshold;
     const unsigned ballot = __ballot_sync(kAllLanes, is_valid);
     if (lane == 0) warp_totals[warp] = __popc(ballot);
     __syncthreads();
@@ -114,7 +115,7 @@ void gather_nms_state_cuda(const GatherNmsStateArgs& a) {
         p.num_candidates = a.num_candidates.data_ptr<int64_t>();
         p.from[0] = row_pointers<scalar_t>(a.state);
         p.from[1] = row_pointers<scalar_t>(a.candidates);
-        p.valid = a.valid.data_ptr<bool>();
+        p.score_threshold = a.score_threshold;
         p.new_ids = new_ids.data_ptr<int64_t>();
         p.boxes = a.next.boxes.data_ptr<scalar_t>();
         p.extra = a.next.extra.data_ptr<scalar_t>();

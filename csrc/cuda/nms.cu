@@ -28,7 +28,7 @@ NmsOutputs nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_scores,
   if (n == 0) return out;
 
   const SortedMasks sorted = sort_and_mask(kept_boxes, kept_scores, kept_labels, boxes, scores,
-                                           labels, iou_threshold, fixed, nullptr, nullptr, nullptr,
+                                           labels, iou_threshold, fixed, nullptr, 0.0, nullptr,
                                            stream);
   at::Tensor in_keep = at::empty({split ? n : 0}, boxes.options().dtype(at::kByte));
   at::Tensor counts = at::empty({3}, long_options);

@@ -36,6 +36,12 @@ constexpr int kPrefetch = 4;        // mask words each scan thread loads ahead o
 constexpr int64_t kMaxWords = 5632; // removed words in shared memory (44 KiB): 360448 candidates
 constexpr unsigned kFullWarp = 0xffffffffu;
 
+// A device-side count *count clamped into [0, hi] (the bounded op's counts and cap are not
+// checked on the host, which would need a synchronisation).
+__device__ __forceinline__ int64_t clamped_count(const int64_t* count, int64_t hi) {
+  return min(max(*count, int64_t(0)), hi);
+}
+
 // The two candidate sets as one sequence: set 0 (the kept state) then set 1 (new candidates).
 template <typename scalar_t>
 struct Sources {
@@ -47,18 +53,22 @@ struct Sources {
   int64_t label_stride[2];
   int64_t first, total;
   bool fixed, class_aware;
-  // Bounded op: only the first *state_count rows of the state and the candidates marked in
-  // candidate_valid are valid; the others get key 0 and rank after every valid entry.
+  // Bounded op: only the first *state_count rows of the state (clamped into [0, first]) and
+  // the candidates whose score is above score_threshold (already rounded to the scores' dtype)
+  // are valid; the others get key 0 and rank after every valid entry.
   const int64_t* state_count = nullptr;
-  const bool* candidate_valid = nullptr;
+  double score_threshold = 0.0;
 
   __device__ int set_of(int64_t i) const { return i >= first ? 1 : 0; }
   __device__ int64_t local(int64_t i, int s) const { return s ? i - first : i; }
+  __device__ bool candidate_valid(int64_t j) const {  // j: a candidate's own index
+    return static_cast<double>(scores[1][j * score_stride[1]]) > score_threshold;
+  }
   __device__ bool valid(int64_t i) const {
     if (state_count == nullptr) return true;
     const int s = set_of(i);
-    if (s == 0) return i < *state_count;
-    return candidate_valid[local(i, 1)];
+    if (s == 0) return i < clamped_count(state_count, first);
+    return candidate_valid(local(i, 1));
   }
   __device__ uint64_t key(int64_t i) const {
     if (!valid(i)) return 0;
@@ -77,9 +87,24 @@ struct Sources {
 template <typename scalar_t, typename acc_t>
 __global__ void __launch_bounds__(kRankWarps * 32)
     rank_gather_kernel(Sources<scalar_t> src, int64_t* perm, geometry::Box<acc_t>* sorted,
-                       int64_t* sorted_labels) {
+                       int64_t* sorted_labels, int64_t* num_valid) {
   __shared__ uint64_t keys[kRankTile];
   const int lane = threadIdx.x & 31;
+  if (num_valid != nullptr && blockIdx.x == 0) {  // the bounded op: its valid entries' count
+    __shared__ int warp_counts[kRankWarps];
+    int count = 0;
+    for (int64_t j = threadIdx.x; j < src.total - src.first; j += blockDim.x) {
+      count += src.candidate_valid(j) ? 1 : 0;
+    }
+    for (int offset = 16; offset > 0; offset >>= 1) count += __shfl_xor_sync(kFullWarp, count, offset);
+    if (lane == 0) warp_counts[threadIdx.x >> 5] = count;
+    __syncthreads();
+    if (threadIdx.x == 0) {
+      int64_t total = clamped_count(src.state_count, src.first);
+      for (int w = 0; w < kRankWarps; ++w) total += warp_counts[w];
+      *num_valid = total;
+    }
+  }
   const int64_t i = static_cast<int64_t>(blockIdx.x) * kRankWarps + (threadIdx.x >> 5);
   const uint64_t ki = i < src.total ? src.key(i) : 0;
   int before = 0;  // src.total < 2^31 (mask_words)
@@ -138,7 +163,7 @@ __global__ void __launch_bounds__(kMaskWarps * 32)
       return;
     }
   }
-  if (protect_on_device != nullptr) protect = *protect_on_device;
+  if (protect_on_device != nullptr) protect = clamped_count(protect_on_device, protect);
   __shared__ geometry::Box<acc_t> tile[kMaskTile];
   __shared__ acc_t tile_radius[kMaskTile];
   __shared__ int64_t tile_labels[kMaskTile];
@@ -237,8 +262,8 @@ __global__ void __launch_bounds__(kScanThreads)
   // only the tiles that hold valid ones are walked (the others keep nothing).
   const int64_t valid = bounds.num_valid ? min(*bounds.num_valid, n) : n;
   const int64_t valid_words = (valid + kMaskTile - 1) / kMaskTile;
-  if (bounds.cap) cap = min(cap, *bounds.cap);
-  const int64_t valid_state = bounds.state_count ? min(*bounds.state_count, first) : first;
+  if (bounds.cap) cap = clamped_count(bounds.cap, cap);
+  const int64_t valid_state = bounds.state_count ? clamped_count(bounds.state_count, first) : first;
   for (int64_t w = tid; w < words; w += kScanThreads) {
     const int64_t bit = valid - w * kMaskTile;  // first removed bit of word w
     removed[w] = bit <= 0 ? ~uint64_t(0) : bit >= kMaskTile ? 0 : ~uint64_t(0) << bit;
@@ -376,9 +401,11 @@ inline int64_t mask_words(int64_t n) {
 }
 
 // Steps 1-2 over the (state, new) sets: the visiting order perm [n] and the suppression words
-// mask [n, words]. For the bounded op, state_count (on the device) marks the valid state rows
-// (which fixed mode protects), candidate_valid [K] the valid candidates and num_valid the count
-// of both (the mask is computed only where they are); nullptr otherwise.
+// mask [n, words]. For the bounded op, state_count (on the device, clamped into [0, S] where it
+// is read) marks the valid state rows (which fixed mode protects), the candidates above
+// score_threshold (rounded to the scores' dtype: rounded_score_threshold) are the valid ones, and
+// the rank kernel writes the count of both to num_valid [1] (the mask is computed only where they
+// are); state_count and num_valid are nullptr otherwise.
 struct SortedMasks {
   at::Tensor perm, mask;
 };
@@ -388,7 +415,7 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
                                  const at::Tensor& boxes, const at::Tensor& scores,
                                  const c10::optional<at::Tensor>& labels, double iou_threshold,
                                  bool fixed, const int64_t* state_count,
-                                 const bool* candidate_valid, const int64_t* num_valid,
+                                 double score_threshold, int64_t* num_valid,
                                  cudaStream_t stream) {
   const int64_t first = kept_boxes.size(0);
   const int64_t n = first + boxes.size(0);
@@ -407,14 +434,14 @@ inline SortedMasks sort_and_mask(const at::Tensor& kept_boxes, const at::Tensor&
     Sources<scalar_t> src =
         make_sources<scalar_t>(box_sets, score_sets, label_sets, fixed, class_aware);
     src.state_count = state_count;
-    src.candidate_valid = candidate_valid;
+    src.score_threshold = score_threshold;
     at::Tensor sorted = at::empty({n * static_cast<int64_t>(sizeof(geometry::Box<acc_t>))},
                                   boxes.options().dtype(at::kByte));
     auto* sorted_ptr = reinterpret_cast<geometry::Box<acc_t>*>(sorted.data_ptr<uint8_t>());
     int64_t* labels_ptr = class_aware ? sorted_labels.data_ptr<int64_t>() : nullptr;
 
     rank_gather_kernel<scalar_t, acc_t><<<blocks_for(n, kRankWarps), kRankWarps * 32, 0, stream>>>(
-        src, out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr);
+        src, out.perm.data_ptr<int64_t>(), sorted_ptr, labels_ptr, num_valid);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
     // Fixed mode: the (valid) state rows rank first and are never suppressed.
     const dim3 mask_grid(static_cast<unsigned>(words), static_cast<unsigned>(words));

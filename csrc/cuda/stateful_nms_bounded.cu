@@ -3,10 +3,7 @@
 // the device. Invalid rows rank last and start removed, so nothing is read back to the host and
 // every launch has a size known on the host (the op can be captured in a CUDA graph). The scan
 // kernel also writes the -1 padding of the outputs, which the host leaves unfilled.
-#include <ATen/ops/add.h>
-#include <ATen/ops/clamp.h>
 #include <ATen/ops/empty.h>
-#include <ATen/ops/sum.h>
 #include <torch/library.h>
 
 #include "../host/nms.h"
@@ -29,25 +26,23 @@ void bounded_nms_cuda(const at::Tensor& kept_boxes, const at::Tensor& kept_score
     out.counts.zero_();
     return;
   }
-  // Device-side sizes: the valid state rows, all valid entries, and the cap (at most the state
-  // capacity, which bounds keep). A candidate is valid by the rule of both backends
-  // (scores_above).
-  const at::Tensor state_count = kept_count.clamp(0, first);
-  const at::Tensor candidate_valid = scores_above(scores, score_threshold);
-  const at::Tensor num_valid = state_count.add(candidate_valid.sum());
-  const at::Tensor max_kept = cap.clamp(0, first);
-
+  // Device-side sizes, with no launch of their own: the kernels clamp the valid state rows
+  // (kept_count) and the cap into [0, S] where they read them, a candidate is valid by the rule
+  // of both backends (above the threshold rounded to the scores' dtype), and the rank kernel
+  // counts all valid entries into num_valid.
+  const at::Tensor num_valid = at::empty({1}, kept_count.options());
   const SortedMasks sorted =
       sort_and_mask(kept_boxes, kept_scores, kept_labels, boxes, scores, labels, iou_threshold,
-                    fixed, state_count.data_ptr<int64_t>(), candidate_valid.data_ptr<bool>(),
+                    fixed, kept_count.data_ptr<int64_t>(),
+                    rounded_score_threshold(scores.scalar_type(), score_threshold),
                     num_valid.data_ptr<int64_t>(), stream);
   at::Tensor in_keep = at::empty({n}, boxes.options().dtype(at::kByte));
 
   const ScanOutputs scan_out{out.keep.data_ptr<int64_t>(), out.removed.data_ptr<int64_t>(),
                              out.added.data_ptr<int64_t>(), in_keep.data_ptr<uint8_t>(),
                              out.counts.data_ptr<int64_t>(), true};
-  const ScanBounds bounds{num_valid.data_ptr<int64_t>(), max_kept.data_ptr<int64_t>(),
-                          state_count.data_ptr<int64_t>()};
+  const ScanBounds bounds{num_valid.data_ptr<int64_t>(), cap.data_ptr<int64_t>(),
+                          kept_count.data_ptr<int64_t>()};
   scan_kernel<<<1, kScanThreads, static_cast<size_t>(words) * sizeof(uint64_t), stream>>>(
       reinterpret_cast<const uint64_t*>(sorted.mask.data_ptr<int64_t>()), n, words,
       sorted.perm.data_ptr<int64_t>(), first, first, true, scan_out, bounds);

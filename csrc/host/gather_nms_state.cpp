@@ -1,6 +1,6 @@
 // Host function of polarstream::gather_nms_state: shape, dtype, device and overlap checks of the
-// step, the state, the candidates and the buffers to write, the valid candidates (the rule of
-// stateful_nms_bounded: scores_above) and the id outputs.
+// step, the state, the candidates and the buffers to write, the score threshold rounded as
+// stateful_nms_bounded rounds it (rounded_score_threshold) and the id outputs.
 #include "gather_nms_state.h"
 
 #include <ATen/MemoryOverlap.h>
@@ -103,7 +103,7 @@ std::tuple<at::Tensor, at::Tensor> gather_nms_state(
       num_candidates,
       NmsRows{boxes.contiguous(), extra.contiguous(), scores.contiguous(), labels.contiguous(),
               at::Tensor()},
-      scores_above(scores, score_threshold),
+      rounded_score_threshold(scores.scalar_type(), score_threshold),
       NmsRows{next_boxes, next_extra, next_scores, next_labels, next_ids},
       next_count,
       next_num_candidates,

@@ -21,7 +21,8 @@ struct NmsRows {
 // The arguments of the kernel, checked and contiguous:
 //   keep [S], removed [S], added [K], counts [3]: the stateful_nms_bounded step (int64);
 //   state, num_candidates [] (valid candidates of the sweep so far), candidates;
-//   valid [K] (bool): the candidates above the score threshold;
+//   score_threshold: rounded to the scores' dtype (rounded_score_threshold, csrc/host/nms.h): a
+//   candidate j is valid when static_cast<double>(scores[j]) > score_threshold;
 //   next, next_count [], next_num_candidates []: the buffers to write (no overlap with the inputs);
 //   added_ids [K], removed_ids [S]: outputs.
 // Row r of next is state row keep[r] (keep[r] < S), candidate keep[r] - S, or zeros with id -1
@@ -32,7 +33,7 @@ struct GatherNmsStateArgs {
   NmsRows state;
   at::Tensor num_candidates;
   NmsRows candidates;
-  at::Tensor valid;
+  double score_threshold;
   NmsRows next;
   at::Tensor next_count, next_num_candidates, added_ids, removed_ids;
 };

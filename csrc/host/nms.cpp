@@ -73,12 +73,22 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
   return {out.keep, out.removed, out.added};
 }
 
+namespace {
+
+// A 0-dim CPU tensor of the dtype: the threshold is rounded once, here, and compared exactly on
+// either device.
+at::Tensor threshold_in(at::ScalarType dtype, double score_threshold) {
+  return at::scalar_tensor(score_threshold, at::TensorOptions().dtype(dtype));
+}
+
+}  // namespace
+
 at::Tensor scores_above(const at::Tensor& scores, double score_threshold) {
-  // A 0-dim CPU tensor of the scores' dtype: the threshold is rounded once, here, and compared
-  // exactly on either device.
-  const at::Tensor threshold =
-      at::scalar_tensor(score_threshold, at::TensorOptions().dtype(scores.scalar_type()));
-  return scores.gt(threshold).contiguous();
+  return scores.gt(threshold_in(scores.scalar_type(), score_threshold)).contiguous();
+}
+
+double rounded_score_threshold(at::ScalarType dtype, double score_threshold) {
+  return threshold_in(dtype, score_threshold).item<double>();
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> stateful_nms_bounded(

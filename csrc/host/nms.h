@@ -48,6 +48,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> stateful_nms(
 // a double would round.
 at::Tensor scores_above(const at::Tensor& scores, double score_threshold);
 
+// That rounded threshold as a double (exact in the dtype): a kernel comparing
+// static_cast<double>(score) > it applies the same rule with no tensor of its own.
+double rounded_score_threshold(at::ScalarType dtype, double score_threshold);
+
 struct BoundedNmsOutputs {
   at::Tensor keep, removed, added, counts;
 };

@@ -200,3 +200,31 @@ def test_cuda_update_reads_nothing_back(rng):
     finally:
         torch.cuda.set_sync_debug_mode("default")
     assert int(bounded.state.count) > 0
+
+
+@requires_cuda
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.bfloat16])
+def test_cuda_equals_cpu_with_counts_and_caps_outside_the_state_and_rounded_thresholds(rng,
+                                                                                       dtype):
+    """Device-side counts and caps below 0 and past the capacity (the kernels clamp them where
+    they read them), thresholds that the dtype rounds (0.3 is not a bfloat16) and NaN scores:
+    every output of the CUDA op equals the CPU op's."""
+    for _ in range(40):
+        capacity, k = int(rng.integers(0, 80)), int(rng.integers(0, 120))
+        count, cap = int(rng.integers(-5, capacity + 6)), int(rng.integers(-3, capacity + 10))
+        mode, per_class = str(rng.choice(["union", "fixed"])), bool(rng.integers(0, 2))
+        threshold = float(rng.choice([-np.inf, 0.3, 0.5001, 0.7, np.inf]))
+        case = random_case(rng, capacity, max(count, 0), k, per_class, nan_share=0.2)
+        kb, ks, kl, _, b, s, l = (t.to(dtype) if isinstance(t, torch.Tensor)
+                                  and t.is_floating_point() else t for t in case)
+        wide = [t.double() if isinstance(t, torch.Tensor) and t.is_floating_point() else t
+                for t in (kb, ks, kl, count, b, s, l)]
+        _, iou = expected(*wide, threshold, 0.1, mode, cap)
+        if not ref.unambiguous(iou, 0.1):  # an overlap too close to the threshold to compare
+            continue
+        args = [kb, ks, kl, torch.tensor(count), b, s, l, threshold, 0.1, mode, torch.tensor(cap)]
+        want = stateful_nms_bounded(*args)
+        on_gpu = [a.cuda() if isinstance(a, torch.Tensor) else a for a in args]
+        got = stateful_nms_bounded(*on_gpu)
+        for name, g, w in zip(got._fields, got, want):
+            assert torch.equal(g.cpu(), w), (name, capacity, count, k, cap, mode, threshold)
