@@ -5,8 +5,7 @@ from typing import List, Optional, Sequence
 import torch
 from torch import nn
 
-from polarstream import ops
-from polarstream.nn.separate_bias import bias_in_relu_pass, conv_output, conv_without_bias
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_output, conv_relu
 
 
 def mergeable(chain: nn.Sequential) -> bool:
@@ -84,12 +83,7 @@ class MergedConvBranches(nn.Module):
         bias is added in the pass that converts them: :func:`~polarstream.nn.separate_bias.
         conv_output`)."""
         separate = bias_in_relu_pass(x, self.separate_bias)
-        if not separate:
-            activated = torch.relu_(self.first(x))
-        else:
-            hidden = conv_without_bias(self.first, x)
-            activated = ops.fill_context_halo_(torch.empty_like(hidden), None, None, 0, 0,
-                                               relu_input=hidden, relu_bias=self.first.bias)
+        activated = conv_relu(self.first, x, separate)
         if dtype is None:
             return self.second(activated)
         return conv_output(self.second, activated, dtype, separate)

@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from polarstream import ops
+
 Conv = Union[nn.Conv2d, nn.ConvTranspose2d]
 
 
@@ -22,6 +24,17 @@ def bias_in_relu_pass(x: torch.Tensor, choice: Optional[bool]) -> bool:
     """Whether a conv of ``x`` leaves its bias to the ReLU's pass: ``choice``, or when it is None
     on a GPU only."""
     return x.is_cuda if choice is None else choice
+
+
+def conv_relu(conv: nn.Conv2d, x: torch.Tensor, separate: bool) -> torch.Tensor:
+    """``relu(conv(x))``; with ``separate`` (and a bias) the conv runs without its bias and
+    ``ops.fill_context_halo_`` with no halo writes ``relu(y + bias)`` in one pass (no add of its
+    own)."""
+    if not separate or conv.bias is None:
+        return torch.relu_(conv(x))
+    y = conv_without_bias(conv, x)
+    return ops.fill_context_halo_(torch.empty_like(y), None, None, 0, 0, relu_input=y,
+                                  relu_bias=conv.bias)
 
 
 def conv_output(conv: nn.Conv2d, x: torch.Tensor, dtype: torch.dtype,

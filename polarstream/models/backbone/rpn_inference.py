@@ -9,7 +9,7 @@ from polarstream import ops
 from polarstream.models.backbone.conv_block import PaddedConvBlock
 from polarstream.models.backbone.padding import Padding, padded_relu
 from polarstream.nn.fold_chain import fold_chain, parameter_dtype, require_children, require_type
-from polarstream.nn.separate_bias import bias_in_relu_pass, conv_without_bias
+from polarstream.nn.separate_bias import bias_in_relu_pass, conv_relu, conv_without_bias
 
 
 class InferenceBackbone(nn.Module):
@@ -20,7 +20,8 @@ class InferenceBackbone(nn.Module):
     ``blocks[b][i]`` is (3x3 conv i of block b with its batch norm folded, ReLU); inside a block
     each ReLU writes straight into the next conv's padded input when the padding allows it
     (``padded_relu``), on a GPU with the conv's bias: cuDNN's conv leaves the bias to a separate
-    add over the whole output, which the ReLU's pass then does (the same rounding, bit for bit).
+    add over the whole output, which the ReLU's pass then does (the same rounding, bit for bit);
+    the block's last conv likewise has its bias and ReLU in one pass (``conv_relu``).
     On a GPU the deblocks' bias and ReLU are likewise one pass that writes each deblock's output
     into its channels of the concatenated features (no add, ReLU or cat of their own). On a CPU
     the convs add their own bias, as before. ``separate_bias`` (None: on a GPU) chooses. The
@@ -69,12 +70,12 @@ class InferenceBackbone(nn.Module):
         layer, outputs = 0, []
         for block in self.blocks:
             padded = padding(layer, x)
-            for i, (conv, relu) in enumerate(block):
+            for i, (conv, _) in enumerate(block):
                 if i + 1 < len(block):  # the ReLU writes into the next conv's padded input
                     padded = _conv_into_next_input(padding, layer + 1, conv, padded,
                                                    separate_bias)
-                else:
-                    x = relu(conv(padded))
+                else:  # the block's output, with the bias in the ReLU's pass on a GPU
+                    x = conv_relu(conv, padded, separate_bias)
                 layer += 1
             outputs.append(x)
         if not separate_bias or not all(_conv_relu(d) for d in self.deblocks):
