@@ -3,8 +3,9 @@
 Every batch norm that follows a conv or linear is folded into it (``nn.BatchNorm1d/2d`` with
 :func:`~polarstream.nn.fold_batch_norm`, range-stratified ones with
 :func:`~polarstream.nn.fold_into_conv`). Norms with per-sample statistics cannot be folded and
-are kept (instance and group norms as they are; a range-stratified group norm fuses a ReLU that
-follows it). A ReLU after a layer runs in place. Any other module raises, so a network with parts
+are kept (group norms as they are, instance norms as
+:class:`~polarstream.nn.instance_norm.InferenceInstanceNorm2d`; a range-stratified group norm
+fuses a ReLU that follows it). A ReLU after a layer runs in place. Any other module raises, so a network with parts
 this file does not know is never half converted.
 Range-stratified convs become :class:`~polarstream.nn.BandConv2d`, their
 kernels stored as the grouped conv they run.
@@ -18,13 +19,15 @@ from torch import nn
 
 from polarstream.nn import (BandConv2d, RangeStratifiedBatchNorm2d, RangeStratifiedConv2d,
                             RangeStratifiedGroupNorm, fold_batch_norm, fold_into_conv)
+from polarstream.nn.instance_norm import InferenceInstanceNorm2d
 
 LAYERS = (nn.Linear, nn.Conv2d, nn.ConvTranspose2d, RangeStratifiedConv2d)
 BATCH_NORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
-# Copied and run as they are: norms with per-sample statistics (nothing to fold) and tanh. (The
-# instance norm stays torch's: as a range-stratified group norm of one stratum it kept the
-# channels_last layout, but its statistics pass took 51-56 us a sector on an H200, more than the
-# kernels it replaced; benchmarks/RESULTS.md.)
+# Copied and run as they are: norms with per-sample statistics (nothing to fold) and tanh. An
+# instance norm without running statistics becomes InferenceInstanceNorm2d (torch's batch norm
+# for a batch of one; as a range-stratified group norm of one stratum it had kept the
+# channels_last layout, but that statistics pass took 51-56 us a sector on an H200, more than the
+# kernels it replaced; benchmarks/RESULTS.md).
 KEPT = (nn.InstanceNorm2d, nn.GroupNorm, nn.Tanh)
 
 
@@ -50,6 +53,9 @@ def fold_chain(modules: Iterable[nn.Module], where: str) -> nn.Sequential:
             relu = type(following) is nn.ReLU
             out.append(with_relu(module, relu))
             i += 2 if relu else 1
+        elif kind is nn.InstanceNorm2d and not module.track_running_stats:
+            out.append(InferenceInstanceNorm2d(module))
+            i += 1
         elif kind in LAYERS or kind in KEPT:
             out.append(copy.deepcopy(module))
             i += 1

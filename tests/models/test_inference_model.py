@@ -23,6 +23,7 @@ from polarstream.models.inference import PRECISIONS, InferencePolarStream, infer
 from polarstream.models.heads.segmentation_inference import InferenceSegmentationHead
 from polarstream.models.postprocess import decode_detections
 from polarstream.nn import RangeStratifiedGroupNorm, fold_batch_norm
+from polarstream.nn.instance_norm import InferenceInstanceNorm2d
 from polarstream.streaming import StreamingRuntime
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -87,7 +88,7 @@ def test_every_batch_norm_is_folded_and_undistortion_is_stored(make_config):
     kinds = {type(m) for m in fast.modules()}
     assert not kinds & {nn.BatchNorm1d, nn.BatchNorm2d}
     assert "RangeStratifiedBatchNorm2d" not in {k.__name__ for k in kinds}
-    assert nn.InstanceNorm2d in kinds  # per-sample statistics: kept
+    assert InferenceInstanceNorm2d in kinds  # per-sample statistics: kept, as a batch for one
     if model.detection_head.undistortion is None:
         assert fast.detection_head.undistortion is None
         return
